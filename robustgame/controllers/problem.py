@@ -1,0 +1,240 @@
+"""The linear-quadratic MPC problem that every controller solves, and its cost.
+
+Index convention (SPEC §1). Given the initial state x_0 and a reference r_1..r_F:
+
+    minimise   Σ_{t=1..F-1} (C x_t − r_t)ᵀ Q (C x_t − r_t) + (C x_F − r_F)ᵀ Q_F (C x_F − r_F)
+               + Σ_{t=0..F-1} u_tᵀ R u_t
+    subject to x_{t+1} = A x_t + B u_t + E r_{t+1}        t = 0..F-1
+               u_min ≤ u_t ≤ u_max                        t = 0..F-1
+               x_min ≤ x_t ≤ x_max                        t = 1..F
+
+Tensors: x0 ``[N, n]``; reference ``[N, F, q]`` with ``reference[:, t-1] = r_t``; planned
+states ``[N, F+1, n]`` with ``x[:, 0] = x0``; controls ``[N, F, m]`` with ``u[:, t] = u_t``.
+C ``[q, n]`` defaults to the identity (q = n), E ``[n, q]`` to zero, Q_F to Q. Each bound is
+optional, per channel, and may be ±inf.
+
+The same rollout and cost score a plan against the *truth* (J^C in SPEC §1): the plan u is
+rolled out from x0 with the true future as the exogenous input and tracked against it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import torch
+from torch import Tensor
+
+from robustgame.errors import InvalidInputError, ShapeError
+
+__all__ = ["MPCProblem", "as_matrix"]
+
+MatrixLike = Tensor | Sequence[Any] | float | int
+
+
+def as_matrix(value: MatrixLike, name: str, ndim: int = 2) -> Tensor:
+    """Convert a tensor, nested list or scalar to a float64 tensor with ``ndim`` dims."""
+    t = torch.as_tensor(value, dtype=torch.float64).clone()
+    if t.ndim == 0:
+        t = t.reshape((1,) * ndim)
+    elif t.ndim == 1 and ndim == 2:
+        raise ShapeError(f"{name} must be a matrix (nested list or 2-D tensor), got a vector of shape {list(t.shape)}")
+    if t.ndim != ndim:
+        raise ShapeError(f"{name} must have {ndim} dimensions, got shape {list(t.shape)}")
+    return t
+
+
+def _bound(value: MatrixLike | None, size: int, fill: float, name: str) -> Tensor:
+    if value is None:
+        return torch.full((size,), fill, dtype=torch.float64)
+    t = torch.as_tensor(value, dtype=torch.float64).clone().reshape(-1)
+    if t.numel() == 1:
+        t = t.expand(size).clone()
+    if t.numel() != size:
+        raise ShapeError(f"{name} must be a scalar or have {size} entries (one per channel), got {t.numel()}")
+    if torch.isnan(t).any():
+        raise InvalidInputError(f"{name} contains NaN; use ±inf (or None) for a channel without a bound")
+    return t
+
+
+def _check_psd(M: Tensor, name: str, strict: bool) -> None:
+    if not torch.allclose(M, M.T, atol=1e-10, rtol=1e-8):
+        raise InvalidInputError(f"{name} must be symmetric, but {name} − {name}ᵀ has max |entry| "
+                                f"{(M - M.T).abs().max().item():.3g}; pass (M + Mᵀ)/2")
+    lo = torch.linalg.eigvalsh(M).min().item()
+    if (strict and lo <= 0) or (not strict and lo < -1e-10):
+        kind = "positive definite" if strict else "positive semidefinite"
+        raise InvalidInputError(f"{name} must be {kind}; its smallest eigenvalue is {lo:.3g}")
+
+
+@dataclass
+class MPCProblem:
+    """Problem data shared by every instance of a batch (see the module docstring).
+
+    Attributes (float64 tensors): A ``[n, n]``, B ``[n, m]``, Q and Qf ``[q, q]``, R ``[m, m]``,
+    C ``[q, n]``, E ``[n, q]``, u_min/u_max ``[m]``, x_min/x_max ``[n]``; horizon F.
+    """
+
+    A: Tensor
+    B: Tensor
+    Q: Tensor
+    R: Tensor
+    horizon: int
+    Qf: Tensor
+    C: Tensor
+    E: Tensor
+    u_min: Tensor
+    u_max: Tensor
+    x_min: Tensor
+    x_max: Tensor
+
+    @classmethod
+    def create(
+        cls,
+        A: MatrixLike,
+        B: MatrixLike,
+        Q: MatrixLike,
+        R: MatrixLike,
+        horizon: int,
+        u_min: MatrixLike | None = None,
+        u_max: MatrixLike | None = None,
+        x_min: MatrixLike | None = None,
+        x_max: MatrixLike | None = None,
+        Qf: MatrixLike | None = None,
+        C: MatrixLike | None = None,
+        E: MatrixLike | None = None,
+    ) -> "MPCProblem":
+        """Validate and convert user data (tensors, nested lists or scalars)."""
+        A_, B_, Q_, R_ = (as_matrix(v, k) for v, k in ((A, "A"), (B, "B"), (Q, "Q"), (R, "R")))
+        n = A_.shape[0]
+        if A_.shape != (n, n):
+            raise ShapeError(f"A must be square [n, n], got {list(A_.shape)}")
+        if B_.shape[0] != n:
+            raise ShapeError(f"B must be [n, m] = [{n}, m] to match A, got {list(B_.shape)}")
+        m = B_.shape[1]
+        C_ = torch.eye(n, dtype=torch.float64) if C is None else as_matrix(C, "C")
+        if C_.shape[1] != n:
+            raise ShapeError(f"C must be [q, n] = [q, {n}] to match A, got {list(C_.shape)}")
+        q = C_.shape[0]
+        if Q_.shape != (q, q):
+            raise ShapeError(f"Q must be [q, q] = [{q}, {q}] (q = rows of C), got {list(Q_.shape)}")
+        if R_.shape != (m, m):
+            raise ShapeError(f"R must be [m, m] = [{m}, {m}] (m = columns of B), got {list(R_.shape)}")
+        Qf_ = Q_.clone() if Qf is None else as_matrix(Qf, "Qf")
+        if Qf_.shape != (q, q):
+            raise ShapeError(f"Qf must be [q, q] = [{q}, {q}] like Q, got {list(Qf_.shape)}")
+        E_ = torch.zeros(n, q, dtype=torch.float64) if E is None else as_matrix(E, "E")
+        if E_.shape != (n, q):
+            raise ShapeError(f"E must be [n, q] = [{n}, {q}], got {list(E_.shape)}")
+        if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+            raise InvalidInputError(f"horizon must be a positive integer, got {horizon!r}")
+        for M, name in ((A_, "A"), (B_, "B"), (C_, "C"), (E_, "E")):
+            if not torch.isfinite(M).all():
+                raise InvalidInputError(f"{name} contains NaN or inf")
+        _check_psd(Q_, "Q", strict=False)
+        _check_psd(Qf_, "Qf", strict=False)
+        _check_psd(R_, "R", strict=True)
+        bounds = {
+            "u_min": _bound(u_min, m, -float("inf"), "u_min"),
+            "u_max": _bound(u_max, m, float("inf"), "u_max"),
+            "x_min": _bound(x_min, n, -float("inf"), "x_min"),
+            "x_max": _bound(x_max, n, float("inf"), "x_max"),
+        }
+        for lo, hi in (("u_min", "u_max"), ("x_min", "x_max")):
+            bad = (bounds[lo] > bounds[hi]).nonzero().flatten().tolist()
+            if bad:
+                raise InvalidInputError(
+                    f"{lo} > {hi} for channel(s) {bad}: {bounds[lo][bad].tolist()} > {bounds[hi][bad].tolist()}"
+                )
+        return cls(A_, B_, Q_, R_, horizon, Qf_, C_, E_, **bounds)
+
+    # -- sizes ------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """State size."""
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Control size."""
+        return self.B.shape[1]
+
+    @property
+    def q(self) -> int:
+        """Reference (tracked output) size."""
+        return self.C.shape[0]
+
+    @property
+    def has_control_bounds(self) -> bool:
+        return bool(torch.isfinite(self.u_min).any() or torch.isfinite(self.u_max).any())
+
+    @property
+    def has_state_bounds(self) -> bool:
+        return bool(torch.isfinite(self.x_min).any() or torch.isfinite(self.x_max).any())
+
+    @property
+    def has_bounds(self) -> bool:
+        return self.has_control_bounds or self.has_state_bounds
+
+    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> "MPCProblem":
+        """A copy with every tensor moved to ``dtype``/``device``."""
+        fields = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        for k, v in fields.items():
+            if isinstance(v, Tensor):
+                fields[k] = v.to(dtype=dtype, device=device)
+        return MPCProblem(**fields)
+
+    # -- checks -----------------------------------------------------------------------
+    def check_inputs(self, x0: Tensor, reference: Tensor, reference_name: str = "reference") -> None:
+        """Raise a clear error for wrong shapes or non-finite values in x0 or the reference."""
+        if x0.ndim != 2 or x0.shape[1] != self.n:
+            raise ShapeError(f"x0 must be [N, n] = [N, {self.n}], got {list(x0.shape)}")
+        F, q = self.horizon, self.q
+        if reference.ndim != 3 or reference.shape[1:] != (F, q):
+            raise ShapeError(
+                f"{reference_name} must be [N, F, q] = [N, {F}, {q}] (horizon={F}, q = rows of C), "
+                f"got {list(reference.shape)}"
+            )
+        if reference.shape[0] != x0.shape[0]:
+            raise ShapeError(f"x0 has {x0.shape[0]} rows but {reference_name} has {reference.shape[0]}")
+        for t, name in ((x0, "x0"), (reference, reference_name)):
+            bad = (~torch.isfinite(t)).reshape(t.shape[0], -1).any(dim=1).nonzero().flatten()
+            if bad.numel():
+                raise InvalidInputError(
+                    f"{name} contains NaN or inf in batch row(s) {_rows(bad)}; clean or drop those rows"
+                )
+
+    # -- the cost ---------------------------------------------------------------------
+    def rollout(self, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:
+        """States ``[N, F+1, n]`` reached from x0 ``[N, n]`` with controls u ``[N, F, m]``.
+
+        ``exogenous`` ``[N, F, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}).
+        """
+        A, B, E = (M.to(u) for M in (self.A, self.B, self.E))
+        xs = [x0]
+        x = x0
+        for t in range(u.shape[1]):
+            x = x @ A.T + u[:, t] @ B.T
+            if exogenous is not None:
+                x = x + exogenous[:, t] @ E.T
+            xs.append(x)
+        return torch.stack(xs, dim=1)
+
+    def cost(self, x: Tensor, u: Tensor, reference: Tensor) -> Tensor:
+        """Per-sample tracking cost ``[N]`` of states ``[N, F+1, n]`` and controls ``[N, F, m]``."""
+        C, Q, Qf, R = (M.to(u) for M in (self.C, self.Q, self.Qf, self.R))
+        err = x[:, 1:] @ C.T - reference  # [N, F, q]; err[:, t-1] = C x_t − r_t
+        stage = torch.einsum("nti,ij,ntj->n", err[:, :-1], Q, err[:, :-1])
+        terminal = torch.einsum("ni,ij,nj->n", err[:, -1], Qf, err[:, -1])
+        effort = torch.einsum("nti,ij,ntj->n", u, R, u)
+        return stage + terminal + effort
+
+    def control_cost(self, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
+        """J^C(u; x0, s_F) ``[N]``: roll u out against the true future and score it."""
+        return self.cost(self.rollout(x0, u, future), u, future)
+
+
+def _rows(idx: Tensor, limit: int = 10) -> str:
+    rows = idx.tolist()
+    text = ", ".join(str(r) for r in rows[:limit])
+    return text + (f", ... ({len(rows)} rows)" if len(rows) > limit else "")

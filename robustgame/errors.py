@@ -1,0 +1,49 @@
+"""Exceptions and warnings raised by robustgame.
+
+Every error names the problem and, where there is one, the fix.
+"""
+
+from __future__ import annotations
+
+
+class RobustGameError(Exception):
+    """Base class of robustgame's own errors."""
+
+
+class UnknownComponentError(RobustGameError, KeyError):
+    """An unknown component kind or name was asked of the registry.
+
+    A ``KeyError`` subclass so that ``except KeyError`` keeps working; its message
+    lists what is available and the closest matches.
+    """
+
+    def __str__(self) -> str:  # KeyError would quote the message; show it as written
+        return str(self.args[0]) if self.args else ""
+
+
+class DuplicateComponentError(RobustGameError, ValueError):
+    """A component name is registered twice without ``override=True``."""
+
+
+class ShapeError(RobustGameError, ValueError):
+    """A tensor has the wrong shape; the message says expected versus got."""
+
+
+class InvalidInputError(RobustGameError, ValueError):
+    """Input values are invalid (NaN or inf, bounds in the wrong order, ...)."""
+
+
+class InfeasibleProblemError(RobustGameError, ValueError):
+    """A controller's problem has no feasible point for some batch rows."""
+
+
+class SolverFailedError(RobustGameError, RuntimeError):
+    """A numerical solver failed; the message names the solver and the rows."""
+
+
+class ConfigError(RobustGameError, ValueError):
+    """A configuration file or override is invalid (unknown key, wrong type, ...)."""
+
+
+class PluginLoadWarning(UserWarning):
+    """A plugin entry point failed to load; the others still load."""

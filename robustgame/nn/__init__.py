@@ -1,0 +1,1 @@
+"""Key-free tensor networks (plain ``nn.Module``s) that the registered components wrap."""
