@@ -52,7 +52,13 @@ __all__ = ["KINDS", "ENTRY_POINT_GROUP", "ComponentSpec", "Registry", "register"
 #: The kinds of component, each with its package of built-in implementations.
 KINDS: tuple[str, ...] = ("dataset", "forecaster", "adversary", "controller", "solver")
 ENTRY_POINT_GROUP = "robustgame.plugins"
-_BUILTIN_PACKAGES = {kind: f"robustgame.{kind}s" for kind in KINDS}
+_BUILTIN_PACKAGES = {
+    "dataset": "robustgame.datasets",
+    "forecaster": "robustgame.forecasters",
+    "adversary": "robustgame.adversaries",
+    "controller": "robustgame.controllers",
+    "solver": "robustgame.solvers",
+}
 
 T = TypeVar("T")
 
