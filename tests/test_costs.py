@@ -1,0 +1,208 @@
+"""J^C and the game cost 𝒥 against hand computations on small tensors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+
+from robustgame import GameCost, control_cost, keys
+from robustgame.controllers.base import ControllerBase
+from robustgame.controllers.problem import MPCProblem
+from robustgame.errors import ConfigError
+
+
+
+@pytest.fixture(autouse=True)
+def _float64():
+    """Hand computations in float64; the default dtype is restored for other test modules."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
+
+
+def test_control_cost_scalar_by_hand() -> None:
+    # x0 = 1, x_{t+1} = x_t − u_t; F = 2, Q = 1, Qf = 3, R = 2
+    p = MPCProblem.create(A=1, B=-1, Q=1, R=2, Qf=3, horizon=2)
+    u = torch.tensor([[[0.5], [0.2]]])
+    s = torch.tensor([[[0.3], [0.1]]])
+    # x1 = 0.5, x2 = 0.3 → (0.5−0.3)²·1 + (0.3−0.1)²·3 + (0.5² + 0.2²)·2
+    expected = 0.04 + 0.12 + 0.5 + 0.08
+    got = control_cost(p, u, torch.ones(1, 1), s)
+    assert got.shape == (1,)
+    assert got.item() == pytest.approx(expected, abs=1e-12)
+
+
+def test_control_cost_matches_an_explicit_loop_with_C_E_and_terminal_weight() -> None:
+    rng = np.random.default_rng(1)
+    n, m, q, F, N = 3, 2, 2, 4, 5
+    A = rng.normal(size=(n, n)) * 0.5
+    B = rng.normal(size=(n, m))
+    C = rng.normal(size=(q, n))
+    E = rng.normal(size=(n, q))
+    L = rng.normal(size=(q, q)); Q = L @ L.T
+    L = rng.normal(size=(q, q)); Qf = L @ L.T + np.eye(q)
+    L = rng.normal(size=(m, m)); R = L @ L.T + np.eye(m)
+    x0, u, s = rng.normal(size=(N, n)), rng.normal(size=(N, F, m)), rng.normal(size=(N, F, q))
+
+    expected = np.zeros(N)
+    for i in range(N):
+        x = x0[i]
+        for t in range(F):  # u_t applied at t, r_{t+1} = s[:, t] enters the step to x_{t+1}
+            expected[i] += u[i, t] @ R @ u[i, t]
+            x = A @ x + B @ u[i, t] + E @ s[i, t]
+            e = C @ x - s[i, t]
+            expected[i] += e @ (Qf if t == F - 1 else Q) @ e
+
+    p = MPCProblem.create(A.tolist(), B.tolist(), Q.tolist(), R.tolist(), F, Qf=Qf.tolist(), C=C.tolist(), E=E.tolist())
+    got = control_cost(p, torch.tensor(u), torch.tensor(x0), torch.tensor(s))
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-12)
+    x = p.rollout(torch.tensor(x0), torch.tensor(u), torch.tensor(s))
+    assert x.shape == (N, F + 1, n) and torch.equal(x[:, 0], torch.tensor(x0))
+
+
+class _ClosedFormLQ(ControllerBase):
+    """Test-local unconstrained controller: the condensed QP solved with an explicit inverse."""
+
+    def _solve(self, x0, reference):
+        p = self.problem
+        N, F, m = x0.shape[0], p.horizon, p.m
+        # x = S z + T x0 + W r  (z = stacked u), built column by column from rollouts
+        eye = torch.eye(F * m)
+        zero_u = torch.zeros(1, F, m)
+        S = torch.stack([p.rollout(torch.zeros(1, p.n), eye[j].reshape(1, F, m))[0, 1:].reshape(-1)
+                         for j in range(F * m)], dim=1)
+        free = p.rollout(x0, zero_u.expand(N, F, m), reference)[:, 1:].reshape(N, -1)  # [N, F n]
+        Cb = torch.block_diag(*[p.C] * F)
+        Qb = torch.block_diag(*([p.Q] * (F - 1) + [p.Qf]))
+        Rb = torch.block_diag(*[p.R] * F)
+        H = S.T @ Cb.T @ Qb @ Cb @ S + Rb
+        g = (free @ Cb.T - reference.reshape(N, -1)) @ Qb @ Cb @ S
+        z = -g @ torch.linalg.inv(H)
+        u = z.reshape(N, F, m)
+        return p.rollout(x0, u, reference), u
+
+
+class _Const(TensorDictModuleBase):
+    """Forecaster that ignores its input and returns ``value`` (with a gradient path)."""
+
+    def __init__(self, value):
+        super().__init__()
+        self.value = torch.nn.Parameter(value.clone())
+        self.in_keys, self.out_keys = [keys.HISTORY], [keys.FORECAST]
+        self.seen = None
+
+    def forward(self, td):
+        self.seen = td.get(keys.HISTORY)
+        return td.set(keys.FORECAST, self.value.expand_as(self.value))
+
+
+class _Shift(TensorDictModuleBase):
+    """Adversary that adds ``delta`` to the history."""
+
+    def __init__(self, delta):
+        super().__init__()
+        self.delta = torch.nn.Parameter(torch.as_tensor(delta))
+        self.in_keys, self.out_keys = [keys.HISTORY], [keys.HISTORY_ADV]
+
+    def forward(self, td):
+        return td.set(keys.HISTORY_ADV, td.get(keys.HISTORY) + self.delta)
+
+
+def _batch(N=6, H=3, F=4):
+    g = torch.Generator().manual_seed(3)
+    return TensorDict(
+        {keys.HISTORY: torch.randn(N, H, 2, generator=g), keys.FUTURE: torch.randn(N, F, 2, generator=g),
+         keys.X0: torch.randn(N, 2, generator=g)},
+        batch_size=[N],
+    )
+
+
+def _controller(F=4):
+    return _ClosedFormLQ(A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], Q=[[1.0, 0], [0, 0.5]], R=[[0.1]], horizon=F)
+
+
+def test_every_term_of_the_game_cost_by_hand() -> None:
+    td = _batch()
+    ctrl = _controller()
+    forecast = torch.randn(6, 4, 2)
+    delta = 0.3
+    lf, la = 2.0, 5.0
+    loss = GameCost(_Const(forecast), _Shift(delta), ctrl, lambda_f=lf, lambda_a=la)
+    out = loss(td.clone())
+
+    _, u_hat = ctrl.solve(td["x0"], forecast)
+    _, u_true = ctrl.solve(td["x0"], td["future"])
+    j_hat = control_cost(ctrl, u_hat, td["x0"], td["future"])
+    j_true = control_cost(ctrl, u_true, td["x0"], td["future"])
+    forecast_pen = lf * ((td["future"] - forecast) ** 2).sum(dim=(1, 2))
+    perturb_pen = -la * torch.full((6,), delta**2 * 3 * 2)  # H·p entries each shifted by δ
+
+    torch.testing.assert_close(out[keys.COST_FORECAST_PLAN], j_hat)
+    torch.testing.assert_close(out[keys.COST_TRUE_PLAN], j_true)
+    torch.testing.assert_close(out[keys.REGRET], j_hat - j_true)
+    torch.testing.assert_close(out[keys.FORECAST_PENALTY], forecast_pen)
+    torch.testing.assert_close(out[keys.PERTURBATION_PENALTY], perturb_pen)
+    total = j_hat - j_true + forecast_pen + perturb_pen
+    torch.testing.assert_close(out[keys.GAME_COST], total)
+    torch.testing.assert_close(out[keys.LOSS_GAME], total.mean())  # batch mean
+    # signs: regret and forecast penalty ≥ 0, the perturbation penalty ≤ 0
+    assert (out[keys.REGRET] >= -1e-10).all() and (out[keys.FORECAST_PENALTY] > 0).all()
+    assert (out[keys.PERTURBATION_PENALTY] < 0).all()
+    # the forecaster saw the perturbed history, not the clean one
+    torch.testing.assert_close(loss.forecaster.seen, td["history"] + delta)
+
+
+def test_regret_is_nonnegative_and_zero_on_the_truth() -> None:
+    td = _batch(N=50)
+    ctrl = _controller()
+    noisy = td["future"] + 0.5 * torch.randn(50, 4, 2)
+    out = GameCost(_Const(noisy), None, ctrl, 1.0, 1.0)(td.clone())
+    assert (out[keys.REGRET] >= -1e-9).all()
+    assert out[keys.REGRET].min() > 0  # a wrong forecast always costs something here
+    exact = GameCost(_Const(td["future"]), None, ctrl, 1.0, 1.0)(td.clone())
+    torch.testing.assert_close(exact[keys.REGRET], torch.zeros(50), atol=1e-9, rtol=0)
+    torch.testing.assert_close(exact[keys.PERTURBATION_PENALTY], torch.zeros(50))
+
+
+def test_channel_scales_divide_the_differences() -> None:
+    td = _batch()
+    forecast = torch.zeros(6, 4, 2)
+    scale_f = torch.tensor([2.0, 0.5])
+    out = GameCost(_Const(forecast), _Shift(0.2), _controller(), 1.0, 1.0,
+                   history_scale=[0.1, 0.1], future_scale=scale_f)(td.clone())
+    torch.testing.assert_close(out[keys.FORECAST_PENALTY], ((td["future"] / scale_f) ** 2).sum(dim=(1, 2)))
+    torch.testing.assert_close(out[keys.PERTURBATION_PENALTY], torch.full((6,), -(2.0**2) * 6))
+
+
+def test_gradients_flow_to_both_players_with_opposite_roles() -> None:
+    td = _batch()
+    f, a = _Const(torch.zeros(6, 4, 2)), _Shift(0.1)
+    out = GameCost(f, a, _controller(), 1.0, 1.0)(td.clone())
+    out[keys.LOSS_GAME].backward()
+    # d𝒥/dδ = −λa · 2 δ · (H·p) / 1 (mean over N of identical rows): the adversary pays for size
+    assert a.delta.grad.item() == pytest.approx(-2 * 0.1 * 6, rel=1e-9)
+    assert f.value.grad.abs().sum() > 0
+
+
+def test_set_keys_renames_and_rejects_unknown_names() -> None:
+    td = _batch().rename_key_("history", "obs")
+    f = _Const(torch.zeros(6, 4, 2))
+    f.in_keys = ["obs"]
+    loss = GameCost(f, None, _controller(), 1.0, 1.0)
+    loss.set_keys(history="obs", loss="J")
+    out = loss(td)
+    assert "J" in out.keys() and "obs" in loss.in_keys
+    with pytest.raises(ConfigError, match=r"'histroy' \(did you mean 'history'\?\)"):
+        loss.set_keys(histroy="x")
+    loss.set_keys(history=None)
+    assert loss.tensor_keys.history == keys.HISTORY
+
+
+def test_forecaster_with_the_wrong_shape_is_named() -> None:
+    td = _batch()
+    with pytest.raises(ValueError, match=r"forecaster must return the future's shape \[6, 4, 2\]"):
+        GameCost(_Const(torch.zeros(6, 3, 2)), None, _controller(), 1.0, 1.0)(td)
