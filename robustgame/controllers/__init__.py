@@ -5,6 +5,7 @@ public module here is imported when the registry is first queried.
 """
 
 from robustgame.controllers.base import ControllerBase
+from robustgame.controllers.gradcheck import GradientCheck, check_gradients
 from robustgame.controllers.problem import MPCProblem
 
-__all__ = ["ControllerBase", "MPCProblem"]
+__all__ = ["ControllerBase", "GradientCheck", "MPCProblem", "check_gradients"]
