@@ -1,0 +1,163 @@
+"""The base class of every adversary: channel mask, optional bound, normalisation, keys."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+
+from robustgame import keys
+from robustgame.errors import InvalidInputError, ShapeError
+from robustgame.nn.mlp import _check_positive
+from robustgame.nn.normalize import ChannelNormalizer
+
+__all__ = ["AdversaryBase"]
+
+Stats = Tensor | Sequence[float] | float | None
+
+
+class AdversaryBase(TensorDictModuleBase):
+    """An adversary ``history [N, H, p] -> history_adv [N, H, p]`` as a TensorDict module.
+
+    ``history_adv = history + δ`` where the perturbation δ is produced by a network that reads
+    the *normalised* history and writes a perturbation in normalised units ``z [N, H, k]``,
+    one column per attacked channel (k = ``len(channel_mask)``). Then:
+
+    * bound (optional): ``z ← b · tanh(z / b)`` so that ``|z| < b`` element-wise (b a scalar or
+      one value per attacked channel, in normalised units, i.e. b·std in physical units); the
+      map has slope 1 at 0, so the bound does not change the adversary's initial behaviour;
+    * de-normalisation: ``δ = z · history_std`` (differences do not shift with the mean);
+    * masking: only the channels in ``channel_mask`` are written; every other channel of
+      ``history_adv`` is a copy of the history, bit for bit.
+
+    At initialisation the network's last layer is zero, so δ = 0 exactly and the game starts
+    from the clean forecaster.
+
+    Args:
+        history_len, in_channels: H and p.
+        channel_mask: the channel indices the adversary may change (``None``: all channels).
+        bound: optional bound on |δ| in normalised units (scalar or one per attacked channel).
+        history_mean, history_std: per-channel statistics ``[p]`` (default 0 and 1).
+        in_keys: ``[history key]``, default ``["history"]``.
+        out_keys: ``[perturbed history key]``, default ``["history_adv"]``.
+
+    Subclassing: call ``super().__init__(...)``, build the network for ``self.num_attacked``
+    output channels with a zero last layer, and implement :meth:`_perturb`
+    ``(normalised history [N, H, p]) -> z [N, H, k]``.
+    """
+
+    def __init__(
+        self,
+        history_len: int,
+        in_channels: int,
+        channel_mask: Sequence[int] | None = None,
+        bound: float | Sequence[float] | None = None,
+        *,
+        history_mean: Stats = None,
+        history_std: Stats = None,
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+    ) -> None:
+        super().__init__()
+        _check_positive(history_len=history_len, in_channels=in_channels)
+        self.history_len = history_len
+        self.in_channels = in_channels
+        channels = self._check_mask(channel_mask, in_channels)
+        self.channel_mask = None if channel_mask is None else channels
+        self.register_buffer("attacked", torch.tensor(channels, dtype=torch.long), persistent=False)
+        self.num_attacked = len(channels)
+        self.history_norm = ChannelNormalizer(in_channels, history_mean, history_std, "history")
+        if bound is None:
+            self.register_buffer("bound", None)
+        else:
+            b = torch.as_tensor(bound, dtype=torch.float32).detach().clone().reshape(-1)
+            if b.numel() == 1:
+                b = b.expand(self.num_attacked).clone()
+            if b.numel() != self.num_attacked:
+                raise ShapeError(f"bound must be a scalar or have one entry per attacked channel "
+                                 f"({self.num_attacked}), got {b.numel()}")
+            if not (torch.isfinite(b).all() and (b > 0).all()):
+                raise InvalidInputError(f"bound must be finite and > 0, got {b.tolist()}; pass None for no bound")
+            self.register_buffer("bound", b)
+        self.in_keys = [keys.HISTORY] if in_keys is None else list(in_keys)
+        self.out_keys = [keys.HISTORY_ADV] if out_keys is None else list(out_keys)
+        if len(self.in_keys) != 1 or len(self.out_keys) != 1:
+            raise ValueError(f"an adversary reads one key and writes one key; got in_keys={self.in_keys}, "
+                             f"out_keys={self.out_keys}")
+
+    @staticmethod
+    def _check_mask(channel_mask: Sequence[int] | None, p: int) -> list[int]:
+        if channel_mask is None:
+            return list(range(p))
+        try:
+            channels = [int(c) for c in channel_mask]
+        except TypeError as exc:
+            raise InvalidInputError(f"channel_mask must be a list of channel indices, got {channel_mask!r}") from exc
+        if any(isinstance(c, bool) for c in channel_mask):
+            raise InvalidInputError(f"channel_mask lists channel *indices*, not booleans: {channel_mask!r}")
+        if not channels:
+            raise InvalidInputError("channel_mask is empty: the adversary could change nothing; pass None for all")
+        bad = [c for c in channels if not 0 <= c < p]
+        if bad:
+            raise InvalidInputError(f"channel_mask has indices {bad} outside 0..{p - 1} (in_channels={p})")
+        if len(set(channels)) != len(channels):
+            raise InvalidInputError(f"channel_mask has repeated indices: {channels}")
+        return sorted(channels)
+
+    # -- the hook -----------------------------------------------------------------------
+    def _perturb(self, history: Tensor) -> Tensor:
+        raise NotImplementedError(f"{type(self).__name__} must implement _perturb(history) -> z [N, H, k]")
+
+    # -- public -------------------------------------------------------------------------
+    def perturbation(self, history: Tensor) -> Tensor:
+        """δ ``[N, H, k]`` in physical units, for the attacked channels only (see the class doc)."""
+        self._check_history(history)
+        z = self._perturb(self.history_norm.normalize(history))
+        expected = (history.shape[0], self.history_len, self.num_attacked)
+        if tuple(z.shape) != expected:
+            raise ShapeError(f"{type(self).__name__}._perturb returned {list(z.shape)}, expected {list(expected)}")
+        if self.bound is not None:
+            b = self.bound.to(z.dtype)
+            z = b * torch.tanh(z / b)
+        std = self.history_norm.std.index_select(0, self.attacked)
+        return z if self.history_norm.is_identity else z * std.to(z.dtype)
+
+    def attack(self, history: Tensor) -> Tensor:
+        """``history [N, H, p] -> history_adv [N, H, p]`` (physical units)."""
+        delta = self.perturbation(history)
+        if self.channel_mask is None:
+            return history + delta
+        # index_copy leaves every other channel as an exact copy of the input (adding a zero
+        # would turn −0.0 into +0.0), and is differentiable in both arguments
+        attacked = history.index_select(-1, self.attacked) + delta
+        return history.index_copy(-1, self.attacked, attacked)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        history = tensordict.get(self.in_keys[0], None)
+        if history is None:
+            raise KeyError(f"{type(self).__name__} reads {self.in_keys[0]!r}, which the input TensorDict lacks; "
+                           f"it has {list(tensordict.keys(include_nested=True, leaves_only=True))}")
+        tensordict.set(self.out_keys[0], self.attack(history))
+        return tensordict
+
+    def _check_history(self, history: Tensor) -> None:
+        H, p = self.history_len, self.in_channels
+        if history.ndim != 3 or tuple(history.shape[1:]) != (H, p):
+            raise ShapeError(f"{type(self).__name__} expects history [N, H, p] = [N, {H}, {p}] "
+                             f"(history_len={H}, in_channels={p}), got {list(history.shape)}")
+        dtype = self.history_norm.mean.dtype
+        if history.dtype != dtype:
+            raise InvalidInputError(f"history is {history.dtype} but the adversary is {dtype}; convert one of "
+                                    f"them (history.to({dtype}) or adversary.to({history.dtype}))")
+        if not torch.isfinite(history).all():
+            rows = (~torch.isfinite(history)).flatten(1).any(1).nonzero().flatten()[:10].tolist()
+            raise InvalidInputError(f"history contains NaN or inf (batch rows {rows}...); clean or drop them")
+
+    def extra_repr(self) -> str:
+        bound = None if self.bound is None else self.bound.tolist()
+        return (f"history_len={self.history_len}, in_channels={self.in_channels}, "
+                f"channel_mask={self.channel_mask}, bound={bound}")
