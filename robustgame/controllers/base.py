@@ -63,6 +63,9 @@ class ControllerBase(TensorDictModuleBase):
                 f"{self.in_keys}, out_keys={self.out_keys}"
             )
 
+    #: whether the state bounds are softened (then x0 may lie outside the box); subclasses set it
+    soft_state_bounds: bool = False
+
     @property
     def horizon(self) -> int:
         return self.problem.horizon
@@ -70,6 +73,8 @@ class ControllerBase(TensorDictModuleBase):
     def solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
         """Plan from x0 ``[N, n]`` on ``reference`` ``[N, F, q]``; returns ``(x [N, F+1, n], u [N, F, m])``."""
         self.problem.check_inputs(x0, reference)
+        if not self.soft_state_bounds:
+            self.problem.check_x0_in_box(x0)
         return self._solve(x0, reference)
 
     def _solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:

@@ -204,6 +204,26 @@ class MPCProblem:
                     f"{name} contains NaN or inf in batch row(s) {_rows(bad)}; clean or drop those rows"
                 )
 
+    def check_x0_in_box(self, x0: Tensor) -> None:
+        """Raise :class:`InvalidInputError` for rows whose x0 ``[N, n]`` lies outside [x_min, x_max].
+
+        The bounds bind at t = 1..F only, but a start outside the box makes hard bounds
+        infeasible or the plan meaningless; controllers with soft state bounds skip this.
+        """
+        if not self.has_state_bounds:
+            return
+        lo, hi = self.x_min.to(x0), self.x_max.to(x0)
+        slack = 1e-9 * (1 + torch.maximum(lo.abs().nan_to_num(posinf=0.0), hi.abs().nan_to_num(posinf=0.0)))
+        out = (x0 < lo - slack) | (x0 > hi + slack)
+        bad = out.any(dim=1).nonzero().flatten()
+        if bad.numel():
+            channels = out.any(dim=0).nonzero().flatten().tolist()
+            raise InvalidInputError(
+                f"x0 lies outside the state box [x_min, x_max] in batch row(s) {_rows(bad)} (channel(s) "
+                f"{channels}); move x0 inside, widen x_min/x_max, or soften the state bounds "
+                f"(soft_state_bounds=True)"
+            )
+
     # -- the cost ---------------------------------------------------------------------
     def rollout(self, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:
         """States ``[N, F+1, n]`` reached from x0 ``[N, n]`` with controls u ``[N, F, m]``.
