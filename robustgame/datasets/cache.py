@@ -1,0 +1,142 @@
+"""An on-disk cache for generated dataset splits, keyed by a hash of their parameters.
+
+Each split is one ``.npz`` file named ``<dataset>-<split>-<key>.npz``, where ``<key>`` is the
+start of the SHA-256 of the JSON of every parameter the split depends on (sizes, seed,
+simulator settings, generator version). A change of any parameter therefore names another
+file and the split is regenerated; nothing is ever overwritten with different data. The
+normalisation statistics fit on a training split sit beside it in
+``<dataset>-train-<key>.normalizer.npz``, and a ``.json`` with the parameters in readable
+form sits beside each file.
+
+Safety:
+
+* writes go to a temporary file in the same directory, are flushed and fsync'ed, then
+  renamed over the target with :func:`os.replace` (atomic on POSIX and Windows), so an
+  interrupted generation leaves either no file or the old one, never a truncated one;
+* reads use ``np.load(allow_pickle=False)``: a cache file can hold arrays only, never code;
+* a file that fails to load, or whose stored parameters differ from the requested ones,
+  is treated as missing (with a warning) and regenerated.
+
+The directory is ``cache_dir`` if given, else ``$ROBUSTGAME_CACHE``, else
+``~/.cache/robustgame``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["DiskCache", "default_cache_dir", "params_key", "atomic_savez", "atomic_write_text"]
+
+_PARAMS_ENTRY = "__params__"
+
+
+def default_cache_dir() -> Path:
+    """``$ROBUSTGAME_CACHE`` if set, else ``~/.cache/robustgame``."""
+    env = os.environ.get("ROBUSTGAME_CACHE", "")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "robustgame"
+
+
+def _canonical(params: Mapping[str, Any]) -> str:
+    try:
+        return json.dumps(params, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"cache parameters must be JSON-serialisable numbers, strings, lists and dicts: {exc}") from exc
+
+
+def params_key(params: Mapping[str, Any], length: int = 16) -> str:
+    """The first ``length`` hex digits of the SHA-256 of the canonical JSON of ``params``."""
+    return hashlib.sha256(_canonical(params).encode()).hexdigest()[:length]
+
+
+def _atomic(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        # an interrupted write (error, KeyboardInterrupt) leaves no partial file behind
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_savez(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
+    """``np.savez(path, **arrays)`` through a temporary file and an atomic rename."""
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
+    for k, v in arrays.items():
+        if v.dtype == object:
+            raise TypeError(f"array {k!r} has dtype object; only plain numeric/string arrays can be cached.")
+    _atomic(Path(path), lambda f: np.savez(f, **arrays))
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) through a temporary file and an atomic rename."""
+    _atomic(Path(path), lambda f: f.write(text.encode()))
+
+
+class DiskCache:
+    """Generated splits on disk, one ``.npz`` per (dataset, split, parameters)."""
+
+    def __init__(self, cache_dir: str | Path | None = None) -> None:
+        self.root = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+
+    def path(self, dataset: str, split: str, params: Mapping[str, Any], suffix: str = ".npz") -> Path:
+        full = {"dataset": dataset, "split": split, **params}
+        return self.root / f"{dataset}-{split}-{params_key(full)}{suffix}"
+
+    def _read(self, path: Path, params: Mapping[str, Any], split: str, dataset: str) -> dict[str, np.ndarray] | None:
+        if not path.exists():
+            return None
+        expected = _canonical({"dataset": dataset, "split": split, **params})
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except Exception as exc:  # truncated or foreign file: regenerate rather than fail
+            warnings.warn(f"ignoring unreadable cache file {path} ({type(exc).__name__}: {exc}); regenerating.",
+                          RuntimeWarning, stacklevel=3)
+            return None
+        stored = arrays.pop(_PARAMS_ENTRY, None)
+        if stored is None or str(stored) != expected:
+            warnings.warn(f"cache file {path} was written for other parameters; regenerating.", RuntimeWarning,
+                          stacklevel=3)
+            return None
+        return arrays
+
+    def _write(self, path: Path, params: Mapping[str, Any], split: str, dataset: str,
+               arrays: Mapping[str, np.ndarray]) -> None:
+        full = {"dataset": dataset, "split": split, **params}
+        atomic_savez(path, {**arrays, _PARAMS_ENTRY: np.asarray(_canonical(full))})
+        atomic_write_text(path.with_suffix(".json"), json.dumps(full, sort_keys=True, indent=1) + "\n")
+
+    def load(self, dataset: str, split: str, params: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
+        """The cached arrays of a split, or ``None`` if absent, unreadable or stale."""
+        return self._read(self.path(dataset, split, params), params, split, dataset)
+
+    def save(self, dataset: str, split: str, params: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Path:
+        path = self.path(dataset, split, params)
+        self._write(path, params, split, dataset, arrays)
+        return path
+
+    def load_normalizer(self, dataset: str, params: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
+        """Normalisation statistics stored beside the training split with ``params``."""
+        return self._read(self.path(dataset, "train", params, ".normalizer.npz"), params, "train", dataset)
+
+    def save_normalizer(self, dataset: str, params: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Path:
+        path = self.path(dataset, "train", params, ".normalizer.npz")
+        full = {"dataset": dataset, "split": "train", **params}
+        atomic_savez(path, {**arrays, _PARAMS_ENTRY: np.asarray(_canonical(full))})
+        return path
