@@ -1,0 +1,531 @@
+"""Experiment configurations: YAML files validated against a schema of dataclasses.
+
+A configuration names registered components (``dataset``, ``forecaster``, ``adversary``,
+``controller``, ``solver``, and optionally ``real`` for the real-series test set) by *name*;
+every other key of a component section is a keyword argument of that component. The other
+sections (``pretrain``, ``finetune``, ``game``, ``schemes``, ``evaluation``, ``equilibrium``,
+``checkpoint``) are dataclasses below, so a typo anywhere is an error that suggests the right
+key, and a wrong component name suggests the registered one::
+
+    cfg = load_config("configs/arima.yaml", ["game.iterations=100", "forecaster.hidden=32"])
+
+Overrides are ``key.sub=value`` with the value parsed by ``yaml.safe_load`` (so ``1e-3``,
+``[1, 2]``, ``null`` and ``true`` mean what they do in the file). Loading never executes code.
+
+Some component arguments are filled in by the runner from the dataset (sizes, normalisation,
+parameters); they are listed in :data:`DERIVED_ARGS` and may not be set in a file.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import inspect
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Mapping, Sequence
+
+import yaml
+
+from robustgame.errors import ConfigError
+from robustgame.registry import check_config_keys
+
+__all__ = [
+    "SCHEMES",
+    "BASELINES",
+    "CONDITIONS",
+    "COMPONENT_SECTIONS",
+    "DERIVED_ARGS",
+    "Component",
+    "TrainConfig",
+    "GameConfig",
+    "SchemesConfig",
+    "EvaluationConfig",
+    "EquilibriumConfig",
+    "CheckpointConfig",
+    "ExperimentConfig",
+    "load_config",
+    "config_from_dict",
+    "parse_overrides",
+    "apply_overrides",
+    "validate_components",
+]
+
+#: The training schemes of SPEC §4, in the paper's order.
+SCHEMES: tuple[str, ...] = ("original", "data_added", "random", "robust")
+#: The schemes Robust is compared against.
+BASELINES: tuple[str, ...] = ("original", "data_added", "random")
+#: Test conditions: the original test set, the OoD set, the final adversary on the original
+#: test set, and (where a ``real`` section is configured) windows of real series.
+CONDITIONS: tuple[str, ...] = ("original", "ood", "adversarial", "real")
+
+#: Section name -> registry kind, for the sections that name a component.
+COMPONENT_SECTIONS: dict[str, str] = {
+    "dataset": "dataset",
+    "real": "dataset",
+    "forecaster": "forecaster",
+    "adversary": "adversary",
+    "controller": "controller",
+    "solver": "solver",
+}
+
+#: Component arguments the runner derives (from the dataset's info and normaliser, from the
+#: built models, or from the top-level ``dtype``); a file that sets one is an error.
+DERIVED_ARGS: dict[str, frozenset[str]] = {
+    "dataset": frozenset({"dtype"}),
+    "real": frozenset({"dtype", "history_len", "horizon"}),
+    "forecaster": frozenset({"history_len", "in_channels", "horizon", "out_channels", "history_mean",
+                             "history_std", "future_mean", "future_std", "in_keys", "out_keys"}),
+    "adversary": frozenset({"history_len", "in_channels", "history_mean", "history_std", "in_keys", "out_keys"}),
+    "controller": frozenset({"horizon", "in_keys", "out_keys"}),
+    "solver": frozenset({"min_params", "max_params"}),
+}
+
+
+@dataclass
+class Component:
+    """A registered component: its ``name`` and the keyword arguments it is made with."""
+
+    name: str
+    args: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, **copy.deepcopy(self.args)}
+
+
+@dataclass
+class TrainConfig:
+    """MSE training (pre-training, and fine-tuning of the baselines).
+
+    Attributes:
+        epochs: passes over the training set.
+        lr: Adam learning rate.
+        batch_size: minibatch size; ``None`` for full-batch steps.
+        weight_decay: Adam's L2 weight decay.
+    """
+
+    epochs: int = 50
+    lr: float = 1e-3
+    batch_size: int | None = 256
+    weight_decay: float = 0.0
+
+
+@dataclass
+class GameConfig:
+    """The robust game (SPEC §1, §3).
+
+    Attributes:
+        lambda_f, lambda_a: the weights λf and λa of 𝒥.
+        iterations: the most solver steps.
+        batch_size: ``None`` plays full-batch steps, as the paper does; an integer draws a
+            minibatch per step (seeded, so runs and resumed runs repeat).
+        tol: stop early once both gradient norms ‖∇θf 𝒥‖ and ‖∇θa 𝒥‖ logged by the solver are
+            below it (``None``: always run ``iterations`` steps).
+        min_iterations: steps before the ``tol`` criterion is looked at.
+        scale_by_std: take the norms of 𝒥 in units of the training data's standard deviations
+            (``history_scale``/``future_scale`` of :class:`~robustgame.costs.GameCost`), so that
+            channels in different units weigh alike.
+    """
+
+    lambda_f: float = 2.0
+    lambda_a: float = 2.0
+    iterations: int = 500
+    batch_size: int | None = None
+    tol: float | None = None
+    min_iterations: int = 1
+    scale_by_std: bool = True
+
+
+@dataclass
+class SchemesConfig:
+    """The training schemes and the added examples (SPEC §4).
+
+    Attributes:
+        run: schemes to train; ``robust`` is required (the adversarial test set and every
+            comparison need it).
+        n_added: the number of examples each of Data Added, Random and Robust adds to the
+            original training set (``None``: as many as the training set has). Data Added adds
+            ``n_added`` fresh draws (the dataset's ``extra`` split), Random adds ``n_added``
+            noisy copies of training histories, and Robust plays the game on the training set
+            together with ``n_added`` copies of training histories that the adversary perturbs
+            (the same rows Random copies), so every scheme trains on the same number of examples.
+        noise_std: the Random scheme's noise, in units of the training histories' standard
+            deviation (SPEC: 1, unit variance on the normalised data).
+        noise_channels: ``"all"`` history channels get noise (SPEC), or only the ``"adversary"``
+            channels (the ones the adversary may perturb; all channels where the dataset has no
+            restriction).
+    """
+
+    run: list[str] = field(default_factory=lambda: list(SCHEMES))
+    n_added: int | None = None
+    noise_std: float = 1.0
+    noise_channels: Literal["all", "adversary"] = "all"
+
+
+@dataclass
+class EvaluationConfig:
+    """Evaluation of every scheme on every test condition.
+
+    Attributes:
+        conditions: test conditions, a subset of :data:`CONDITIONS`. ``real`` is the dataset's
+            ``"real"`` split (the ARIMA dataset's windows of real series), or the ``real``
+            section's dataset where one is configured.
+        include_perturbation_penalty: on the Synthetic Adversarial condition, whether the
+            per-sample cost keeps 𝒥's −λa‖s_H − s_H^adv‖² term. It is the same for every scheme
+            (the same adversary perturbs the same histories), so it changes no ranking and no
+            Wilcoxon p-value, but it would shift every mean and so the improvement percentages;
+            off by default, so every condition reports the forecaster's cost
+            J^C(û) − J^C(u) + λf‖s_F − ŝ_F‖² (which equals 𝒥 on the clean conditions).
+        ci: ``"t"`` (Student-t interval of the mean) or ``"bootstrap"`` (percentile bootstrap).
+        bootstrap_samples: resamples for ``ci: bootstrap``.
+        alternative: the Wilcoxon test's alternative hypothesis (``two-sided``, or ``less``:
+            Robust's costs are lower).
+        batch_size: rows per evaluation chunk (memory only; results do not depend on it).
+        n_trajectories: OoD examples drawn in ``trajectories.png``.
+    """
+
+    conditions: list[str] = field(default_factory=lambda: ["original", "ood", "adversarial"])
+    include_perturbation_penalty: bool = False
+    ci: Literal["t", "bootstrap"] = "t"
+    bootstrap_samples: int = 10000
+    alternative: Literal["two-sided", "less", "greater"] = "two-sided"
+    batch_size: int = 4096
+    n_trajectories: int = 3
+
+
+@dataclass
+class EquilibriumConfig:
+    """The local-Nash check on the final Robust parameters (SPEC §2).
+
+    Attributes:
+        enabled: run it at all.
+        n_samples: rows of the game's training set it is run on (``None``: all); the check
+            needs Hessian-vector products, so a subsample keeps it to seconds.
+        options: keyword arguments of :func:`robustgame.check_equilibrium` (tolerances,
+            Lanczos iterations, ...).
+    """
+
+    enabled: bool = True
+    n_samples: int | None = 512
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CheckpointConfig:
+    """Checkpoints (always written at phase boundaries and on Ctrl-C).
+
+    Attributes:
+        every_s: seconds between checkpoints inside a phase.
+    """
+
+    every_s: float = 300.0
+
+
+@dataclass
+class ExperimentConfig:
+    """A whole experiment: see the shipped files in ``configs/`` for annotated examples.
+
+    Attributes:
+        name: a label for tables and logs.
+        seed: seeds torch, NumPy and Python's ``random``, and the dataset unless it sets its own.
+        device: torch device of the models and data.
+        dtype: ``float32`` or ``float64`` for data and models.
+        threads: ``torch.set_num_threads`` (``None``: torch's default).
+        dataset, forecaster, adversary, controller, solver: registered components.
+        real: optional separate dataset for the ``real`` test condition (its ``"test"`` split,
+            else its first); without it, ``real`` is the main dataset's ``"real"`` split.
+    """
+
+    dataset: Component
+    forecaster: Component
+    adversary: Component
+    controller: Component
+    solver: Component
+    name: str = "experiment"
+    seed: int = 0
+    device: str = "cpu"
+    dtype: Literal["float32", "float64"] = "float32"
+    threads: int | None = None
+    real: Component | None = None
+    pretrain: TrainConfig = field(default_factory=TrainConfig)
+    finetune: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20))
+    game: GameConfig = field(default_factory=GameConfig)
+    schemes: SchemesConfig = field(default_factory=SchemesConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    equilibrium: EquilibriumConfig = field(default_factory=EquilibriumConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (what ``yaml.safe_dump`` and ``json.dump`` accept); loads back equal."""
+        return _to_plain(self)
+
+    @property
+    def conditions(self) -> list[str]:
+        return list(self.evaluation.conditions)
+
+
+# -- conversion ---------------------------------------------------------------------------
+def _to_plain(obj: Any) -> Any:
+    if isinstance(obj, Component):
+        return obj.to_dict()
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Check ``value`` against the annotation ``tp`` (ints are accepted for floats)."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}: {value!r} matches none of {tp}")
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1, cutoff=0.4)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{where} must be one of {list(choices)}, got {value!r}{hint}")
+        return value
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list, got {type(value).__name__} {value!r}")
+        (item,) = typing.get_args(tp) or (Any,)
+        return [_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
+    if origin is dict or tp is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where} must be a mapping, got {type(value).__name__} {value!r}")
+        return dict(value)
+    if tp is Any:
+        return value
+    if tp is Component:
+        return _component(value, where)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where} must be a mapping of {[f.name for f in dataclasses.fields(tp)]}, got {value!r}")
+        return _dataclass_from(tp, value, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: cannot check a value against {_type_name(tp)}")  # pragma: no cover
+
+
+def _component(value: Any, where: str) -> Component:
+    if isinstance(value, str):
+        return Component(value, {})
+    if not isinstance(value, Mapping) or "name" not in value:
+        raise ConfigError(
+            f"{where} must be a mapping with a 'name' (a registered component) and its arguments, got {value!r}"
+        )
+    name = value["name"]
+    if not isinstance(name, str):
+        raise ConfigError(f"{where}.name must be a string, got {name!r}")
+    args = {k: copy.deepcopy(v) for k, v in value.items() if k != "name"}
+    for k in args:
+        if not isinstance(k, str):
+            raise ConfigError(f"{where}: argument names must be strings, got {k!r}")
+    return Component(name, args)
+
+
+def _dataclass_from(cls: type, data: Mapping[str, Any], where: str) -> Any:
+    names = [f.name for f in dataclasses.fields(cls)]
+    check_config_keys(data, names, f"section {where!r}" if where else "the configuration")
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in data:
+            kwargs[f.name] = _coerce(data[f.name], hints[f.name], f"{where}.{f.name}" if where else f.name)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{where + ': ' if where else ''}missing required section or key {f.name!r}")
+    return cls(**kwargs)
+
+
+def _check_semantics(cfg: ExperimentConfig) -> None:
+    for s in cfg.schemes.run:
+        if s not in SCHEMES:
+            close = difflib.get_close_matches(s, SCHEMES, n=1)
+            raise ConfigError(f"schemes.run: unknown scheme {s!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
+                              + f"; schemes: {list(SCHEMES)}")
+    if "robust" not in cfg.schemes.run:
+        raise ConfigError("schemes.run must include 'robust': the adversarial test set and every comparison need it")
+    if len(set(cfg.schemes.run)) != len(cfg.schemes.run):
+        raise ConfigError(f"schemes.run lists a scheme twice: {cfg.schemes.run}")
+    for c in cfg.evaluation.conditions:
+        if c not in CONDITIONS:
+            close = difflib.get_close_matches(c, CONDITIONS, n=1)
+            raise ConfigError(f"evaluation.conditions: unknown condition {c!r}"
+                              + (f" (did you mean {close[0]!r}?)" if close else "") + f"; conditions: {list(CONDITIONS)}")
+    if len(set(cfg.evaluation.conditions)) != len(cfg.evaluation.conditions):
+        raise ConfigError(f"evaluation.conditions lists a condition twice: {cfg.evaluation.conditions}")
+    if cfg.real is not None and "real" not in cfg.evaluation.conditions:
+        raise ConfigError("a 'real' section is configured but 'real' is not in evaluation.conditions; add it or "
+                          "remove the section")
+    positive = {
+        "game.iterations": cfg.game.iterations, "pretrain.epochs": cfg.pretrain.epochs,
+        "finetune.epochs": cfg.finetune.epochs, "evaluation.batch_size": cfg.evaluation.batch_size,
+        "evaluation.bootstrap_samples": cfg.evaluation.bootstrap_samples,
+    }
+    for key, value in positive.items():
+        if value < 0 or (value == 0 and key.endswith(("batch_size", "samples"))):
+            raise ConfigError(f"{key} must be positive, got {value}")
+    for key, value in (("game.batch_size", cfg.game.batch_size), ("pretrain.batch_size", cfg.pretrain.batch_size),
+                       ("finetune.batch_size", cfg.finetune.batch_size), ("schemes.n_added", cfg.schemes.n_added),
+                       ("equilibrium.n_samples", cfg.equilibrium.n_samples), ("threads", cfg.threads)):
+        if value is not None and value <= 0:
+            raise ConfigError(f"{key} must be a positive integer or null, got {value}")
+    for key, value in (("game.lambda_f", cfg.game.lambda_f), ("game.lambda_a", cfg.game.lambda_a),
+                       ("schemes.noise_std", cfg.schemes.noise_std), ("checkpoint.every_s", cfg.checkpoint.every_s)):
+        if value < 0:
+            raise ConfigError(f"{key} must be ≥ 0, got {value}")
+    if cfg.game.tol is not None and cfg.game.tol <= 0:
+        raise ConfigError(f"game.tol must be positive or null, got {cfg.game.tol}")
+    for section in COMPONENT_SECTIONS:
+        comp = getattr(cfg, section)
+        if comp is None:
+            continue
+        set_derived = sorted(set(comp.args) & DERIVED_ARGS[section])
+        if set_derived:
+            raise ConfigError(
+                f"{section}: {', '.join(repr(k) for k in set_derived)} "
+                f"{'is' if len(set_derived) == 1 else 'are'} set by the runner (from the dataset, the models or the "
+                f"top-level dtype); remove {'it' if len(set_derived) == 1 else 'them'} from the configuration"
+            )
+
+
+def config_from_dict(data: Mapping[str, Any], *, check_components: bool = True) -> ExperimentConfig:
+    """Validate plain data (as read from YAML) and return an :class:`ExperimentConfig`.
+
+    Raises:
+        ConfigError: an unknown or misspelt key (with a suggestion), a value of the wrong
+            type, a missing section, or an inconsistent combination.
+        UnknownComponentError: ``check_components`` and a component name that is not
+            registered (with a suggestion).
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"a configuration must be a mapping of sections, got {type(data).__name__}")
+    cfg = _dataclass_from(ExperimentConfig, data, "")
+    _check_semantics(cfg)
+    if check_components:
+        validate_components(cfg)
+    return cfg
+
+
+def validate_components(cfg: ExperimentConfig) -> None:
+    """Check every component name against the registry and its arguments against the
+    component's signature (before anything is built or trained)."""
+    from robustgame.registry import spec
+
+    for section, kind in COMPONENT_SECTIONS.items():
+        comp = getattr(cfg, section)
+        if comp is None:
+            continue
+        s = spec(kind, comp.name)  # UnknownComponentError with "did you mean" if misspelt
+        accepted = s.parameters()
+        if accepted is not None:
+            allowed = [a for a in accepted if a not in DERIVED_ARGS[section]]
+            check_config_keys(comp.args, allowed, f"section {section!r} ({kind} {comp.name!r})")
+    opts = cfg.equilibrium.options
+    if opts:
+        from robustgame.solvers.equilibrium import check_equilibrium
+
+        params = inspect.signature(check_equilibrium).parameters
+        if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+            allowed = [n for n in params if n not in ("closure", "min_params", "max_params")]
+            check_config_keys(opts, allowed, "equilibrium.options (arguments of robustgame.check_equilibrium)")
+
+
+# -- overrides ----------------------------------------------------------------------------
+def parse_overrides(items: Sequence[str]) -> list[tuple[list[str], Any]]:
+    """``["game.iterations=10", ...]`` -> ``[(["game", "iterations"], 10), ...]``."""
+    out = []
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like key.sub=value (e.g. game.iterations=100)")
+        key, raw = item.split("=", 1)
+        path = key.strip().split(".")
+        if not all(path):
+            raise ConfigError(f"override {item!r} has an empty key part; write key.sub=value")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"override {item!r}: the value is not valid YAML ({exc})") from None
+        out.append((path, value))
+    return out
+
+
+def apply_overrides(data: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """A copy of ``data`` with ``key.sub=value`` overrides applied (validated later, with the
+    rest of the file, so a misspelt key gets the same suggestion as in the file)."""
+    out = copy.deepcopy(dict(data))
+    for path, value in parse_overrides(overrides):
+        node = out
+        for i, part in enumerate(path[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            elif isinstance(child, str) and part in COMPONENT_SECTIONS:
+                child = node[part] = {"name": child}
+            elif not isinstance(child, dict):
+                raise ConfigError(
+                    f"override {'.'.join(path)}: {'.'.join(path[:i + 1])} is {child!r}, not a section"
+                )
+            node = child
+        node[path[-1]] = value
+    return out
+
+
+def load_config(
+    path: str | Path | None = None,
+    overrides: Sequence[str] = (),
+    *,
+    data: Mapping[str, Any] | None = None,
+    check_components: bool = True,
+) -> ExperimentConfig:
+    """Read a YAML configuration file (or take ``data``), apply overrides and validate it."""
+    if (path is None) == (data is None):
+        raise ValueError("give exactly one of path and data")
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"configuration file {str(p)!r} does not exist")
+        try:
+            data = yaml.safe_load(p.read_text())
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+        if data is None:
+            raise ConfigError(f"{p} is empty")
+    merged = apply_overrides(data, overrides)
+    return config_from_dict(merged, check_components=check_components)

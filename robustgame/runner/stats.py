@@ -1,0 +1,105 @@
+"""Statistics of per-sample costs: confidence intervals, paired Wilcoxon tests, improvements.
+
+Every function takes plain sequences or arrays of per-sample costs (one number per test
+example, as :mod:`robustgame.keys` defines them) and returns Python floats, so the results go
+straight into ``results.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from scipy import stats as _st
+
+from robustgame.errors import InvalidInputError, ShapeError
+
+__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "improvement_pct", "summarize"]
+
+
+def _as_array(x: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64).reshape(-1)
+    if a.size == 0:
+        raise InvalidInputError(f"{name} is empty; there is nothing to summarise")
+    if not np.isfinite(a).all():
+        bad = np.flatnonzero(~np.isfinite(a))[:10].tolist()
+        raise InvalidInputError(f"{name} has non-finite values at rows {bad}; a cost diverged or a solve failed")
+    return a
+
+
+def t_interval(x: Sequence[float] | np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean: x̄ ± t_{(1+level)/2, n−1} · s / √n (s with n − 1).
+
+    With a single sample the interval is the point itself (there is no spread to estimate).
+    """
+    a = _as_array(x, "x")
+    m = float(a.mean())
+    if a.size == 1:
+        return m, m
+    half = float(_st.t.ppf(0.5 + level / 2, df=a.size - 1) * a.std(ddof=1) / math.sqrt(a.size))
+    return m - half, m + half
+
+
+def bootstrap_interval(
+    x: Sequence[float] | np.ndarray, level: float = 0.95, n_resamples: int = 10000, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean (``n_resamples`` resamples, seeded)."""
+    a = _as_array(x, "x")
+    rng = np.random.default_rng(seed)
+    means = np.empty(n_resamples)
+    chunk = max(1, 2_000_000 // a.size)  # bound the memory of the resample matrix
+    for start in range(0, n_resamples, chunk):
+        k = min(chunk, n_resamples - start)
+        means[start:start + k] = a[rng.integers(0, a.size, size=(k, a.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [0.5 - level / 2, 0.5 + level / 2])
+    return float(lo), float(hi)
+
+
+def mean_ci(
+    x: Sequence[float] | np.ndarray, method: str = "t", level: float = 0.95, **kwargs
+) -> tuple[float, tuple[float, float]]:
+    """``(mean, (lo, hi))`` with the interval of ``method`` (``"t"`` or ``"bootstrap"``)."""
+    a = _as_array(x, "x")
+    if method == "t":
+        ci = t_interval(a, level)
+    elif method == "bootstrap":
+        ci = bootstrap_interval(a, level, **kwargs)
+    else:
+        raise InvalidInputError(f"unknown interval method {method!r}; use 't' or 'bootstrap'")
+    return float(a.mean()), ci
+
+
+def wilcoxon_p(
+    robust: Sequence[float] | np.ndarray, baseline: Sequence[float] | np.ndarray, alternative: str = "two-sided"
+) -> float:
+    """p-value of the paired Wilcoxon signed-rank test on ``robust − baseline``.
+
+    ``alternative="less"`` tests whether Robust's costs are lower. Zero differences are
+    dropped (scipy's ``zero_method="wilcox"``, Wilcoxon's original rule); if every difference
+    is zero the schemes are indistinguishable and the p-value is 1.
+    """
+    r = _as_array(robust, "robust")
+    b = _as_array(baseline, "baseline")
+    if r.shape != b.shape:
+        raise ShapeError(f"a paired test needs equal lengths, got {r.size} and {b.size} per-sample costs")
+    d = r - b
+    if not np.any(d != 0):
+        return 1.0
+    return float(_st.wilcoxon(r, b, zero_method="wilcox", alternative=alternative).pvalue)
+
+
+def improvement_pct(robust_mean: float, baseline_mean: float) -> float:
+    """100 · (baseline − robust) / |baseline|: positive when Robust's mean cost is lower."""
+    if baseline_mean == 0:
+        return 0.0 if robust_mean == 0 else float("-inf") if robust_mean > 0 else float("inf")
+    return float(100.0 * (baseline_mean - robust_mean) / abs(baseline_mean))
+
+
+def summarize(
+    x: Sequence[float] | np.ndarray, method: str = "t", level: float = 0.95, **kwargs
+) -> dict[str, object]:
+    """``{"mean": float, "ci95": [lo, hi], "per_sample": [...]}``, the results.json entry."""
+    a = _as_array(x, "per-sample costs")
+    m, (lo, hi) = mean_ci(a, method, level, **kwargs)
+    return {"mean": m, "ci95": [lo, hi], "per_sample": [float(v) for v in a]}
