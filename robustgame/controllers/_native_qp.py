@@ -1,0 +1,377 @@
+"""The batched solver behind ``mpc_native``: a condensed QP with one shared factorisation.
+
+The MPC problem of :mod:`robustgame.controllers.problem`, condensed over the stacked controls
+``z = U [F·m]`` (see :mod:`robustgame.controllers._condensed`), reads
+
+    minimise   ½ zᵀ H z + gᵀ z                    g = Gx x0 + Gr Rf           [N, F·m]
+    subject to lo ≤ A z ≤ hi                      lo, hi = affine in (x0, Rf)  [N, p]
+
+Only g, lo and hi depend on the batch row; H and the constraint rows A are shared. The rows
+are two-sided (one row per bounded control or state entry, so at most one side of a row is
+active), rows that are parallel to an earlier row are merged into it (the tighter bound wins,
+per instance), and rows that do not depend on z at all are checked for feasibility and
+dropped. Merging matters: in the ARIMA problem the bound on x_1 = x0 − u_0 is parallel to the
+bound on u_0, and two active parallel rows would make the active-set system singular.
+
+Solving (all under ``no_grad``, batched over rows, never a Python loop over instances):
+
+1. an initial active set: the one from the previous call (warm start), or a short batched
+   ADMM run (OSQP's iteration; its linear system is shared by the batch, so each iteration is
+   three small matrix products);
+2. primal-dual active-set iterations (PDAS): on the current active set 𝒜 solve the
+   equality-constrained QP exactly, ``y_𝒜 = −S⁻¹(b_𝒜 + A_𝒜 H⁻¹ g)``, ``S = A_𝒜 H⁻¹ A_𝒜ᵀ`` (a
+   gathered block of the shared dual Hessian ``D = A H⁻¹ Aᵀ``, Cholesky per row),
+   ``z = −H⁻¹(g + A_𝒜ᵀ y_𝒜)``; keep rows whose multiplier has the right sign, add violated
+   rows; stop a row when its KKT conditions hold to tolerance;
+3. rows that have not converged get a long ADMM run from their current point and PDAS again;
+   a row that still fails raises (infeasible or solver failure, naming the rows).
+
+The returned solution is the exact solution of the KKT system of its final active set, so
+the differentiable output is that linear system written in torch ops (``differentiable_solve``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from robustgame.controllers._condensed import CondensedQP
+from robustgame.controllers.problem import MPCProblem
+
+__all__ = ["NativeQP", "ActiveSet", "SolveStats"]
+
+
+@dataclass
+class ActiveSet:
+    """Per-row active sets: ``upper``/``lower`` ``[N, p]`` bool (a row is active on one side at most)."""
+
+    upper: Tensor
+    lower: Tensor
+
+    @property
+    def active(self) -> Tensor:
+        return self.upper | self.lower
+
+
+@dataclass
+class SolveStats:
+    """What a solve did (floats and ints, for logs and tests)."""
+
+    rows: int = 0
+    active_share: float = 0.0  # share of batch rows with at least one active bound
+    active_constraints: float = 0.0  # mean number of active bounds per row
+    admm_iterations: int = 0
+    pdas_iterations: int = 0
+    fallback_rows: int = 0  # rows that needed the long ADMM run
+    warm_started: bool = False
+    max_kkt_residual: float = 0.0  # relative, see NativeQP.kkt_residuals
+
+
+class NativeQP:
+    """Condensed, row-merged QP data of an :class:`MPCProblem` in one dtype on one device."""
+
+    def __init__(self, problem: MPCProblem, dtype: torch.dtype, device: torch.device) -> None:
+        cq = CondensedQP.build(problem)  # float64, CPU
+        self.n, self.m, self.q, self.F = problem.n, problem.m, problem.q, problem.horizon
+        nz = cq.H.shape[0]
+        self.nz = nz
+        f64 = torch.float64
+
+        # -- two-sided rows in float64: u rows (unit vectors), then x rows (rows of Γ) ----------
+        rows, lo, hi, ox, orr = [], [], [], [], []
+        Fq = self.F * self.q
+        umin, umax = problem.u_min.repeat(self.F), problem.u_max.repeat(self.F)
+        eye = torch.eye(nz, dtype=f64)
+        keep_u = torch.isfinite(umin) | torch.isfinite(umax)
+        rows.append(eye[keep_u])
+        lo.append(umin[keep_u])
+        hi.append(umax[keep_u])
+        ox.append(torch.zeros(int(keep_u.sum()), self.n, dtype=f64))
+        orr.append(torch.zeros(int(keep_u.sum()), Fq, dtype=f64))
+        xmin, xmax = problem.x_min.repeat(self.F), problem.x_max.repeat(self.F)
+        keep_x = torch.isfinite(xmin) | torch.isfinite(xmax)
+        rows.append(cq.Gamma[keep_x])
+        lo.append(xmin[keep_x])
+        hi.append(xmax[keep_x])
+        ox.append(cq.Phi[keep_x])  # the bound is on Φx0 + ΓU + ΨRf: lo − Φx0 − ΨRf ≤ ΓU
+        orr.append(cq.Psi[keep_x])
+        R_all, lo_all, hi_all = torch.cat(rows), torch.cat(lo), torch.cat(hi)
+        ox_all, or_all = torch.cat(ox), torch.cat(orr)
+
+        # -- rows that do not depend on z: feasibility only ---------------------------------------
+        norms = R_all.norm(dim=1)
+        scale = float(norms.max()) if norms.numel() else 1.0
+        zero = norms <= 1e-13 * max(scale, 1.0)
+        self.const_lo, self.const_hi = lo_all[zero], hi_all[zero]
+        self.const_ox, self.const_or = ox_all[zero], or_all[zero]
+        R_all, lo_all, hi_all = R_all[~zero], lo_all[~zero], hi_all[~zero]
+        ox_all, or_all, norms = ox_all[~zero], or_all[~zero], norms[~zero]
+
+        # -- merge parallel rows: raw row j = c_j · (kept row k_j) ------------------------------
+        p_raw = R_all.shape[0]
+        unit = R_all / norms[:, None] if p_raw else R_all
+        cos = unit @ unit.T if p_raw else torch.zeros(0, 0, dtype=f64)
+        parallel = cos.abs() >= 1.0 - 1e-12
+        first = parallel.to(torch.int8).argmax(dim=1) if p_raw else torch.zeros(0, dtype=torch.long)
+        kept = torch.unique(first)  # sorted: u rows keep their place before x rows
+        pos_of_raw = torch.searchsorted(kept, first)  # kept position of each raw row
+        c = (R_all * R_all[first]).sum(1) / (R_all[first] ** 2).sum(1) if p_raw else norms
+        # normalised raw bounds, as bounds on (kept row)·z
+        nlo = torch.where(c > 0, lo_all, hi_all) / c
+        nhi = torch.where(c > 0, hi_all, lo_all) / c
+        self.raw_lo, self.raw_hi = nlo, nhi  # [p_raw] constant parts
+        self.raw_ox, self.raw_or = ox_all / c[:, None], or_all / c[:, None]  # subtracted offsets
+        self.first_raw = kept  # raw index of each kept row (its own bound)
+        rounds = []
+        member = torch.zeros(p_raw, dtype=torch.long)
+        extra = [j for j in range(p_raw) if first[j] != j]
+        count: dict[int, int] = {}
+        for j in extra:  # group members after the first, one per kept row per round
+            k = int(first[j])
+            count[k] = count.get(k, 0) + 1
+            member[j] = count[k]
+        for r in range(1, (max(count.values()) if count else 0) + 1):
+            js = torch.tensor([j for j in extra if member[j] == r], dtype=torch.long)
+            rounds.append((pos_of_raw[js], js))
+        self.rounds = rounds
+        self.A = R_all[kept]
+        self.p = self.A.shape[0]
+        self.num_merged = p_raw - self.p
+
+        # -- shared factorisation ----------------------------------------------------------------
+        H = cq.H
+        L = torch.linalg.cholesky(H)
+        Hinv = torch.cholesky_inverse(L)
+        Hinv = 0.5 * (Hinv + Hinv.T)
+        self.H, self.Hinv = H, Hinv
+        self.Gx, self.Gr = cq.Gx, cq.Gr
+        self.AHinv = self.A @ Hinv  # [p, nz]
+        D = self.AHinv @ self.A.T
+        self.D = 0.5 * (D + D.T)  # dual Hessian [p, p]
+        self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
+        # ADMM: ρ per row from the scale of D (constant rows are well balanced at ρ·D_ii ≈ 1)
+        self.rho_base = 1.0 / self.D.diagonal().clamp_min(1e-12) if self.p else torch.zeros(0, dtype=f64)
+        self.sigma = 1e-6
+
+        self.dtype, self.device = dtype, device
+        for name in (
+            "H", "Hinv", "Gx", "Gr", "A", "AHinv", "D", "Phi", "Gamma", "Psi", "raw_lo", "raw_hi", "raw_ox",
+            "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base",
+        ):
+            setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
+        self.first_raw = self.first_raw.to(device)
+        self.rounds = [(a.to(device), b.to(device)) for a, b in self.rounds]
+        self.eps = torch.finfo(dtype).eps
+        self._admm_cache: dict[float, Tensor] = {}
+
+    # -- instance data, differentiable in x0 and Rf --------------------------------------------
+    def linear_term(self, x0: Tensor, ref: Tensor) -> Tensor:
+        """g ``[N, nz]`` from x0 ``[N, n]`` and the flat reference ``[N, F·q]``."""
+        return x0 @ self.Gx.T + ref @ self.Gr.T
+
+    def bounds(self, x0: Tensor, ref: Tensor) -> tuple[Tensor, Tensor]:
+        """Row bounds ``lo, hi`` ``[N, p]`` of ``A z`` after merging parallel rows (±inf allowed)."""
+        off = x0 @ self.raw_ox.T + ref @ self.raw_or.T
+        lo_raw, hi_raw = self.raw_lo - off, self.raw_hi - off
+        lo, hi = lo_raw[:, self.first_raw], hi_raw[:, self.first_raw]
+        for pos, js in self.rounds:  # torch.where, not max: a deterministic one-sided choice at ties
+            cand_lo, cur_lo = lo_raw[:, js], lo[:, pos]
+            cand_hi, cur_hi = hi_raw[:, js], hi[:, pos]
+            lo = lo.index_copy(1, pos, torch.where(cand_lo > cur_lo, cand_lo, cur_lo))
+            hi = hi.index_copy(1, pos, torch.where(cand_hi < cur_hi, cand_hi, cur_hi))
+        return lo, hi
+
+    def constant_row_violation(self, x0: Tensor, ref: Tensor) -> Tensor:
+        """``[N]`` violation of the bounds that no control can change (``0`` where none)."""
+        if self.const_lo.numel() == 0:
+            return x0.new_zeros(x0.shape[0])
+        v = x0 @ self.const_ox.T + ref @ self.const_or.T
+        return torch.maximum((v - self.const_hi).clamp_min(0), (self.const_lo - v).clamp_min(0)).amax(1)
+
+    def states(self, x0: Tensor, ref: Tensor, z: Tensor) -> Tensor:
+        """Planned states ``[N, F+1, n]`` from x0, the flat reference and z."""
+        X = x0 @ self.Phi.T + ref @ self.Psi.T + z @ self.Gamma.T
+        return torch.cat([x0.unsqueeze(1), X.reshape(-1, self.F, self.n)], 1)
+
+    # -- the equality-constrained solve on an active set ----------------------------------------
+    def _gather(self, active: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Active row indices ``[M, k]`` (padded), their validity ``[M, k]`` and ``S + δI`` ``[M, k, k]``."""
+        cnt = active.sum(1)
+        k = int(cnt.max()) if active.numel() else 0
+        order = torch.argsort((~active).to(torch.int8), dim=1, stable=True)[:, :k]
+        valid = torch.arange(k, device=active.device) < cnt[:, None]
+        M = active.shape[0]
+        # two cheap gathers instead of one 2-D advanced index (much slower on CPU)
+        S = self.D.index_select(0, order.reshape(-1)).reshape(M, k, self.p)
+        S = S.gather(2, order.unsqueeze(1).expand(M, k, k))
+        both = valid.unsqueeze(2) & valid.unsqueeze(1)
+        eye = torch.eye(k, dtype=self.dtype, device=active.device)
+        S = torch.where(both, S, eye)
+        # a tiny ridge keeps (rare, degenerate) dependent active rows factorable; its effect on
+        # the solution is δ·|y|, far below the KKT tolerance
+        delta = 100 * self.eps * float(self.D.diagonal().max()) if self.p else 0.0
+        S = S + delta * eye
+        return order, valid, S
+
+    def solve_active(
+        self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None = None
+    ) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
+        """Exact solution ``(z [M, nz], y [M, p])`` of the QP with the active rows as equalities.
+
+        Sign convention: ``y > 0`` on upper-active rows and ``y < 0`` on lower-active rows at a
+        KKT point; ``H z + g + Aᵀ y = 0`` holds by construction. Also returns the factor (for
+        reuse) and a ``[M]`` flag of rows whose Cholesky failed. Written in differentiable ops:
+        autograd differentiates it in g, lo and hi (the factor is constant data).
+        """
+        z0 = -(g @ self.Hinv)
+        if self.p == 0 or not bool(aset.active.any()):
+            empty = (torch.zeros(g.shape[0], 0, dtype=torch.long, device=g.device),) * 2
+            return z0, g.new_zeros(g.shape[0], self.p), (empty[0], empty[1].bool(), g.new_zeros(g.shape[0], 0, 0)), \
+                torch.zeros(g.shape[0], dtype=torch.bool, device=g.device)
+        if factor is None:
+            order, valid, S = self._gather(aset.active)
+            L, info = torch.linalg.cholesky_ex(S)
+            failed = info != 0
+            factor = (order, valid, L)
+        else:
+            order, valid, L = factor
+            failed = torch.zeros(g.shape[0], dtype=torch.bool, device=g.device)
+        b = torch.where(aset.upper, hi, lo)
+        w = g @ self.AHinv.T
+        rhs = torch.where(valid, b.gather(1, order) + w.gather(1, order), torch.zeros((), dtype=g.dtype, device=g.device))
+        y_act = torch.cholesky_solve(-rhs.unsqueeze(-1), L).squeeze(-1)
+        y_act = torch.where(valid, y_act, torch.zeros((), dtype=g.dtype, device=g.device))
+        y = torch.zeros_like(w).scatter(1, order, y_act)
+        z = z0 - y @ self.AHinv
+        return z, y, factor, failed
+
+    # -- KKT check ----------------------------------------------------------------------------
+    def kkt_residuals(self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, y: Tensor, aset: ActiveSet) -> Tensor:
+        """``[M]`` largest relative KKT residual of each row.
+
+        Primal feasibility ``max(Az − hi, lo − Az, 0)``, complementarity ``|Az − b|`` on active
+        rows (``y = 0`` elsewhere by construction), dual sign ``max(−y, 0)`` on upper and
+        ``max(y, 0)`` on lower rows, stationarity ``|Hz + g + Aᵀy|``. Bound terms are divided by
+        ``1 + max|finite bound|`` of the row, multiplier and stationarity terms by
+        ``1 + max|g|``.
+        """
+        Az = z @ self.A.T
+        fin_lo = torch.where(torch.isfinite(lo), lo, 0.0).abs()
+        fin_hi = torch.where(torch.isfinite(hi), hi, 0.0).abs()
+        bscale = 1.0 + torch.maximum(fin_lo, fin_hi).amax(1) if self.p else 1.0 + z.new_zeros(z.shape[0])
+        gscale = 1.0 + g.abs().amax(1)
+        prim = torch.maximum(Az - hi, lo - Az).clamp_min(0.0)
+        comp = torch.where(aset.upper, (Az - hi).abs(), torch.where(aset.lower, (Az - lo).abs(), 0.0))
+        pb = torch.maximum(prim, comp).amax(1) if self.p else z.new_zeros(z.shape[0])
+        equal = lo == hi  # an equality row: either sign is right
+        dual = torch.where(aset.upper & ~equal, (-y).clamp_min(0), torch.where(aset.lower & ~equal, y.clamp_min(0), 0.0))
+        dual = torch.where(aset.active, dual, y.abs())
+        db = dual.amax(1) if self.p else z.new_zeros(z.shape[0])
+        stat = (z @ self.H + g + y @ self.A).abs().amax(1)
+        return torch.maximum(pb / bscale, torch.maximum(db, stat) / gscale)
+
+    # -- ADMM (OSQP iteration) ------------------------------------------------------------------
+    def _admm_inverse(self, rho_scale: float) -> Tensor:
+        K = self._admm_cache.get(rho_scale)
+        if K is None:
+            rho = self.rho_base * rho_scale
+            M = self.H + self.sigma * torch.eye(self.nz, dtype=self.dtype, device=self.device)
+            M = M + (self.A.T * rho) @ self.A
+            K = torch.cholesky_inverse(torch.linalg.cholesky(M))
+            self._admm_cache[rho_scale] = 0.5 * (K + K.T)
+        return K
+
+    def admm(
+        self, g: Tensor, lo: Tensor, hi: Tensor, iters: int, z: Tensor | None = None, y: Tensor | None = None,
+        alpha: float = 1.6,
+    ) -> tuple[Tensor, Tensor, int]:
+        """``iters`` OSQP-style iterations from (z, y) (default: the unconstrained solution, y = 0).
+
+        The ρ scale is shared by the batch and adapted every 25 iterations from the median ratio
+        of primal to dual residuals (OSQP's rule), so the linear system stays shared. Returns
+        ``(z, y, iterations)``.
+        """
+        x = -(g @ self.Hinv) if z is None else z.clone()
+        y = torch.zeros_like(lo) if y is None else y.clone()
+        zc = (x @ self.A.T).clamp(lo, hi)
+        rho_scale = 1.0
+        done = 0
+        while done < iters:
+            K = self._admm_inverse(rho_scale)
+            rho = self.rho_base * rho_scale
+            gK = g @ K
+            AK = self.A @ K
+            sK = self.sigma * K
+            for _ in range(min(25, iters - done)):
+                xt = x @ sK - gK + (rho * zc - y) @ AK
+                zt = xt @ self.A.T
+                x = alpha * xt + (1 - alpha) * x
+                zr = alpha * zt + (1 - alpha) * zc
+                zn = (zr + y / rho).clamp(lo, hi)
+                y = y + rho * (zr - zn)
+                zc = zn
+                done += 1
+            # adapt ρ (batch-shared) from the residual balance, as OSQP does
+            Ax = x @ self.A.T
+            r_p = (Ax - zc).abs().amax(1) / (1e-30 + torch.maximum(Ax.abs().amax(1), zc.abs().amax(1)))
+            Aty = y @ self.A
+            Hx = x @ self.H
+            r_d = (Hx + g + Aty).abs().amax(1) / (
+                1e-30 + torch.maximum(torch.maximum(Hx.abs().amax(1), Aty.abs().amax(1)), g.abs().amax(1))
+            )
+            ratio = float(torch.sqrt(r_p / r_d.clamp_min(1e-30)).median())
+            if ratio > 5 or ratio < 0.2:
+                # quantise the scale so that the shared inverse is reused across calls
+                new = rho_scale * ratio
+                rho_scale = float(2.0 ** round(torch.log2(torch.tensor(new)).clamp(-20, 20).item()))
+        return x, y, done
+
+    # -- the whole search ----------------------------------------------------------------------
+    def pdas_guess(self, z: Tensor, y: Tensor, lo: Tensor, hi: Tensor, c: Tensor | float = 1.0) -> ActiveSet:
+        """The active set ``{y + c(Az − hi) > 0}`` / ``{y + c(Az − lo) < 0}`` of a primal-dual point."""
+        Az = z @ self.A.T
+        upper = (y + c * (Az - hi) > 0) & torch.isfinite(hi)
+        lower = (y + c * (Az - lo) < 0) & torch.isfinite(lo) & ~upper
+        return ActiveSet(upper, lower)
+
+    def pdas(
+        self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float
+    ) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int]:
+        """Primal-dual active-set iterations on every row until each row's KKT residual ≤ tol.
+
+        Works on the shrinking subset of unconverged rows. Returns ``(z, y, active set,
+        converged [M] bool, residual [M], iterations)``.
+        """
+        M = g.shape[0]
+        z = g.new_zeros(M, self.nz)
+        y = g.new_zeros(M, self.p)
+        res = g.new_full((M,), float("inf"))
+        upper, lower = aset.upper.clone(), aset.lower.clone()
+        todo = torch.arange(M, device=g.device)
+        it = 0
+        while todo.numel() and it < max_iters:
+            it += 1
+            sub = ActiveSet(upper[todo], lower[todo])
+            gs, ls, hs = g[todo], lo[todo], hi[todo]
+            zs, ys, _, failed = self.solve_active(gs, ls, hs, sub)
+            r = self.kkt_residuals(gs, ls, hs, zs, ys, sub)
+            r = torch.where(failed | ~torch.isfinite(r), torch.full_like(r, float("inf")), r)
+            z[todo], y[todo], res[todo] = zs, ys, r
+            ok = r <= tol
+            # next active set: keep active rows with the right multiplier sign, add violated rows
+            Az = zs @ self.A.T
+            act = sub.active
+            viol_tol = tol * (1.0 + torch.maximum(
+                torch.where(torch.isfinite(ls), ls, 0.0).abs(), torch.where(torch.isfinite(hs), hs, 0.0).abs()))
+            nu = torch.where(act, sub.upper & (ys > 0), Az > hs + viol_tol)
+            nl = torch.where(act, sub.lower & (ys < 0), Az < ls - viol_tol) & ~nu
+            if bool(failed.any()):  # a singular system: restart those rows from the violated set
+                nu = torch.where(failed[:, None], (Az > hs) & ~act, nu)
+                nl = torch.where(failed[:, None], (Az < ls) & ~act & ~nu, nl)
+            keep = ~ok
+            idx = todo[keep]
+            upper[idx], lower[idx] = nu[keep], nl[keep]
+            todo = idx
+        return z, y, ActiveSet(upper, lower), res <= tol, res, it
