@@ -28,7 +28,7 @@ import scipy.linalg
 import torch
 from torch import Tensor
 
-__all__ = ["SharedQP", "RowSolution", "solve_rows", "QPFunction", "OK", "INFEASIBLE", "FAILED"]
+__all__ = ["SharedQP", "RowSolution", "polish", "solve_rows", "QPFunction", "OK", "INFEASIBLE", "FAILED"]
 
 OK, INFEASIBLE, FAILED = 0, 1, 2
 
@@ -89,12 +89,24 @@ def _kkt_solve(K: np.ndarray, lu: Any, rhs: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(K, rhs, rcond=None)[0]
 
 
-def _polish(qp: SharedQP, c: np.ndarray, h: np.ndarray, z0: np.ndarray, lam0: np.ndarray) -> RowSolution:
-    """Exact active-set solution started from the solver's point (see the module docstring)."""
-    lam_scale = 1.0 + float(np.abs(lam0).max(initial=0.0))
-    tol_lam = 1e-7 * lam_scale
-    tol_p = 1e-9 * (1.0 + float(np.abs(h).max(initial=0.0)) + float(np.abs(z0).max(initial=0.0)))
-    active = np.flatnonzero(lam0 > tol_lam)
+def polish(
+    qp: SharedQP, c: np.ndarray, h: np.ndarray, z0: np.ndarray, lam0: np.ndarray | None = None, tight_tol: float = 1e-5
+) -> RowSolution:
+    """Exact active-set solution started from a solver's point (see the module docstring).
+
+    The first guess of the active set is the rows with multiplier ``lam0 > 1e-7·scale``, or,
+    without multipliers, the rows within ``tight_tol·scale`` of tight at z0. If the repair
+    does not converge, the result is z0 with ``polished=False``.
+    """
+    h_scale = 1.0 + float(np.abs(h).max(initial=0.0))
+    tol_p = 1e-9 * (h_scale + float(np.abs(z0).max(initial=0.0)))
+    if lam0 is None:
+        active = np.flatnonzero(h - qp.G @ z0 <= tight_tol * h_scale)
+        lam0 = np.zeros(qp.p)
+        tol_lam = 1e-9 * (1.0 + float(np.abs(c).max(initial=0.0)))
+    else:
+        tol_lam = 1e-7 * (1.0 + float(np.abs(lam0).max(initial=0.0)))
+        active = np.flatnonzero(lam0 > tol_lam)
     seen: set[bytes] = set()
     for _ in range(qp.polish_iters):
         key = active.tobytes()
@@ -159,7 +171,7 @@ def solve_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> tuple[list[RowSolu
             res, found = None, False
         if found:
             lam = res.z if res.z is not None else np.zeros(qp.p)
-            sol = _polish(qp, c[i], h[i], np.asarray(res.x, dtype=np.float64), np.asarray(lam, dtype=np.float64))
+            sol = polish(qp, c[i], h[i], np.asarray(res.x, dtype=np.float64), np.asarray(lam, dtype=np.float64))
             viol = float((qp.G @ sol.z - h[i]).max())
             if sol.polished or viol <= 1e-6 * (1.0 + float(np.abs(h[i]).max())):
                 sols.append(sol)

@@ -12,6 +12,7 @@ Example::
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -102,8 +103,28 @@ def check_gradients(
     Returns:
         A :class:`GradientCheck`; ``result.passed`` is the verdict, ``str(result)`` a summary.
     """
-    solve = _solver(controller)
-    atol = tol if atol is None else atol
+    # the solver runs 2·(n + F·q) + 2 times: repeat each distinct warning once, with a count
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = _check(_solver(controller), x0, reference, eps, tol, tol if atol is None else atol, seed)
+    counts: dict[tuple[type[Warning], str], int] = {}
+    for w in caught:
+        key = (w.category, str(w.message))
+        counts[key] = counts.get(key, 0) + 1
+    for (category, message), k in counts.items():
+        warnings.warn(f"{message} [{k} of the check's solves]", category, stacklevel=2)
+    return result
+
+
+def _check(
+    solve: Callable[[Tensor, Tensor], tuple[Tensor, Tensor]],
+    x0: Tensor,
+    reference: Tensor,
+    eps: float,
+    tol: float,
+    atol: float,
+    seed: int,
+) -> GradientCheck:
     x0 = x0.detach().to(torch.float64)
     reference = reference.detach().to(torch.float64)
     N, n = x0.shape
