@@ -1,0 +1,176 @@
+"""Hessian-vector products of a scalar closure and a damped conjugate-gradient solve.
+
+Two ways to get ``H v`` for the Hessian H of a scalar 𝒥(θ):
+
+* double backward: ``∇(∇𝒥 · v)``, exact, one extra backward pass per product; needs every op
+  in the closure to be twice differentiable;
+* central differences of gradients: ``(∇𝒥(θ + εv) − ∇𝒥(θ − εv)) / 2ε``, two closure
+  evaluations and backward passes per product; works for any closure with first derivatives
+  (cuDNN RNNs, custom autograd Functions with a non-differentiable backward), error O(ε²).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence, TypeVar
+
+import torch
+from torch import Tensor
+
+__all__ = ["conjugate_gradient", "CGResult", "flat_grad", "hvp_double_backward", "fd_step_size", "lanczos_extremes",
+           "LanczosResult"]
+
+V = TypeVar("V")
+
+
+@dataclass
+class CGResult:
+    """Outcome of :func:`conjugate_gradient`: the solution, ``‖b − A x‖ / ‖b‖``, the
+    iterations taken, and whether a direction of non-positive curvature stopped it."""
+
+    x: object
+    residual: float
+    iterations: int
+    negative_curvature: bool
+
+
+def conjugate_gradient(
+    matvec: Callable[[V], V],
+    b: V,
+    dot: Callable[[V, V], Tensor],
+    x0: V | None = None,
+    tol: float = 1e-6,
+    max_iter: int = 50,
+) -> CGResult:
+    """Solve ``A x = b`` for a symmetric positive definite A given only as ``matvec``.
+
+    Works on any vector type with ``+``, ``-`` and scalar ``*`` (tensors, TensorDicts). Stops
+    when ``‖r‖ ≤ tol · ‖b‖`` or after ``max_iter`` iterations. If a search direction p has
+    ``pᵀAp ≤ 0`` (A is not positive definite there), it stops and returns the current
+    iterate (truncated CG, as in Steihaug's method) with ``negative_curvature=True``.
+    """
+    b_norm = float(dot(b, b).sqrt())
+    if b_norm == 0.0:
+        return CGResult(b * 0.0, 0.0, 0, False)
+    if x0 is None:
+        x = b * 0.0
+        r = b
+    else:
+        x = x0
+        r = b - matvec(x0)
+    p = r
+    rr = float(dot(r, r))
+    it = 0
+    negative = False
+    while it < max_iter and rr ** 0.5 > tol * b_norm:
+        Ap = matvec(p)
+        pAp = float(dot(p, Ap))
+        if pAp <= 0.0:
+            negative = True
+            break
+        alpha = rr / pAp
+        x = x + p * alpha
+        r = r - Ap * alpha
+        rr_new = float(dot(r, r))
+        p = r + p * (rr_new / rr)
+        rr = rr_new
+        it += 1
+    return CGResult(x, rr ** 0.5 / b_norm, it, negative)
+
+
+def flat_grad(loss: Tensor, params: Sequence[Tensor], create_graph: bool = False) -> Tensor:
+    """∇ loss with respect to ``params``, flattened and concatenated (zeros where unused)."""
+    grads = torch.autograd.grad(loss, list(params), allow_unused=True, materialize_grads=True,
+                                create_graph=create_graph, retain_graph=create_graph or None)
+    return torch.cat([g.reshape(-1) for g in grads])
+
+
+def hvp_double_backward(grads: Sequence[Tensor], wrt: Sequence[Tensor], vectors: Sequence[Tensor]) -> list[Tensor]:
+    """``∂/∂wrt Σ_i ⟨grads_i, vectors_i⟩`` with the graph of ``grads`` kept for further products.
+
+    ``grads`` must come from ``torch.autograd.grad(..., create_graph=True)``; entries that
+    carry no graph (their second derivative is zero) are skipped.
+    """
+    pairs = [(g, v) for g, v in zip(grads, vectors, strict=True) if g.requires_grad]
+    if not pairs:
+        return [torch.zeros_like(w) for w in wrt]
+    out = torch.autograd.grad([g for g, _ in pairs], list(wrt), grad_outputs=[v.detach() for _, v in pairs],
+                              retain_graph=True, allow_unused=True, materialize_grads=True)
+    return [o.detach() for o in out]
+
+
+def fd_step_size(dtype: torch.dtype, scale: float = 1.0) -> float:
+    """A central-difference step: ``eps^(1/3) · max(1, scale)`` balances truncation O(h²)
+    against rounding O(eps/h) (about 6e-6 in float64, 5e-3 in float32)."""
+    return float(torch.finfo(dtype).eps) ** (1.0 / 3.0) * max(1.0, scale)
+
+
+@dataclass
+class LanczosResult:
+    """Extreme eigenvalue estimates of :func:`lanczos_extremes`, their residual bounds
+    ``|β_m s_m|`` (each Ritz value is within its bound of an eigenvalue), the number of
+    products used and whether the requested ends met the tolerance."""
+
+    smallest: float
+    largest: float
+    residual_smallest: float
+    residual_largest: float
+    iterations: int
+    converged: bool
+
+
+def lanczos_extremes(
+    matvec: Callable[[Tensor], Tensor],
+    dim: int,
+    *,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str = "cpu",
+    tol: float = 1e-6,
+    max_iter: int = 300,
+    need: tuple[str, ...] = ("smallest", "largest"),
+    seed: int = 0,
+) -> LanczosResult:
+    """Smallest and largest eigenvalue of a symmetric operator ``matvec`` on vectors ``[dim]``.
+
+    Plain (unrestarted) Lanczos with full re-orthogonalisation, which keeps the Krylov basis
+    orthogonal in floating point, so no spurious copies of converged eigenvalues appear and
+    a slightly inexact ``matvec`` (an inner CG solve) is tolerated. It stops when the Ritz
+    residual bound of each end in ``need`` is at most ``tol · max(|θ_min|, |θ_max|)``, when
+    the Krylov space becomes invariant (then the values are exact), or after ``max_iter``
+    products. The basis is kept in ``dtype`` (float64 by default) whatever matvec's dtype.
+    """
+    gen = torch.Generator(device="cpu").manual_seed(seed)
+    q = torch.randn(dim, generator=gen, dtype=torch.float64).to(device=device, dtype=dtype)
+    q = q / q.norm()
+    basis = [q]
+    alphas: list[float] = []
+    betas: list[float] = []
+    lo = hi = 0.0
+    r_lo = r_hi = float("inf")
+    converged = False
+    steps = min(max_iter, dim)
+    for j in range(steps):
+        w = matvec(basis[-1]).to(dtype)
+        alpha = float(torch.dot(basis[-1], w))
+        alphas.append(alpha)
+        Q = torch.stack(basis)
+        for _ in range(2):  # classical Gram-Schmidt twice is enough for full orthogonality
+            w = w - Q.T @ (Q @ w)
+        beta = float(w.norm())
+        T = torch.diag(torch.tensor(alphas, dtype=torch.float64))
+        if betas:
+            off = torch.tensor(betas, dtype=torch.float64)
+            T = T + torch.diag(off, 1) + torch.diag(off, -1)
+        theta, S = torch.linalg.eigh(T)
+        lo, hi = theta[0].item(), theta[-1].item()
+        r_lo, r_hi = abs(beta * S[-1, 0].item()), abs(beta * S[-1, -1].item())
+        scale = max(abs(lo), abs(hi), 1e-300)
+        invariant = beta <= 1e-12 * scale * max(1.0, math.sqrt(dim)) or j == dim - 1
+        ok = all((r_lo if end == "smallest" else r_hi) <= tol * scale for end in need)
+        if invariant or ok:
+            converged = True
+            break
+        betas.append(beta)
+        basis.append(w / beta)
+    return LanczosResult(lo, hi, r_lo, r_hi, len(alphas), converged)
