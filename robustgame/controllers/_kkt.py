@@ -154,8 +154,15 @@ def solve_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> tuple[list[RowSolu
     """Solve every row; returns the solutions and a status per row (OK, INFEASIBLE, FAILED)."""
     from qpsolvers import Problem, solve_problem
 
+    import qpsolvers
+
     N = c.shape[0]
     status = np.full(N, OK)
+    P, G = qp.P, qp.G
+    if qp.solver not in qpsolvers.dense_solvers:  # hand sparse-only solvers what they take
+        import scipy.sparse
+
+        P, G = scipy.sparse.csc_matrix(P), scipy.sparse.csc_matrix(G)
     sols: list[RowSolution | None] = []
     for i in range(N):
         if qp.p == 0:
@@ -165,7 +172,7 @@ def solve_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> tuple[list[RowSolu
             sols.append(RowSolution(z, np.zeros(0), np.zeros(0, dtype=np.int64), lu, K, True))
             continue
         try:
-            res = solve_problem(Problem(qp.P, c[i], qp.G, h[i]), solver=qp.solver, **qp.solver_options)
+            res = solve_problem(Problem(P, c[i], G, h[i]), solver=qp.solver, **qp.solver_options)
             found = bool(res.found) and res.x is not None and np.isfinite(res.x).all()
         except Exception:  # a solver crash is a failure of this row, handled below
             res, found = None, False

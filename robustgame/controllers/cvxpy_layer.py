@@ -92,12 +92,20 @@ class MPCCvxpyLayers(ControllerBase):
 
     Variables are the states x_0..x_F and controls u_0..u_{F-1} (the problem as written in
     :mod:`robustgame.controllers.problem`, not condensed); the parameters are x0 and the
-    reference. Each row is checked after the solve: a row with non-finite values, violated
-    bounds, or a first-order optimality residual (computed on the condensed QP, multipliers by
-    non-negative least squares) above tolerance counts as a solver failure. Failed rows are
+    reference. diffcp hands the quadratic cost to Clarabel as second-order cones, whose
+    solutions are accurate only to about the square root of the gap tolerance (we measured
+    up to 2e-4 in u on the lane change even at 1e-11). So each row's point is then *polished*:
+    starting from its tight rows, the exact active-set KKT point of the same problem is
+    computed (:func:`robustgame.controllers._kkt.polish`). The polished controls are the
+    forward value; the gradient is cvxpylayers' own (dense derivative), passed straight
+    through. A row whose polish fails to certify an optimum within 1e-3 of the layer's point
+    (or that is non-finite, or whose solve raised) counts as a solver failure. Failed rows are
     re-solved by ``mpc_qp`` (same problem, exact KKT gradient) with a
     :class:`SolverFallbackWarning` that counts them, unless ``fallback=False``, which raises.
     States are returned as the exact rollout of the controls. Float64 inside.
+
+    After each solve ``last_info`` holds per-row ``fallback`` (bool) and ``raw_error`` (max
+    |u_layer − u_polished|, NaN for fallback rows).
 
     Cost: about 3 ms (ARIMA) to 30 ms (lane change) per row, forward and backward, at every
     batch size (cvxpylayers loops over rows). Use it as the reference, ``mpc_qp`` or a
@@ -284,6 +292,8 @@ class MPCCvxpyLayers(ControllerBase):
         U = z[:, :nU] + (torch.from_numpy(z_exact[:, :nU]) - z[:, :nU]).detach()
         if bad.size:
             U = U.index_copy(0, idx, u_fb.reshape(bad.size, nU))
-        self.last_info = {"fallback": torch.as_tensor(failed)}
+        raw = np.abs(zn[:, :nU] - z_exact[:, :nU]).max(1, initial=0.0)
+        raw[bad] = np.nan
+        self.last_info = {"fallback": torch.as_tensor(failed), "raw_error": torch.from_numpy(raw)}
         x = self.reference_qp.qp.states(x0_, ref_flat, U)
         return x.to(dtype), U.reshape(N, p.horizon, p.m).to(dtype)

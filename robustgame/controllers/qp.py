@@ -26,7 +26,7 @@ DEFAULT_STATE_PENALTY = 1e4
 _DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
     "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
-    "osqp": {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 100000, "polish": True},
+    "osqp": {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 100000, "polishing": True},
 }
 
 
