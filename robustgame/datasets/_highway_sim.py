@@ -23,6 +23,10 @@ Two behaviours:
   which gives S-shaped, human-like lane changes instead of a jump in lateral speed followed
   by an exponential tail.
 
+Lead-in: for the first ``lead_in`` seconds (2 s) neither car may change lanes (the negotiation
+already adjusts speeds). Without it a quick MOBIL decision puts the first crossing within
+the first 2 s, before any 20-step history exists (a third of the stock trials).
+
 Per-car randomisation (highway-env's class constants are shadowed per instance):
 
 =========================  ===============  ===============
@@ -108,7 +112,7 @@ class SwapDriver(IDMVehicle):
     MAX_SPEED = 60.0  # highway-env's 40 m/s would clip the OoD regime
 
     def __init__(self, road, position, speed: float, desired_speed: float, goal_lane: int, driver: dict,
-                 negotiate: bool, role: str, v_cap: float, minjerk: bool) -> None:
+                 negotiate: bool, role: str, v_cap: float, minjerk: bool, lead_in: float = 0.0) -> None:
         super().__init__(road, position, heading=0.0, speed=speed, target_speed=desired_speed,
                          route=[("0", "1", goal_lane)], timer=driver["timer0"])
         self.goal_lane = goal_lane
@@ -117,6 +121,7 @@ class SwapDriver(IDMVehicle):
         self.role = role
         self.v_cap = v_cap
         self.minjerk = minjerk
+        self.lead_in = lead_in
         self.TIME_WANTED = driver["T"]
         self.DISTANCE_WANTED = driver["s0"]
         self.COMFORT_ACC_MAX = driver["a"]
@@ -138,11 +143,12 @@ class SwapDriver(IDMVehicle):
 
     # -- negotiation ----------------------------------------------------------------------------
     def act(self, action=None) -> None:
+        # no lane change during the lead-in, so every trial has a lane-keeping past to window
+        allowed = self._clock >= self.lead_in
         if self.negotiate and self.partner is not None:
             other = self.partner
             if self.lane_index[2] == self.goal_lane:
                 self.target_speed = self.desired_speed
-                self.enable_lane_change = True
             elif self.role == "assert":
                 # open the gap by out-speeding the other car, then hold its speed while changing
                 lead = other.speed + (self.neg_dv if self.target_lane_index[2] != self.goal_lane else 0.0)
@@ -152,7 +158,8 @@ class SwapDriver(IDMVehicle):
                 lag = other.speed - (0.0 if other_done else self.neg_dv)
                 self.target_speed = max(self.v_floor, min(self.desired_speed, lag))
                 # never cut across at the same time as a nearby asserter
-                self.enable_lane_change = other_done or abs(self.lane_distance_to(other)) > 25.0
+                allowed = allowed and (other_done or abs(self.lane_distance_to(other)) > 25.0)
+        self.enable_lane_change = allowed
         super().act(action)
 
     # -- minimum-jerk lateral reference ----------------------------------------------------------
@@ -192,7 +199,8 @@ def _state(car: SwapDriver) -> tuple[float, float, float, float]:
 
 
 def simulate_trial(seed: int, regime: dict[str, Any], behaviour: str = "negotiate", minjerk: bool | None = None,
-                   n_record: int = 80, record_dt: float = 0.1, sim_hz: int = 20) -> dict[str, Any]:
+                   n_record: int = 100, record_dt: float = 0.1, sim_hz: int = 20,
+                   lead_in: float = 2.0) -> dict[str, Any]:
     """Simulate one swap.
 
     Args:
@@ -201,6 +209,7 @@ def simulate_trial(seed: int, regime: dict[str, Any], behaviour: str = "negotiat
         behaviour: ``"negotiate"`` or ``"stock"``.
         minjerk: use the minimum-jerk lateral reference (default: with ``"negotiate"`` only).
         n_record: steps recorded, every ``record_dt`` seconds, simulated at ``sim_hz``.
+        lead_in: seconds at the start during which neither car may change lanes.
 
     Returns:
         ``states`` ``[2, n_record, 4]`` (ego, other; px, py, vx, vy), ``crashed``, ``ego_yields``.
@@ -223,7 +232,7 @@ def simulate_trial(seed: int, regime: dict[str, Any], behaviour: str = "negotiat
         v = rng.uniform(*regime["v_init"])
         v0 = rng.uniform(*regime["v0"])
         cars.append(SwapDriver(road, lanes[lane_id].position(x, 0.0), v, v0, goal, driver, negotiate, role,
-                               float(regime["v_cap"]), minjerk))
+                               float(regime["v_cap"]), minjerk, lead_in))
     cars[0].partner, cars[1].partner = cars[1], cars[0]
     road.vehicles = cars
     sim_dt = 1.0 / sim_hz
@@ -242,6 +251,6 @@ def simulate_trial(seed: int, regime: dict[str, Any], behaviour: str = "negotiat
     return {"states": states, "crashed": crashed, "ego_yields": ego_yields}
 
 
-def simulate_many(seeds, regime, behaviour, minjerk, n_record, record_dt, sim_hz) -> list[dict[str, Any]]:
+def simulate_many(seeds, regime, behaviour, minjerk, n_record, record_dt, sim_hz, lead_in) -> list[dict[str, Any]]:
     """:func:`simulate_trial` for each seed (the unit of work sent to a worker process)."""
-    return [simulate_trial(int(s), regime, behaviour, minjerk, n_record, record_dt, sim_hz) for s in seeds]
+    return [simulate_trial(int(s), regime, behaviour, minjerk, n_record, record_dt, sim_hz, lead_in) for s in seeds]

@@ -9,8 +9,8 @@ first, other first) and both roles (who yields) occur. The simulator, its two be
 :mod:`robustgame.datasets._highway_sim`; the recipe and its measurements are in the project's
 research notes on lane-change data.
 
-Samples. Both cars' ``[px, py, vx, vy]`` are recorded every ``dt`` = 0.1 s for 8 s (m, m/s;
-x forward, y to the left). One window per trial:
+Samples. Both cars' ``[px, py, vx, vy]`` are recorded every ``dt`` = 0.1 s for 10 s (m, m/s;
+x forward, y to the left); lane changes are allowed after a 2 s lead-in. One window per trial:
 
 * ``history`` ``[N, 20, 8]``: ego px, py, vx, vy, then the other car's px, py, vx, vy;
 * ``future``  ``[N, 20, 4]``: the ego car's next 20 states;
@@ -29,7 +29,7 @@ reports the shares of windows where each car's lane change falls inside the wind
 
 A trial is kept only if neither car crashed, both completed their lane change within the
 trial, the ego's midline crossing lies inside the future (``require_ego_lc_in_future``; it
-can fall outside only when the ego changes lanes in the first ~2 s), and the window passes the speed filter: ``"train"``, ``"test"`` and ``"extra"`` keep
+can fall outside only when the crossing comes less than H steps after the start), and the window passes the speed filter: ``"train"``, ``"test"`` and ``"extra"`` keep
 windows where every |vx|, |vy| of both cars is <= ``v_max`` = 35 m/s; ``"ood"`` is simulated
 in the fast regime and keeps windows where every vx of both cars is > 35 m/s (a covariate
 shift: same drivers, higher speeds). Trials are drawn until each split has its size.
@@ -55,7 +55,7 @@ from robustgame.registry import register
 __all__ = ["LaneChangeDataset", "crossing_step", "cut_window", "CHANNEL_NAMES", "LANE_WIDTH"]
 
 #: bump when the generated data change for the same parameters (invalidates disk caches)
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 LANE_WIDTH = 4.0
 CHANNEL_NAMES = ["ego_px", "ego_py", "ego_vx", "ego_vy", "other_px", "other_py", "other_vx", "other_vy"]
 
@@ -118,7 +118,8 @@ class LaneChangeDataset(ForecastDataset):
             reference) or ``"stock"`` (highway-env's IDM/MOBIL and P-controller, randomised).
         history_len, horizon: H, F (20, 20).
         dt: seconds between recorded steps (0.1); ``sim_hz``: simulation rate (20).
-        trial_seconds: length of each simulated trial (8 s).
+        trial_seconds: length of each simulated trial (10 s, the lead-in included).
+        lead_in_seconds: no lane change is allowed during the first seconds of a trial (2 s).
         crossing_step: (lo, hi): the ego crosses the lane midline this many steps into the future.
         v_max: the speed threshold between in-distribution and OoD (35 m/s).
         regimes: overrides of the speed regimes ``{"in": {...}, "ood": {...}}`` with keys
@@ -137,7 +138,7 @@ class LaneChangeDataset(ForecastDataset):
     def __init__(self, seed: int = 0, dtype="float32", cache_dir=None, cache: bool = True, *,
                  n_train: int = 500, n_test: int = 100, n_ood: int = 100, n_extra: int | None = None,
                  behaviour: str = "negotiate", history_len: int = 20, horizon: int = 20, dt: float = 0.1,
-                 sim_hz: int = 20, trial_seconds: float = 8.0, crossing_step: Sequence[int] = (3, 17),
+                 sim_hz: int = 20, trial_seconds: float = 10.0, lead_in_seconds: float = 2.0, crossing_step: Sequence[int] = (3, 17),
                  v_max: float = 35.0, regimes: Mapping[str, Mapping[str, Any]] | None = None,
                  relative_x: bool = True, require_ego_lc_in_future: bool = True, workers: int = 1,
                  max_trials: int | None = None,
@@ -163,6 +164,9 @@ class LaneChangeDataset(ForecastDataset):
             raise ConfigError(f"dt = {dt} s must be a whole number of simulation steps of 1/sim_hz = {1 / sim_hz} s.")
         self.dt = float(dt)
         self.n_record = int(round(trial_seconds / dt))
+        if not (np.isfinite(lead_in_seconds) and 0 <= lead_in_seconds < trial_seconds):
+            raise ConfigError(f"lead_in_seconds must be in [0, trial_seconds), got {lead_in_seconds!r}.")
+        self.lead_in = float(lead_in_seconds)
         if self.n_record < self.history_len + self.horizon:
             raise ConfigError(f"trial_seconds = {trial_seconds} gives {self.n_record} steps, fewer than "
                               f"H + F = {self.history_len + self.horizon}.")
@@ -209,7 +213,7 @@ class LaneChangeDataset(ForecastDataset):
         return {"version": GENERATOR_VERSION, "highway_env": hv, "seed": self.seed, "n": self.sizes[split],
                 "behaviour": self.behaviour, "regime": self.regimes[self._regime_name(split)],
                 "H": self.history_len, "F": self.horizon, "dt": self.dt, "sim_hz": self.sim_hz,
-                "n_record": self.n_record, "crossing_step": list(self.crossing_step), "v_max": self.v_max,
+                "n_record": self.n_record, "lead_in": self.lead_in, "crossing_step": list(self.crossing_step), "v_max": self.v_max,
                 "relative_x": self.relative_x, "require_ego_lc_in_future": self.require_ego_lc_in_future,
                 "max_trials": self.max_trials}
 
@@ -258,7 +262,7 @@ class LaneChangeDataset(ForecastDataset):
         n = self.sizes[split]
         max_trials = self.max_trials if self.max_trials is not None else 5 * n + 100
         regime = self.regimes[self._regime_name(split)]
-        args = (regime, self.behaviour, None, self.n_record, self.dt, self.sim_hz)
+        args = (regime, self.behaviour, None, self.n_record, self.dt, self.sim_hz, self.lead_in)
         chunk = 16
         samples: list[dict] = []
         reasons = {"crashed": 0, "incomplete": 0, "ego_lc_outside": 0, "speed": 0}
