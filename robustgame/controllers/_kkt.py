@@ -20,6 +20,7 @@ returns the one-sided gradient that keeps such rows inactive.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -75,8 +76,25 @@ def _kkt_matrix(qp: SharedQP, active: np.ndarray) -> np.ndarray:
     return np.block([[qp.P, GA.T], [GA, np.zeros((k, k))]])
 
 
+def _independent(G: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """A maximal linearly independent subset of the rows ``G[active]`` (QR with pivoting).
+
+    Where several tight rows are linearly dependent (LICQ fails: e.g. every acceleration
+    up to t at its bound and the speed at t+1 at its bound too), K is singular; dropping the
+    dependent rows leaves the same solution and a unique multiplier and adjoint.
+    """
+    if active.size == 0:
+        return active
+    _, R, piv = scipy.linalg.qr(G[active].T, mode="economic", pivoting=True)
+    d = np.abs(np.diag(R))
+    rank = int((d > 1e-10 * max(d.max(initial=0.0), 1.0)).sum())
+    return np.sort(active[piv[:rank]])
+
+
 def _factor(K: np.ndarray) -> Any:
-    lu, piv = scipy.linalg.lu_factor(K, check_finite=False)
+    with warnings.catch_warnings():  # singularity is detected below, not warned about
+        warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+        lu, piv = scipy.linalg.lu_factor(K, check_finite=False)
     d = np.abs(np.diag(lu))
     if d.size and d.min() <= 1e-12 * max(d.max(), 1.0):
         return None  # singular (degenerate active set or singular P on the free set)
@@ -115,6 +133,10 @@ def polish(
         seen.add(key)
         K = _kkt_matrix(qp, active)
         lu = _factor(K)
+        if lu is None:
+            active = _independent(qp.G, active)
+            K = _kkt_matrix(qp, active)
+            lu = _factor(K)
         sol = _kkt_solve(K, lu, np.concatenate([-c, h[active]]))
         z, lam_a = sol[: qp.nz], sol[qp.nz :]
         viol = qp.G @ z - h

@@ -71,7 +71,13 @@ class ControllerBase(TensorDictModuleBase):
         return self.problem.horizon
 
     def solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
-        """Plan from x0 ``[N, n]`` on ``reference`` ``[N, F, q]``; returns ``(x [N, F+1, n], u [N, F, m])``."""
+        """Plan from x0 ``[N, n]`` on ``reference`` ``[N, F, q]``; returns ``(x [N, F+1, n], u [N, F, m])``.
+
+        Raises:
+            ShapeError: x0 or the reference do not match the problem.
+            InvalidInputError: NaN or inf in x0 or the reference, or (with hard state bounds)
+                x0 outside the state box; the message names the batch rows.
+        """
         self.problem.check_inputs(x0, reference)
         if not self.soft_state_bounds:
             self.problem.check_x0_in_box(x0)
