@@ -9,8 +9,9 @@ key, and a wrong component name suggests the registered one::
 
     cfg = load_config("configs/arima.yaml", ["game.iterations=100", "forecaster.hidden=32"])
 
-Overrides are ``key.sub=value`` with the value parsed by ``yaml.safe_load`` (so ``1e-3``,
-``[1, 2]``, ``null`` and ``true`` mean what they do in the file). Loading never executes code.
+Overrides are ``key.sub=value`` with the value parsed as YAML by a safe loader (so ``1e-3``,
+``[1, 2]``, ``null`` and ``true`` mean what they do in the file; :func:`safe_load` also reads
+``1e-3`` as a number, as YAML 1.2 does). Loading never executes code.
 
 Some component arguments are filled in by the runner from the dataset (sizes, normalisation,
 parameters); they are listed in :data:`DERIVED_ARGS` and may not be set in a file.
@@ -22,6 +23,7 @@ import copy
 import dataclasses
 import difflib
 import inspect
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -52,7 +54,29 @@ __all__ = [
     "parse_overrides",
     "apply_overrides",
     "validate_components",
+    "safe_load",
 ]
+
+class _Loader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that also reads ``1e-3`` as a float (YAML 1.2; PyYAML's 1.1 rules
+    need a dot, ``1.0e-3``, and would silently give the string ``"1e-3"``)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                |\.[0-9_]+(?:[eE][-+][0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
+
+
+def safe_load(text: str) -> Any:
+    """Parse YAML without executing anything (safe loader), with YAML 1.2 floats."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+
 
 #: The training schemes of SPEC §4, in the paper's order.
 SCHEMES: tuple[str, ...] = ("original", "data_added", "random", "robust")
@@ -479,7 +503,7 @@ def parse_overrides(items: Sequence[str]) -> list[tuple[list[str], Any]]:
         if not all(path):
             raise ConfigError(f"override {item!r} has an empty key part; write key.sub=value")
         try:
-            value = yaml.safe_load(raw) if raw.strip() else None
+            value = safe_load(raw) if raw.strip() else None
         except yaml.YAMLError as exc:
             raise ConfigError(f"override {item!r}: the value is not valid YAML ({exc})") from None
         out.append((path, value))
@@ -522,7 +546,7 @@ def load_config(
         if not p.is_file():
             raise ConfigError(f"configuration file {str(p)!r} does not exist")
         try:
-            data = yaml.safe_load(p.read_text())
+            data = safe_load(p.read_text())
         except yaml.YAMLError as exc:
             raise ConfigError(f"{p}: not valid YAML: {exc}") from None
         if data is None:

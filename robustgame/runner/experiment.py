@@ -48,7 +48,7 @@ from robustgame.runner.build import (
 from robustgame.runner.checkpoint import (
     atomic_write_json, atomic_write_text, load_checkpoint, rng_state, save_checkpoint, set_rng_state,
 )
-from robustgame.runner.config import BASELINES, ExperimentConfig, config_from_dict, load_config
+from robustgame.runner.config import BASELINES, ExperimentConfig, config_from_dict, load_config, safe_load
 from robustgame.runner.evaluate import per_sample_costs, prepare_condition
 from robustgame.runner.train import ADV_MASK, GameTrainer, MaskedAdversary, MSETrainer, true_plan_costs
 
@@ -494,7 +494,7 @@ def run_experiment(
     if resume:
         if not ckpt.is_file() or not saved_cfg.is_file():
             raise ConfigError(f"cannot resume: {out} has no {CHECKPOINT} and config.yaml; start the run without --resume")
-        saved = config_from_dict(yaml.safe_load(saved_cfg.read_text()))
+        saved = config_from_dict(safe_load(saved_cfg.read_text()))
         if config is not None and config.to_dict() != saved.to_dict():
             diffs = _diff(config.to_dict(), saved.to_dict())
             raise ConfigError(f"the configuration differs from the one {out} was started with: {'; '.join(diffs[:8])}. "

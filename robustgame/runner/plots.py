@@ -72,24 +72,23 @@ def plot_trajectories(
     Args:
         history: ``[K, H, p]`` histories of K examples; future ``[K, F, q]`` their truth.
         forecasts: scheme -> ``[K, F, q]``; control_costs: scheme -> ``[K]`` J^C(û) on the truth.
-        channel_names: the history's channel names. With ``px``/``py`` channels (the lane
-            change) each panel is the road plane, ego (the future's channels) and the other car;
-            otherwise each panel is channel 0 over time.
+        channel_names: the history's channel names. With ``<car>px``/``<car>py`` channels (the
+            lane change) each panel is the road plane: every car's history, and the ego's future
+            (the future's channels 0 and 1); otherwise each panel is channel 0 over time.
     """
     K = history.shape[0]
     names = list(channel_names or [])
-    planar = "px" in names and "py" in names
+    # planar data (the lane change): channels named <car>px / <car>py, the first car is the ego
+    cars = [n[:-2] for n in names if n.endswith("px") and n[:-2] + "py" in names]
+    planar = bool(cars)
     fig, axes = plt.subplots(1, K, figsize=(4.2 * K, 3.4), squeeze=False)
     H = history.shape[1]
     for k, ax in enumerate(axes[0]):
         if planar:
-            ix, iy = names.index("px"), names.index("py")
-            ax.plot(history[k, :, ix], history[k, :, iy], color="0.3", lw=1.5, label="ego history")
-            other = [i for i, n in enumerate(names) if n.endswith("px") and i != ix]
-            if other:
-                ox = other[0]
-                oy = names.index(names[ox].replace("px", "py")) if names[ox].replace("px", "py") in names else ox + 1
-                ax.plot(history[k, :, ox], history[k, :, oy], color="goldenrod", lw=1.5, label="other history")
+            for j, car in enumerate(cars):
+                ix, iy = names.index(car + "px"), names.index(car + "py")
+                ax.plot(history[k, :, ix], history[k, :, iy], color="0.3" if j == 0 else "goldenrod", lw=1.5,
+                        label=f"{car.rstrip('_') or 'ego'} history")
             ax.plot(future[k, :, 0], future[k, :, 1], "k--", lw=1.5, label="ego truth")
             for s, f in forecasts.items():
                 label, colour = SCHEME_STYLE[s]

@@ -54,10 +54,23 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
+def _inf_as_text(obj: Any) -> Any:
+    """JSON has no infinities: write ±inf (e.g. a missing bound) as the strings "inf"/"-inf"."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, dict):
+        return {k: _inf_as_text(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_inf_as_text(v) for v in obj]
+    return obj
+
+
 def build_results(config: dict[str, Any], schemes: dict, equilibrium: dict, timing: dict,
                   alternative: str = "two-sided") -> dict[str, Any]:
+    """Assemble ``results.json`` (``config`` with ±inf written as ``"inf"``/``"-inf"``,
+    non-finite numbers of the equilibrium report as ``null``)."""
     imp, pv = compare(schemes, alternative)
-    return {"config": config, "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
+    return {"config": _inf_as_text(config), "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
             "equilibrium": _finite(equilibrium), "timing_s": timing}
 
 

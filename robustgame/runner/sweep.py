@@ -1,0 +1,567 @@
+"""Sweeps over seeds and configuration values: one runner call per grid point × seed, on Ray.
+
+::
+
+    plan = plan_sweep("configs/arima_quick.yaml", seeds=range(5),
+                      grid={"game.lambda_f": [1, 2, 5], "game.lambda_a": [1, 2, 5]}, out="runs/sens")
+    summary = run_sweep(plan, max_concurrent=2)
+
+Every run is :func:`~robustgame.runner.run_experiment` in its own folder
+``DIR/runs/<point>/seed<k>``, executed as a Ray task. Ray runs on this machine when no address
+is given (a private local instance, no set-up beyond ``pip install ray``) and on a cluster when
+given one; the number of runs in flight follows the CPUs Ray sees divided by ``cpus_per_task``,
+and ``max_concurrent`` caps it.
+
+Resuming: a sweep started again with the same ``DIR`` skips the runs that have finished
+(``results.json`` present, complete, and written for the same configuration), continues the
+ones that left a checkpoint, and starts the rest (including the ones that failed before).
+A run that fails has its traceback written to ``error.txt`` in its folder and does not stop
+the others. When every run has been tried, :mod:`robustgame.runner.sweep_summary` writes
+``DIR/summary.json``, ``DIR/summary.md`` and ``DIR/sensitivity.png``.
+
+Ray is imported only inside :func:`run_sweep`, so nothing else in the package needs it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import os
+import re
+import shutil
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import yaml
+
+from robustgame.errors import ConfigError
+from robustgame.runner.checkpoint import atomic_path, atomic_write_text
+from robustgame.runner.config import ExperimentConfig, apply_overrides, config_from_dict
+
+__all__ = [
+    "SweepRun",
+    "SweepPlan",
+    "parse_seeds",
+    "parse_grid",
+    "plan_sweep",
+    "run_state",
+    "is_finished",
+    "execute_run",
+    "run_sweep",
+    "ERROR_FILE",
+]
+
+log = logging.getLogger("robustgame.sweep")
+
+#: The file a failed run leaves in its folder: the exception and its traceback.
+ERROR_FILE = "error.txt"
+_CHECKPOINT = "checkpoints/latest.pt"
+_PLAN_FILE = "sweep.yaml"
+
+
+# -- parsing the command line's --seeds and --grid ---------------------------------------
+def parse_seeds(text: str | int | Iterable[int]) -> list[int]:
+    """``"0-9"``, ``"0,3,7"``, ``"0-4,10"`` (or an int, or integers) -> sorted distinct seeds."""
+    if isinstance(text, int):
+        return [text]
+    if not isinstance(text, str):
+        seeds = sorted({int(s) for s in text})
+        if not seeds:
+            raise ConfigError("no seeds given; pass e.g. --seeds 0-4")
+        return seeds
+    seeds: set[int] = set()
+    for part in text.replace(" ", "").split(","):
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not m:
+            raise ConfigError(f"--seeds: {part!r} is not a seed or a range; write e.g. 0-9 or 0,3,7 or 0-4,10")
+        lo, hi = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
+        if hi < lo:
+            raise ConfigError(f"--seeds: the range {part!r} is empty (write low-high, e.g. 0-9)")
+        seeds.update(range(lo, hi + 1))
+    return sorted(seeds)
+
+
+def _split_top_level(raw: str) -> list[str]:
+    """Split on commas that are not inside [...] or {...} (so list values survive)."""
+    parts, depth, cur = [], 0, []
+    for ch in raw:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+        else:
+            cur.append(ch)
+    parts.append("".join(cur))
+    return parts
+
+
+def parse_grid(items: Sequence[str] | Mapping[str, Sequence[Any]]) -> dict[str, list[Any]]:
+    """``["game.lambda_f=1,2,5", "controller.u_min=[-1],[-2]"]`` -> ``{key: [values]}``.
+
+    Values are parsed with ``yaml.safe_load`` like the runner's overrides; commas inside
+    brackets belong to the value. A mapping is checked and returned as lists.
+    """
+    if isinstance(items, Mapping):
+        grid = {str(k): list(v) if isinstance(v, (list, tuple)) else [v] for k, v in items.items()}
+    else:
+        grid = {}
+        for item in items:
+            if "=" not in item:
+                raise ConfigError(f"--grid item {item!r} must look like key.sub=v1,v2,... (e.g. game.lambda_f=1,2,5)")
+            key, raw = item.split("=", 1)
+            key = key.strip()
+            if key in grid:
+                raise ConfigError(f"--grid names {key!r} twice; give all its values in one item: {key}=v1,v2,...")
+            values = []
+            for part in _split_top_level(raw):
+                if not part.strip():
+                    raise ConfigError(f"--grid item {item!r} has an empty value; write {key}=v1,v2,...")
+                try:
+                    values.append(yaml.safe_load(part))
+                except yaml.YAMLError as exc:
+                    raise ConfigError(f"--grid item {item!r}: {part!r} is not valid YAML ({exc})") from None
+            grid[key] = values
+    for key, values in grid.items():
+        if not key or not all(key.split(".")):
+            raise ConfigError(f"--grid key {key!r} has an empty part; write key.sub=v1,v2")
+        if key == "seed":
+            raise ConfigError("sweep seeds with --seeds, not --grid seed=...")
+        if not values:
+            raise ConfigError(f"--grid {key}: no values")
+        if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
+            raise ConfigError(f"--grid {key}: a value is given twice ({values})")
+    return grid
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v)) if abs(v) < 1e15 else repr(v)
+    if isinstance(v, (list, tuple)):
+        return "x".join(_fmt_value(x) for x in v)
+    return str(v)
+
+
+def _point_name(values: Mapping[str, Any]) -> str:
+    """A folder name for a grid point: ``game.lambda_f=1__game.lambda_a=2`` (safe characters only)."""
+    if not values:
+        return "base"
+    parts = [f"{k}={_fmt_value(v)}" for k, v in values.items()]
+    return re.sub(r"[^A-Za-z0-9._=+-]", "_", "__".join(parts))
+
+
+# -- the plan -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SweepRun:
+    """One runner call: a grid point and a seed.
+
+    Attributes:
+        point: the grid point's folder name (see :func:`plan_sweep`).
+        values: the point's ``{key: value}``.
+        seed: the run's ``seed``.
+        out_dir: ``DIR/runs/<point>/seed<k>``.
+        config: the validated configuration as plain data (what ``results.json`` records).
+    """
+
+    point: str
+    values: dict[str, Any]
+    seed: int
+    out_dir: Path
+    config: dict[str, Any] = field(repr=False)
+
+    @property
+    def label(self) -> str:
+        return f"{self.point}/seed{self.seed}"
+
+
+@dataclass
+class SweepPlan:
+    """The runs of a sweep (grid points × seeds) and where they go.
+
+    Attributes:
+        out: the sweep's directory.
+        config_path: the base configuration file (``None`` if given as data).
+        overrides: overrides applied to every run, before the grid's.
+        grid: ``{key: [values]}``, in the order given (the first key is the heat map's rows).
+        seeds: the seeds.
+        runs: every run, grid points in product order, seeds innermost.
+    """
+
+    out: Path
+    config_path: str | None
+    overrides: list[str]
+    grid: dict[str, list[Any]]
+    seeds: list[int]
+    runs: list[SweepRun]
+
+    @property
+    def points(self) -> list[tuple[str, dict[str, Any]]]:
+        seen: dict[str, dict[str, Any]] = {}
+        for r in self.runs:
+            seen.setdefault(r.point, r.values)
+        return list(seen.items())
+
+    @property
+    def base_config(self) -> dict[str, Any]:
+        return self.runs[0].config if self.runs else {}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"config_path": self.config_path, "overrides": list(self.overrides), "grid": self.grid,
+                "seeds": list(self.seeds), "points": [p for p, _ in self.points],
+                "n_runs": len(self.runs)}
+
+
+def _plain(cfg: ExperimentConfig) -> dict[str, Any]:
+    # through JSON, as results.json stores it, so configurations compare equal after a round trip
+    return json.loads(json.dumps(cfg.to_dict()))
+
+
+def plan_sweep(
+    config: str | Path | Mapping[str, Any],
+    seeds: str | Iterable[int],
+    grid: Sequence[str] | Mapping[str, Sequence[Any]],
+    out: str | Path,
+    overrides: Sequence[str] = (),
+) -> SweepPlan:
+    """Every grid point × seed as a validated configuration (errors surface here, before any run).
+
+    Args:
+        config: a YAML configuration file, or its contents as a mapping.
+        seeds: see :func:`parse_seeds`; each run's top-level ``seed`` (which also seeds the
+            dataset unless the dataset section sets its own ``seed``).
+        grid: see :func:`parse_grid`; the sweep runs the Cartesian product of the values.
+        out: the sweep's directory.
+        overrides: ``key.sub=value`` applied to every run before the grid's values.
+
+    Raises:
+        ConfigError: a bad seed list, grid, override or resulting configuration (with the
+            grid point that produced it).
+    """
+    seed_list = parse_seeds(seeds)
+    grid_d = parse_grid(grid)
+    overrides = list(overrides)
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        if key == "seed":
+            raise ConfigError("the sweep sets each run's seed from --seeds; remove the seed=... override")
+        if key in grid_d:
+            raise ConfigError(f"{key} is both swept (--grid) and overridden ({item}); keep one")
+    if isinstance(config, Mapping):
+        data, config_path = dict(config), None
+    else:
+        p = Path(config)
+        if not p.is_file():
+            raise ConfigError(f"configuration file {str(p)!r} does not exist")
+        try:
+            data = yaml.safe_load(p.read_text())
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{p} does not hold a mapping of sections")
+        config_path = str(p)
+    base = apply_overrides(data, overrides)
+    out = Path(out)
+    keys = list(grid_d)
+    runs: list[SweepRun] = []
+    names: dict[str, int] = {}
+    for combo in itertools.product(*(grid_d[k] for k in keys)):
+        values = dict(zip(keys, combo))
+        name = _point_name(values)
+        if name in names:  # two values that differ only in characters the folder name drops
+            names[name] += 1
+            name = f"{name}__{names[name]}"
+        else:
+            names[name] = 0
+        point_data = apply_overrides(base, [f"{k}={json.dumps(v)}" for k, v in values.items()])
+        for seed in seed_list:
+            d = dict(point_data)
+            d["seed"] = seed
+            try:
+                cfg = config_from_dict(d)
+            except ConfigError as exc:
+                raise ConfigError(f"grid point {name}, seed {seed}: {exc}") from None
+            runs.append(SweepRun(name, values, seed, out / "runs" / name / f"seed{seed}", _plain(cfg)))
+    return SweepPlan(out, config_path, overrides, grid_d, seed_list, runs)
+
+
+# -- the state of one run on disk ------------------------------------------------------------
+def _complete_results(results: Any, config: Mapping[str, Any] | None) -> bool:
+    if not isinstance(results, dict):
+        return False
+    from robustgame.runner.report import RESULT_KEYS
+
+    if any(k not in results for k in RESULT_KEYS):
+        return False
+    cfg = results["config"]
+    schemes = cfg.get("schemes", {}).get("run", [])
+    conds = cfg.get("evaluation", {}).get("conditions", [])
+    for s in schemes:
+        for c in conds:
+            entry = results["schemes"].get(s, {}).get(c)
+            if not isinstance(entry, dict) or not {"mean", "ci95", "per_sample"} <= set(entry):
+                return False
+    return True
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_state(out_dir: str | Path, config: Mapping[str, Any] | None = None) -> str:
+    """What a run folder holds: ``"finished"``, ``"resumable"`` (a checkpoint of the same
+    configuration), ``"failed"`` (an ``error.txt`` and nothing to resume) or ``"new"``.
+
+    Raises:
+        ConfigError: the folder holds a run of another configuration (a different sweep in
+            the same ``DIR``): choose another ``--out``, or delete the folder.
+    """
+    out = Path(out_dir)
+    res_path = out / "results.json"
+    if res_path.is_file():
+        results = _read_json(res_path)
+        if _complete_results(results, config):
+            if config is not None and results["config"] != config:
+                raise ConfigError(f"{out} holds a finished run of another configuration; a sweep restarted in "
+                                  f"the same DIR must use the same configuration and overrides (or use another --out)")
+            return "finished"
+    saved = out / "config.yaml"
+    if (out / _CHECKPOINT).is_file() and saved.is_file():
+        try:
+            saved_cfg = yaml.safe_load(saved.read_text())
+        except (OSError, yaml.YAMLError):
+            saved_cfg = None
+        if config is None or json.loads(json.dumps(saved_cfg)) == config:
+            return "resumable"
+        raise ConfigError(f"{out} holds an unfinished run of another configuration; use another --out, or delete "
+                          f"the folder to start that run again")
+    return "failed" if (out / ERROR_FILE).is_file() else "new"
+
+
+def is_finished(out_dir: str | Path, config: Mapping[str, Any] | None = None) -> bool:
+    """Whether ``out_dir`` holds a complete ``results.json`` (of ``config``, if given)."""
+    try:
+        return run_state(out_dir, config) == "finished"
+    except ConfigError:
+        return False
+
+
+def _clear(out: Path) -> None:
+    """Remove what an unusable earlier attempt left (a failure, a half-started run)."""
+    if out.is_dir():
+        shutil.rmtree(out)
+
+
+# -- one run (what a Ray task executes) -------------------------------------------------------
+def execute_run(config: Mapping[str, Any], out_dir: str, resume: bool, threads: int | None = 1,
+                send_files: bool = False) -> dict[str, Any]:
+    """Run one configuration into ``out_dir`` and report how it went; never raises.
+
+    Args:
+        config: plain configuration data (validated again here, on the worker).
+        out_dir: the run's folder; with ``send_files`` the run goes to a temporary folder on
+            the worker instead, and its files (except checkpoints) come back in the result.
+        resume: continue the checkpoint in ``out_dir``.
+        threads: ``torch.set_num_threads`` for the run (one run per CPU Ray hands out).
+
+    Returns:
+        ``{"status": "finished" | "failed" | "interrupted", "error": str | None,
+        "traceback": str | None, "wall_s": float, "files": {relative path: bytes} | None}``.
+    """
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"status": "failed", "error": None, "traceback": None, "wall_s": 0.0, "files": None}
+    tmp = None
+    try:
+        import torch
+
+        from robustgame.runner.experiment import RunInterrupted, run_experiment
+
+        if threads:
+            torch.set_num_threads(int(threads))
+        target = Path(out_dir)
+        if send_files:
+            tmp = Path(tempfile.mkdtemp(prefix="robustgame-sweep-"))
+            target = tmp / "run"
+        cfg = config_from_dict(config)
+        try:
+            run_experiment(None if resume else cfg, target, resume=resume, progress=False)
+            out["status"] = "finished"
+        except RunInterrupted as exc:  # ray.cancel() or Ctrl-C: the checkpoint is on disk
+            out.update(status="interrupted", error=str(exc))
+        if send_files and out["status"] == "finished":
+            out["files"] = {str(p.relative_to(target)): p.read_bytes() for p in sorted(target.rglob("*"))
+                            if p.is_file() and p.relative_to(target).parts[0] != "checkpoints"}
+    except KeyboardInterrupt:
+        out.update(status="interrupted", error="interrupted")
+    except Exception as exc:  # a failed run is recorded, the sweep goes on
+        out.update(status="failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def _write_files(out: Path, files: Mapping[str, bytes]) -> None:
+    for rel, data in files.items():
+        path = out / rel
+        if ".." in Path(rel).parts or Path(rel).is_absolute():
+            raise ConfigError(f"a worker sent the file name {rel!r}, which points outside {out}")
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(data)
+
+
+# -- the sweep ---------------------------------------------------------------------------------
+def _init_ray(address: str | None, num_cpus: int | None) -> bool:
+    """Start (or connect to) Ray; returns whether this call started it (and so shuts it down)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    # workers must not print their logs into the sweep's terminal: each run has its run.log
+    common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+    if address:
+        ray.init(address=address, **common)
+    else:
+        # "local" starts a private instance even if a `ray start` cluster runs on this machine
+        ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **common)
+    return True
+
+
+def run_sweep(
+    plan: SweepPlan,
+    *,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    cpus_per_task: float = 1,
+    max_concurrent: int | None = None,
+    send_files: bool = False,
+    alpha: float = 0.05,
+    echo: Callable[[str], None] | None = print,
+) -> dict[str, Any]:
+    """Run every unfinished run of ``plan`` as a Ray task, then write the summary.
+
+    Args:
+        plan: from :func:`plan_sweep`.
+        address: a Ray cluster (``"auto"``, ``"ray://head:10001"``, ``"head:6379"``); ``None``
+            starts Ray on this machine (or uses the one this process already started).
+        num_cpus: CPUs of the local instance (default: all); ignored with ``address``.
+        cpus_per_task: CPUs Ray reserves per run (torch uses as many threads).
+        max_concurrent: at most this many runs in flight (default: as many as the CPUs allow).
+        send_files: the workers do not see ``plan.out`` (no shared file system): each run goes
+            to a temporary folder on its worker and its files come back to this machine
+            (an interrupted run then restarts from scratch instead of from its checkpoint).
+        alpha: significance level of the summary.
+        echo: where progress lines go (``None``: nowhere).
+
+    Returns:
+        the summary (also written to ``summary.json``, ``summary.md`` and ``sensitivity.png``).
+    """
+    from robustgame.runner import sweep_summary
+
+    say = echo or (lambda _msg: None)
+    if cpus_per_task <= 0:
+        raise ConfigError(f"cpus_per_task must be positive, got {cpus_per_task}")
+    if max_concurrent is not None and max_concurrent < 1:
+        raise ConfigError(f"max_concurrent must be at least 1, got {max_concurrent}")
+    t_start = time.perf_counter()
+    plan.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(plan.out / _PLAN_FILE, yaml.safe_dump(plan.to_dict(), sort_keys=False))
+
+    todo: list[tuple[SweepRun, bool]] = []
+    n_done = 0
+    for run in plan.runs:
+        state = run_state(run.out_dir, run.config)
+        if state == "finished":
+            n_done += 1
+        elif state == "resumable" and not send_files:
+            todo.append((run, True))
+        else:
+            _clear(run.out_dir)
+            todo.append((run, False))
+    say(f"sweep {plan.out}: {len(plan.runs)} runs ({len(plan.points)} grid points x {len(plan.seeds)} seeds); "
+        f"{n_done} finished before, {len(todo)} to run"
+        + (f" ({sum(r for _, r in todo)} from their checkpoints)" if any(r for _, r in todo) else ""))
+
+    outcomes: dict[str, dict[str, Any]] = {}
+    if todo:
+        import ray
+
+        started = _init_ray(address, num_cpus)
+        try:
+            outcomes = _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say)
+        finally:
+            if started:
+                ray.shutdown()
+
+    wall = time.perf_counter() - t_start
+    summary = sweep_summary.summarize(plan, alpha=alpha)
+    summary["this_invocation"] = {"wall_s": wall, "ran": sorted(outcomes),
+                                  "statuses": {k: v["status"] for k, v in sorted(outcomes.items())}}
+    sweep_summary.write_summary(summary, plan.out)
+    say(f"sweep {plan.out}: {summary['n_finished']}/{summary['n_runs']} runs finished, {summary['n_failed']} failed; "
+        f"{wall:.0f} s. Wrote summary.json, summary.md" + (", sensitivity.png" if summary.get("figure") else ""))
+    return summary
+
+
+def _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say) -> dict[str, dict[str, Any]]:
+    """Submit the runs (at most ``max_concurrent`` in flight) and record each as it ends."""
+    threads = max(1, int(cpus_per_task))
+    task = ray.remote(num_cpus=cpus_per_task, max_retries=1)(execute_run)
+    pending = list(todo)
+    in_flight: dict[Any, SweepRun] = {}
+    outcomes: dict[str, dict[str, Any]] = {}
+    cap = max_concurrent or len(pending)
+    total = len(pending)
+    try:
+        while pending or in_flight:
+            while pending and len(in_flight) < cap:
+                run, resume = pending.pop(0)
+                if not send_files:
+                    run.out_dir.parent.mkdir(parents=True, exist_ok=True)
+                ref = task.remote(run.config, str(run.out_dir), resume, threads, send_files)
+                in_flight[ref] = run
+            ready, _ = ray.wait(list(in_flight), num_returns=1)
+            for ref in ready:
+                run = in_flight.pop(ref)
+                try:
+                    res = ray.get(ref)
+                except Exception as exc:  # the worker died (out of memory, a crashed node...)
+                    res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                           "traceback": traceback.format_exc(), "wall_s": float("nan"), "files": None}
+                _record(run, res)
+                outcomes[run.label] = res
+                msg = f"[{len(outcomes)}/{total}] {run.label}: {res['status']} in {res['wall_s']:.0f} s"
+                say(msg + (f" ({res['error']})" if res["status"] != "finished" else ""))
+    except KeyboardInterrupt:
+        say(f"interrupted: stopping {len(in_flight)} runs in flight (each saves a checkpoint); "
+            f"start the same sweep again to continue")
+        for ref in in_flight:
+            ray.cancel(ref)
+        ready, _ = ray.wait(list(in_flight), num_returns=len(in_flight), timeout=60)
+        for ref in ready:
+            try:
+                res = ray.get(ref)
+            except Exception:
+                continue
+            _record(in_flight[ref], res)
+        raise
+    return outcomes
+
+
+def _record(run: SweepRun, res: dict[str, Any]) -> None:
+    if res.get("files"):
+        _clear(run.out_dir)
+        _write_files(run.out_dir, res["files"])
+    if res["status"] == "failed":
+        run.out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run.out_dir / ERROR_FILE, f"{res['error']}\n\n{res.get('traceback') or ''}")

@@ -1,0 +1,304 @@
+"""Statistics across the runs of a sweep: ``summary.json``, ``summary.md``, ``sensitivity.png``.
+
+For each grid point, over the seeds whose run finished:
+
+* every scheme × condition: the mean over seeds of the runs' mean costs, with a Student-t
+  95 % interval across seeds (the seed-to-seed spread: data, initialisation and training all
+  change with the seed), and the per-seed means;
+* Robust against each baseline on each condition: the improvement of the across-seed means,
+  100·(baseline − robust)/|baseline|; the share of seeds where Robust's mean is lower *and* the
+  run's own paired Wilcoxon p (``results.json``'s ``wilcoxon_p``, over test examples) is below
+  ``alpha``; and a test across seeds, the paired Wilcoxon signed-rank test on the per-seed
+  means. With n seeds the exact two-sided test cannot give p below 2/2ⁿ (0.0625 for 5 seeds,
+  0.031 for 6), so with fewer than 6 seeds no across-seed test can reach p < 0.05; the
+  summary gives that floor next to every p and flags such tests as underpowered.
+
+Runs that failed are listed with their error; every number says how many seeds it rests on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from robustgame.runner import stats
+from robustgame.runner.checkpoint import atomic_write_json, atomic_write_text
+from robustgame.runner.config import BASELINES
+
+__all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
+
+
+def min_attainable_p(n: int, alternative: str = "two-sided") -> float:
+    """The smallest p the exact Wilcoxon signed-rank test can give with ``n`` pairs:
+    every difference of one sign, 1/2ⁿ one-sided, twice that two-sided."""
+    if n < 1:
+        return 1.0
+    p = 0.5 ** n
+    return min(1.0, 2 * p) if alternative == "two-sided" else p
+
+
+def _load_run(run) -> tuple[str, Any]:
+    from robustgame.runner.sweep import ERROR_FILE, run_state
+
+    try:
+        state = run_state(run.out_dir, run.config)
+    except Exception as exc:  # another sweep's run in this folder: reported, not summarised
+        return "failed", f"{type(exc).__name__}: {exc}"
+    if state == "finished":
+        return "finished", json.loads((run.out_dir / "results.json").read_text())
+    if state == "failed":
+        text = (run.out_dir / ERROR_FILE).read_text().strip()
+        return "failed", text.splitlines()[0] if text else "failed (no message)"
+    return "missing", None
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternative: str) -> dict[str, Any]:
+    seeds = [s for s, _ in rows]
+    res = [r for _, r in rows]
+    out: dict[str, Any] = {"values": dict(values), "seeds": seeds, "n_seeds": len(seeds)}
+    if not res:
+        return out
+    schemes = list(res[0]["schemes"])
+    conds = list(res[0]["schemes"]["robust"])
+    table: dict[str, dict[str, Any]] = {}
+    for s in schemes:
+        table[s] = {}
+        for c in conds:
+            per_seed = [float(r["schemes"][s][c]["mean"]) for r in res]
+            m, (lo, hi) = stats.mean_ci(per_seed, "t")
+            table[s][c] = {"mean": m, "ci95": [lo, hi], "per_seed": per_seed}
+    out["schemes"] = table
+    imp, imp_seed, share, across = {}, {}, {}, {}
+    floor = min_attainable_p(len(res), alternative)
+    for b in [b for b in BASELINES if b in table]:
+        imp[b], imp_seed[b], share[b], across[b] = {}, {}, {}, {}
+        for c in conds:
+            rm, bm = table["robust"][c]["per_seed"], table[b][c]["per_seed"]
+            imp[b][c] = _finite_or_none(stats.improvement_pct(table["robust"][c]["mean"], table[b][c]["mean"]))
+            imp_seed[b][c] = [_finite_or_none(stats.improvement_pct(r, q)) for r, q in zip(rm, bm)]
+            wins = [bool(r_ < q_ and r["wilcoxon_p"][b][c] is not None and r["wilcoxon_p"][b][c] < alpha)
+                    for r_, q_, r in zip(rm, bm, res)]
+            share[b][c] = {"share": sum(wins) / len(wins), "count": int(sum(wins)), "n": len(wins)}
+            p = stats.wilcoxon_p(rm, bm, alternative) if len(res) >= 2 else None
+            across[b][c] = {"p": p, "n": len(res), "min_attainable_p": floor, "underpowered": floor >= alpha,
+                            "robust_lower_in": int(sum(r_ < q_ for r_, q_ in zip(rm, bm)))}
+    out.update(improvement_pct=imp, improvement_pct_per_seed=imp_seed, significant_share=share, across_seeds=across)
+    nash = [r.get("equilibrium", {}).get("is_local_nash") for r in res]
+    known = [bool(v) for v in nash if isinstance(v, bool)]
+    out["local_nash"] = {"count": int(sum(known)), "n": len(known)}
+    return out
+
+
+def summarize(plan, alpha: float = 0.05) -> dict[str, Any]:
+    """The summary of ``plan``'s runs as they are on disk (see the module docstring)."""
+    base = plan.base_config
+    alternative = base.get("evaluation", {}).get("alternative", "two-sided")
+    by_point: dict[str, list[tuple[int, dict]]] = {p: [] for p, _ in plan.points}
+    failed, missing = [], []
+    run_seconds = 0.0
+    for run in plan.runs:
+        status, payload = _load_run(run)
+        if status == "finished":
+            by_point[run.point].append((run.seed, payload))
+            run_seconds += float(payload.get("timing_s", {}).get("total", 0.0) or 0.0)
+        elif status == "failed":
+            failed.append({"point": run.point, "seed": run.seed, "error": payload,
+                           "dir": str(run.out_dir.relative_to(plan.out))})
+        else:
+            missing.append({"point": run.point, "seed": run.seed})
+    points = []
+    for name, values in plan.points:
+        ps = _point_summary(values, by_point[name], alpha, alternative)
+        ps["point"] = name
+        ps["failed_seeds"] = [f["seed"] for f in failed if f["point"] == name]
+        points.append(ps)
+    n_fin = sum(len(v) for v in by_point.values())
+    return {
+        "name": base.get("name"), "config_path": plan.config_path, "overrides": list(plan.overrides),
+        "grid": plan.grid, "seeds": list(plan.seeds), "alpha": alpha, "alternative": alternative,
+        "n_runs": len(plan.runs), "n_finished": n_fin, "n_failed": len(failed), "n_missing": len(missing),
+        "failed": failed, "missing": missing, "run_seconds_total": run_seconds, "points": points,
+    }
+
+
+# -- writing ---------------------------------------------------------------------------------------
+def _fmt(x: float | None) -> str:
+    if x is None or not math.isfinite(x):
+        return "n/a"
+    if x != 0 and (abs(x) >= 1e4 or abs(x) < 1e-3):
+        return f"{x:.3e}"
+    return f"{x:.4g}"
+
+
+def _fmt_p(p: float | None) -> str:
+    return "n/a" if p is None else (f"{p:.2e}" if p < 1e-3 else f"{p:.3f}")
+
+
+def _label(values: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={v}" for k, v in values.items()) or "(base)"
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """``summary.md``: headline comparisons per grid point, then every scheme's means."""
+    from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE
+
+    a = summary["alpha"]
+    lines = [f"## Sweep of {summary.get('name') or 'experiment'}: {len(summary['points'])} grid points × "
+             f"{len(summary['seeds'])} seeds", ""]
+    lines.append(f"Configuration: `{summary.get('config_path')}`"
+                 + (f" with `{' '.join(summary['overrides'])}`" if summary["overrides"] else "") + "; grid: "
+                 + "; ".join(f"`{k}` ∈ {v}" for k, v in summary["grid"].items()) + f"; seeds {summary['seeds']}.")
+    lines.append("")
+    lines.append(f"**Rests on {summary['n_finished']} of {summary['n_runs']} runs** "
+                 f"({summary['n_failed']} failed, {summary['n_missing']} not finished). "
+                 f"Total compute of the finished runs: {summary['run_seconds_total']:.0f} s.")
+    if "this_invocation" in summary:
+        lines[-1] += f" Wall time of the last `robustgame sweep` call: {summary['this_invocation']['wall_s']:.0f} s."
+    pts = [p for p in summary["points"] if p.get("n_seeds")]
+    if pts:
+        n_min = min(p["n_seeds"] for p in pts)
+        floor = min_attainable_p(n_min, summary["alternative"])
+        lines += ["", f"Each cell: improvement of Robust's across-seed mean cost over the baseline's, "
+                      f"100·(baseline − robust)/|baseline|; *sig* = seeds where Robust's mean is lower and the run's "
+                      f"paired Wilcoxon p (over test examples, {summary['alternative']}) < {a}; *p* = paired Wilcoxon "
+                      f"signed-rank test across seeds on the per-seed means."]
+        if floor >= a:
+            lines += ["", f"With {n_min} seeds the across-seed test is underpowered: the smallest p it can give is "
+                          f"{floor:.3g} (every seed on one side), so it cannot reach p < {a}; read the per-seed "
+                          f"shares, or sweep ≥ 6 seeds (floor 0.031) — ≥ 8 for a test with real power."]
+        conds = list(pts[0]["schemes"]["robust"])
+        lines += ["", "| grid point | Robust vs | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds) + " |",
+                  "|---|---" + "|---" * len(conds) + "|"]
+        for p in pts:
+            for b in p["improvement_pct"]:
+                cells = []
+                for c in conds:
+                    sh, ac = p["significant_share"][b][c], p["across_seeds"][b][c]
+                    cells.append(f"{_fmt(p['improvement_pct'][b][c])} % · sig {sh['count']}/{sh['n']} · "
+                                 f"p {_fmt_p(ac['p'])}")
+                lines.append(f"| {_label(p['values'])} (n={p['n_seeds']}) | {SCHEME_STYLE.get(b, (b,))[0]} | "
+                             + " | ".join(cells) + " |")
+        lines += ["", "Mean over seeds of each run's mean per-sample cost, with the 95 % Student-t interval across "
+                      "seeds (lower is better):", "",
+                  "| grid point | scheme | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds) + " |",
+                  "|---|---" + "|---" * len(conds) + "|"]
+        for p in pts:
+            for s, row in p["schemes"].items():
+                cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]"
+                         for c in conds]
+                lines.append(f"| {_label(p['values'])} | {SCHEME_STYLE.get(s, (s,))[0]} | " + " | ".join(cells) + " |")
+        nash = [(p, p["local_nash"]) for p in pts if p["local_nash"]["n"]]
+        if nash:
+            lines += ["", "Equilibrium check (runs whose final Robust parameters pass as a local Nash point): "
+                      + "; ".join(f"{_label(p['values'])}: {ln['count']}/{ln['n']}" for p, ln in nash) + "."]
+    if summary["failed"]:
+        lines += ["", f"Failed runs ({summary['n_failed']}; tracebacks in each folder's error.txt):", ""]
+        lines += [f"- `{f['dir']}`: {f['error']}" for f in summary["failed"]]
+    if summary["missing"]:
+        lines += ["", "Not finished (start the same sweep again to run them): "
+                  + ", ".join(f"{m['point']}/seed{m['seed']}" for m in summary["missing"])]
+    return "\n".join(lines) + "\n"
+
+
+def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str = "random",
+                     condition: str = "ood") -> bool:
+    """Heat map of Robust's improvement over ``baseline`` on ``condition`` over the first two
+    grid keys with more than one value (rows: the first), each cell annotated with the share
+    of significant seeds; one panel per combination of any further keys. Returns whether a
+    figure was written (it needs a swept key and at least one finished run)."""
+    from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE, _save
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import TwoSlopeNorm
+
+    grid = summary["grid"]
+    swept = [k for k, v in grid.items() if len(v) > 1] or list(grid)
+    if not swept or not any(p.get("n_seeds") for p in summary["points"]):
+        return False
+    rows_key = swept[0]
+    cols_key = swept[1] if len(swept) > 1 else None
+    rest = [k for k in swept[2:]]
+    rv = grid[rows_key]
+    cv = grid[cols_key] if cols_key else [None]
+    panels = [dict(zip(rest, combo)) for combo in _product([grid[k] for k in rest])]
+
+    def cell(values_fixed):
+        for p in summary["points"]:
+            if all(p["values"].get(k) == v for k, v in values_fixed.items()) and p.get("n_seeds"):
+                b = p.get("improvement_pct", {}).get(baseline, {})
+                if condition in b:
+                    return b[condition], p["significant_share"][baseline][condition], p["n_seeds"]
+        return None
+
+    data = []
+    for fixed in panels:
+        m = np.full((len(rv), len(cv)), np.nan)
+        notes = [["n/a"] * len(cv) for _ in rv]
+        for i, r in enumerate(rv):
+            for j, c in enumerate(cv):
+                key = {rows_key: r, **({cols_key: c} if cols_key else {}), **fixed}
+                got = cell(key)
+                if got is not None and got[0] is not None:
+                    m[i, j] = got[0]
+                    notes[i][j] = f"{got[0]:+.1f} %\nsig {got[1]['count']}/{got[1]['n']}"
+        data.append((fixed, m, notes))
+    finite = np.concatenate([d[1][np.isfinite(d[1])] for d in data])
+    if finite.size == 0:
+        return False
+    lim = max(float(np.abs(finite).max()), 1e-9)
+    norm = TwoSlopeNorm(vmin=-lim, vcenter=0.0, vmax=lim)
+    fig, axes = plt.subplots(1, len(panels), figsize=(1.2 + 1.5 * len(cv) * len(panels), 1.0 + 1.1 * len(rv)),
+                             squeeze=False)
+    for ax, (fixed, m, notes) in zip(axes[0], data):
+        im = ax.imshow(m, cmap="RdBu", norm=norm, origin="lower", aspect="auto")
+        for i in range(len(rv)):
+            for j in range(len(cv)):
+                ax.text(j, i, notes[i][j], ha="center", va="center", fontsize=8,
+                        color="white" if np.isfinite(m[i, j]) and abs(m[i, j]) > 0.6 * lim else "black")
+        ax.set_yticks(range(len(rv)), [str(v) for v in rv])
+        ax.set_ylabel(rows_key)
+        ax.set_xticks(range(len(cv)), [str(v) for v in cv] if cols_key else [""])
+        ax.set_xlabel(cols_key or "")
+        if fixed:
+            ax.set_title(", ".join(f"{k}={v}" for k, v in fixed.items()), fontsize=9)
+    n_seeds = len(summary["seeds"])
+    fig.suptitle(f"{summary.get('name') or ''}: Robust vs {SCHEME_STYLE.get(baseline, (baseline,))[0]} on "
+                 f"{CONDITION_LABELS.get(condition, condition)}, improvement of the mean over {n_seeds} seeds\n"
+                 f"(blue: Robust better; sig = seeds with Robust lower and Wilcoxon p < {summary['alpha']})",
+                 fontsize=9)
+    fig.colorbar(im, ax=list(axes[0]), label="improvement %", shrink=0.9)
+    _save(fig, path)
+    return True
+
+
+def _product(lists):
+    import itertools
+
+    return itertools.product(*lists) if lists else [()]
+
+
+def write_summary(summary: dict[str, Any], out: str | Path) -> None:
+    """``summary.json``, ``summary.md`` and (where there is something to map) ``sensitivity.png``."""
+    out = Path(out)
+    summary["figure"] = plot_sensitivity(summary, out / "sensitivity.png") and "sensitivity.png"
+    atomic_write_json(out / "summary.json", _json_safe(summary))
+    atomic_write_text(out / "summary.md", format_summary(summary))
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj

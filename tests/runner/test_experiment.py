@@ -1,0 +1,157 @@
+"""The runner end to end on a tiny ARIMA configuration: outputs, results.json shape, resume, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from robustgame.cli import main
+from robustgame.errors import ConfigError
+from robustgame.runner import OUTPUT_FILES, RunInterrupted, load_config, run_experiment
+from robustgame.runner.build import load_data
+from robustgame.runner.experiment import added_rows, scheme_training_set
+from robustgame.runner.train import ADV_MASK
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+TINY = [
+    "name=tiny", "dataset.n_train=48", "dataset.n_test=24", "dataset.n_ood=24", "dataset.n_extra=48",
+    "dataset.real_series=[nile]", "dataset.real_stride=10",
+    "forecaster.hidden_size=16", "adversary.hidden_size=16",
+    "pretrain.epochs=3", "pretrain.batch_size=16", "finetune.epochs=2", "finetune.batch_size=16",
+    "game.iterations=4", "equilibrium.n_samples=24", "evaluation.n_trajectories=2",
+]
+SCHEMES = {"original", "data_added", "random", "robust"}
+CONDITIONS = {"original", "ood", "adversarial", "real"}
+
+
+def tiny(*extra: str):
+    return load_config(CONFIGS / "arima_quick.yaml", TINY + list(extra))
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("run") / "tiny"
+    return out, run_experiment(tiny(), out, progress=False)
+
+
+def _finite(x) -> bool:
+    return isinstance(x, float) and math.isfinite(x)
+
+
+def test_every_output_file_exists_and_results_have_the_documented_shape(finished):
+    out, results = finished
+    for name in OUTPUT_FILES:
+        assert (out / name).is_file(), name
+    for png in ("costs.png", "trajectories.png", "training.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk == results
+    assert set(on_disk) == {"config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s"}
+    assert set(on_disk["schemes"]) == SCHEMES
+    for scheme, conds in on_disk["schemes"].items():
+        assert set(conds) == CONDITIONS
+        for cond, entry in conds.items():
+            assert set(entry) == {"mean", "ci95", "per_sample"}
+            n = 24 if cond != "real" else len(on_disk["schemes"]["robust"]["real"]["per_sample"])
+            assert len(entry["per_sample"]) == n and n > 0
+            assert all(_finite(v) for v in entry["per_sample"])
+            lo, hi = entry["ci95"]
+            assert _finite(entry["mean"]) and lo <= entry["mean"] <= hi
+            assert entry["mean"] == pytest.approx(float(np.mean(entry["per_sample"])))
+    for table in ("improvement_pct", "wilcoxon_p"):
+        assert set(on_disk[table]) == SCHEMES - {"robust"}
+        for b, row in on_disk[table].items():
+            assert set(row) == CONDITIONS and all(_finite(v) for v in row.values())
+    assert all(0.0 < p <= 1.0 for row in on_disk["wilcoxon_p"].values() for p in row.values())
+    assert isinstance(on_disk["equilibrium"], dict) and on_disk["equilibrium"]
+    assert all(_finite(v) and v >= 0 for v in on_disk["timing_s"].values())
+    assert on_disk["config"] == tiny().to_dict()
+    table = (out / "table.md").read_text()
+    assert "| **Robust** |" in table and "Synthetic Adversarial" in table and "p = " in table
+
+
+def test_comparisons_are_recomputed_from_the_per_sample_costs(finished):
+    from scipy.stats import wilcoxon
+
+    _, results = finished
+    s = results["schemes"]
+    for b in ("original", "data_added", "random"):
+        for c in CONDITIONS:
+            r, base = np.array(s["robust"][c]["per_sample"]), np.array(s[b][c]["per_sample"])
+            assert results["improvement_pct"][b][c] == pytest.approx(100 * (base.mean() - r.mean()) / abs(base.mean()))
+            assert results["wilcoxon_p"][b][c] == pytest.approx(wilcoxon(r, base).pvalue)
+
+
+def test_adversarial_condition_is_worse_for_the_clean_baseline_than_clean_data(finished):
+    # the adversary θa* ascends 𝒥, so on the same test histories it should not lower Original's cost
+    _, results = finished
+    s = results["schemes"]["original"]
+    assert s["adversarial"]["mean"] >= s["original"]["mean"] - 1e-6
+
+
+def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(finished, tmp_path):
+    _, reference = finished
+    out = tmp_path / "resumed"
+    cfg = tiny()
+    with pytest.raises(RunInterrupted):  # inside a fine-tuning phase
+        run_experiment(cfg, out, progress=False, stop_after=("finetune_data_added", 1))
+    with pytest.raises(RunInterrupted):  # inside the game
+        run_experiment(None, out, resume=True, progress=False, stop_after=("robust", 2))
+    with pytest.raises(RunInterrupted):  # at a phase boundary
+        run_experiment(cfg, out, resume=True, progress=False, stop_after=("evaluate", -1))
+    results = run_experiment(None, out, resume=True, progress=False)
+    for scheme in SCHEMES:
+        for cond in CONDITIONS:
+            np.testing.assert_allclose(results["schemes"][scheme][cond]["per_sample"],
+                                       reference["schemes"][scheme][cond]["per_sample"], rtol=1e-5, atol=1e-7)
+    ref_game = torch.load(Path(finished[0]) / "checkpoints/latest.pt", weights_only=True)["logs"]["robust"]
+    new_game = torch.load(out / "checkpoints/latest.pt", weights_only=True)["logs"]["robust"]
+    np.testing.assert_allclose(new_game["game_cost"], ref_game["game_cost"], rtol=1e-5)
+    assert "resuming" in (out / "run.log").read_text()
+
+
+def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished):
+    out, _ = finished
+    with pytest.raises(ConfigError, match="already holds a run"):
+        run_experiment(tiny(), out, progress=False)
+    with pytest.raises(ConfigError, match=r"differs .*game.iterations"):
+        run_experiment(tiny("game.iterations=9"), out, resume=True, progress=False)
+
+
+def test_scheme_training_sets_have_the_same_number_of_added_examples():
+    cfg = tiny()
+    data = load_data(cfg, ("train", "extra"))
+    n = data.splits["train"].batch_size[0]
+    sets = {s: scheme_training_set(s, cfg, data.splits, data.normalizer, None) for s in SCHEMES}
+    assert sets["original"].batch_size[0] == n
+    assert {sets[s].batch_size[0] for s in ("data_added", "random", "robust")} == {2 * n}
+    for s in ("data_added", "random", "robust"):  # the originals come first, unchanged
+        torch.testing.assert_close(sets[s]["history"][:n], data.splits["train"]["history"])
+    # Random's noisy copies and Robust's adversarial rows are the same training rows
+    torch.testing.assert_close(sets["random"]["future"][n:], sets["robust"]["future"][n:])
+    assert not torch.equal(sets["random"]["history"][n:], sets["robust"]["history"][n:])
+    idx = added_rows(n, n, 0)
+    assert sorted(idx.tolist()) == list(range(n))
+    assert sets["robust"][ADV_MASK].tolist() == [False] * n + [True] * n
+    # Random's noise is unit-variance in normalised units
+    z = (sets["random"]["history"][n:] - sets["robust"]["history"][n:]) / data.normalizer.history_std
+    assert 0.8 < float(z.std()) < 1.2
+
+
+def test_cli_run_show_list_and_errors(finished, tmp_path, capsys):
+    out, _ = finished
+    assert main(["show", str(out)]) == 0
+    assert "| **Robust** |" in capsys.readouterr().out
+    assert main(["list"]) == 0
+    listing = capsys.readouterr().out
+    assert "forecaster: " in listing and "mlp" in listing and "solver: " in listing
+    assert main(["run", str(CONFIGS / "arima_quick.yaml"), "game.iteratons=2", "--out", str(tmp_path / "x")]) == 2
+    assert "did you mean 'iterations'" in capsys.readouterr().err
+    assert main(["run", str(CONFIGS / "arima_quick.yaml"), "controller.name=mpc_natve", "--out", str(tmp_path / "y")]) == 2
+    assert "Did you mean 'mpc_native'" in capsys.readouterr().err
+    assert main(["show", str(tmp_path / "nothing")]) == 2

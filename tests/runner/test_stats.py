@@ -1,0 +1,90 @@
+"""The runner's statistics against independent computations (closed forms, enumeration)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from robustgame.errors import InvalidInputError, ShapeError
+from robustgame.runner import stats
+
+
+def test_t_interval_matches_the_formula_with_a_tabulated_quantile():
+    x = [1.0, 2.0, 4.0, 7.0, 11.0]
+    # t_{0.975, 4} = 2.776445105 (statistical tables); s = sample std with n - 1
+    mean = sum(x) / 5
+    s = math.sqrt(sum((v - mean) ** 2 for v in x) / 4)
+    half = 2.776445105 * s / math.sqrt(5)
+    lo, hi = stats.t_interval(x)
+    assert lo == pytest.approx(mean - half, abs=1e-8)
+    assert hi == pytest.approx(mean + half, abs=1e-8)
+
+
+def test_t_interval_of_one_sample_is_the_point():
+    assert stats.t_interval([3.5]) == (3.5, 3.5)
+
+
+def test_bootstrap_interval_agrees_with_t_interval_on_normal_data():
+    rng = np.random.default_rng(1)
+    x = rng.normal(5.0, 2.0, size=400)
+    lo_t, hi_t = stats.t_interval(x)
+    lo_b, hi_b = stats.bootstrap_interval(x, n_resamples=4000, seed=0)
+    assert lo_b < x.mean() < hi_b
+    assert (hi_b - lo_b) == pytest.approx(hi_t - lo_t, rel=0.1)
+    assert stats.bootstrap_interval(x, n_resamples=500, seed=3) == stats.bootstrap_interval(x, n_resamples=500, seed=3)
+
+
+def _exact_wilcoxon_two_sided(d):
+    """p-value by enumerating all 2^n sign assignments of the ranks (no ties, no zeros)."""
+    d = np.asarray(d, dtype=float)
+    ranks = np.argsort(np.argsort(np.abs(d))) + 1
+    w_plus = ranks[d > 0].sum()
+    total = ranks.sum()
+    stat = min(w_plus, total - w_plus)
+    count = 0
+    n_all = 0
+    for signs in itertools.product([0, 1], repeat=len(d)):
+        wp = sum(r for r, s in zip(ranks, signs) if s)
+        n_all += 1
+        if min(wp, total - wp) <= stat:
+            count += 1
+    return count / n_all
+
+
+def test_wilcoxon_matches_exact_enumeration():
+    robust = np.array([1.0, 2.1, 0.5, 3.3, 1.2, 0.9, 2.8, 0.4, 1.7])
+    base = np.array([1.6, 2.0, 1.9, 4.0, 2.5, 1.25, 3.1, 1.5, 1.2])
+    d = robust - base
+    assert len(set(np.abs(d).round(12))) == len(d) and np.all(d != 0)
+    assert stats.wilcoxon_p(robust, base) == pytest.approx(_exact_wilcoxon_two_sided(d), rel=1e-9)
+
+
+def test_wilcoxon_hand_computed_case():
+    # d = [-1, -2, -3, -4, +5]: ranks 1..5, W+ = 5, W- = 10, min = 5. Of the 32 sign patterns,
+    # those with min(W+, 15 - W+) <= 5 are W+ in {0..5} or {10..15}: 1+1+1+2+2+3 = 10 each side.
+    robust = np.array([0.0, 0.0, 0.0, 0.0, 5.0])
+    base = np.array([1.0, 2.0, 3.0, 4.0, 0.0])
+    assert stats.wilcoxon_p(robust, base) == pytest.approx(20 / 32)
+
+
+def test_wilcoxon_one_sided_and_degenerate_cases():
+    r = np.arange(1.0, 21.0)
+    b = r + 1.0 + 0.01 * np.arange(20)  # robust always lower
+    assert stats.wilcoxon_p(r, b, alternative="less") < 1e-4
+    assert stats.wilcoxon_p(r, b, alternative="greater") > 0.99
+    assert stats.wilcoxon_p(r, r.copy()) == 1.0
+    with pytest.raises(ShapeError, match="equal lengths"):
+        stats.wilcoxon_p([1.0, 2.0], [1.0])
+
+
+def test_improvement_and_summary():
+    assert stats.improvement_pct(50.0, 100.0) == pytest.approx(50.0)
+    assert stats.improvement_pct(150.0, 100.0) == pytest.approx(-50.0)
+    s = stats.summarize([1.0, 2.0, 3.0])
+    assert set(s) == {"mean", "ci95", "per_sample"}
+    assert s["mean"] == 2.0 and s["per_sample"] == [1.0, 2.0, 3.0] and s["ci95"][0] < 2.0 < s["ci95"][1]
+    with pytest.raises(InvalidInputError, match="non-finite"):
+        stats.summarize([1.0, float("nan")])
