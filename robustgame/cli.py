@@ -8,6 +8,7 @@
     robustgame list [KIND]                                    registered components, per kind
     robustgame show DIR                                       print a finished run's table
     robustgame demo                                           configs/arima_quick.yaml -> runs/arima_quick
+    robustgame sweep CONFIG --seeds 0-4 --grid K=V1,V2 --out DIR  seeds x grid as Ray tasks (resumable)
 
 Exit status: 0 on success, 2 for a configuration error (with a suggestion where one applies),
 130 when interrupted (a checkpoint is saved; resume with ``--resume``).
@@ -96,6 +97,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    # the sweep lives in robustgame.runner.sweep (Ray is imported there, only when runs start)
+    from robustgame.runner.sweep import plan_sweep, run_sweep
+
+    config, overrides = _split_config(args.items)
+    if config is None:
+        print("error: give a configuration file (e.g. configs/arima_quick.yaml)", file=sys.stderr)
+        return 2
+    plan = plan_sweep(config, args.seeds, args.grid, args.out, overrides + list(args.set))
+    summary = run_sweep(plan, address=args.address, num_cpus=args.num_cpus, cpus_per_task=args.cpus_per_task,
+                        max_concurrent=args.max_concurrent, send_files=args.send_files, alpha=args.alpha)
+    return 0 if summary["n_failed"] == 0 and summary["n_missing"] == 0 else 1
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="robustgame", description="Robust forecasting games: run and inspect experiments.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -121,6 +136,25 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="runs/arima_quick")
     d.add_argument("--no-progress", action="store_true")
     d.set_defaults(func=_cmd_demo)
+
+    sw = sub.add_parser("sweep", help="run a configuration over seeds x a grid of values, as Ray tasks (needs ray)")
+    sw.add_argument("items", nargs="*", metavar="CONFIG [key.sub=value ...]",
+                    help="a YAML configuration file, then overrides applied to every run")
+    sw.add_argument("--seeds", default="0-4", help="seeds, e.g. 0-9 or 0,3,7 (default 0-4)")
+    sw.add_argument("--grid", nargs="+", action="extend", default=[], metavar="KEY=V1,V2",
+                    help="swept values, e.g. game.lambda_f=1,2,5 game.lambda_a=1,2,5 (the product is run)")
+    sw.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                    help="more overrides for every run (may come after --grid)")
+    sw.add_argument("--out", required=True, help="sweep directory: runs/<point>/seed<k>, summary.json/.md, "
+                                                 "sensitivity.png; the same DIR again resumes")
+    sw.add_argument("--address", default=None, help="Ray cluster address (default: start Ray on this machine)")
+    sw.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    sw.add_argument("--cpus-per-task", type=float, default=1, help="CPUs (and torch threads) per run (default 1)")
+    sw.add_argument("--max-concurrent", type=int, default=None, help="at most this many runs at once")
+    sw.add_argument("--send-files", action="store_true",
+                    help="workers do not share --out's file system: runs write on the worker and send files back")
+    sw.add_argument("--alpha", type=float, default=0.05, help="significance level of the summary (default 0.05)")
+    sw.set_defaults(func=_cmd_sweep)
     return p
 
 
