@@ -77,7 +77,8 @@ def lane_change_section(seed: int, behaviour: str, quick: bool, workers: int, ca
             f"| {split} | {s['n']} | {s['n_trials']} | {100 * s['acceptance']:.1f}% | {s['rejected_crashed']} / "
             f"{s['rejected_incomplete']} / {s['rejected_ego_lc_outside']} / {s['rejected_speed']} | "
             f"{_fmt(s['vx_range'], 1)} | {s['vy_absmax']:.2f} | {100 * s['ego_lc_in_future']:.0f}% | "
-            f"{100 * s['other_lc_in_window']:.0f}% | {100 * s['both_lc_in_window']:.0f}% | {100 * s['ego_first']:.0f}% | "
+            f"{100 * s['other_lc_in_window']:.0f}% | {100 * s['both_lc_in_window']:.0f}% | "
+            f"{100 * s['ego_first']:.0f}% | "
             f"{100 * s['ego_yields']:.0f}% | {s['generation_seconds']:.1f} |")
     n_all = sum(ds.summary(sp)["n"] for sp in ds.split_names)
     lines += ["", f"Total generation: {total:.1f} s for {n_all} windows ({n_all / max(total, 1e-9):.1f} windows/s, "

@@ -120,7 +120,8 @@ class Normalizer:
                         ("future_mean", future_mean), ("future_std", future_std)):
             t = torch.as_tensor(np.asarray(v, dtype=np.float64)).to(dtype)
             if t.ndim != 1:
-                raise ShapeError(f"Normalizer {name} must be a vector of per-channel values, got shape {list(t.shape)}.")
+                raise ShapeError(f"Normalizer {name} must be a vector of per-channel values, got shape "
+                                 f"{list(t.shape)}.")
             if not torch.isfinite(t).all():
                 raise InvalidInputError(f"Normalizer {name} has NaN or inf entries: {t.tolist()}.")
             parts[name] = t
@@ -146,7 +147,8 @@ class Normalizer:
         h = np.asarray(history.detach().cpu().double() if torch.is_tensor(history) else history, dtype=np.float64)
         f = np.asarray(future.detach().cpu().double() if torch.is_tensor(future) else future, dtype=np.float64)
         if h.ndim != 3 or f.ndim != 3:
-            raise ShapeError(f"Normalizer.fit expects history [N, H, p] and future [N, F, q], got {h.shape}, {f.shape}.")
+            raise ShapeError(f"Normalizer.fit expects history [N, H, p] and future [N, F, q], got {h.shape}, "
+                             f"{f.shape}.")
         if h.shape[0] == 0:
             raise InvalidInputError("cannot fit a Normalizer on an empty training split (N = 0).")
         hs = h.reshape(-1, h.shape[-1])
@@ -194,7 +196,8 @@ class Normalizer:
         return {k: getattr(self, k).tolist() for k in ("history_mean", "history_std", "future_mean", "future_std")}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {k: getattr(self, k).double().numpy() for k in ("history_mean", "history_std", "future_mean", "future_std")}
+        names = ("history_mean", "history_std", "future_mean", "future_std")
+        return {k: getattr(self, k).double().numpy() for k in names}
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], dtype: torch.dtype = torch.float32) -> "Normalizer":
@@ -276,9 +279,6 @@ class ForecastDataset:
                 if params is not None:
                     store.save_normalizer(self.name, params, self._normalizer.to_arrays())
         return self._normalizer
-
-    def __len__(self) -> int:
-        return len(self.split_names)
 
     def __repr__(self) -> str:
         i = self.info

@@ -76,7 +76,8 @@ def find_recordings(root: str | Path) -> tuple[Path, list[int]]:
         raise InvalidInputError(f"highD root {str(root)!r} is not a directory; pass the folder holding "
                                 f"NN_tracks.csv, NN_tracksMeta.csv and NN_recordingMeta.csv (or its parent).")
     for d in (root, root / "data"):
-        recs = sorted(int(m.group(1)) for p in d.glob("*_tracks.csv") if (m := re.fullmatch(r"(\d+)_tracks\.csv", p.name)))
+        names = (re.fullmatch(r"(\d+)_tracks\.csv", p.name) for p in d.glob("*_tracks.csv"))
+        recs = sorted(int(m.group(1)) for m in names if m)
         if recs:
             return d, recs
     raise InvalidInputError(f"no highD recordings (files named NN_tracks.csv) in {str(root)!r} or its data/ folder.")
@@ -341,10 +342,12 @@ class HighDDataset(ForecastDataset):
         for rec in self.recordings:
             windows += self._recording_windows(rec, counts)
         if not windows:
+            why = (f"require_swap=True needs the partner to change lanes the opposite way within "
+                   f"{self.swap_window_s:g} s" if self.require_swap else "no neighbour in the target lane")
             raise InvalidInputError(
                 f"no usable pair in {str(self.data_dir)!r} (recordings {self.recordings}): {counts['lane_changes']} "
                 f"lane changes of {sorted(self.classes)}; {counts['no_partner']} without a partner "
-                f"({'require_swap=True needs the partner to change lanes the opposite way within ' f'{self.swap_window_s:g} s' if self.require_swap else 'no neighbour in the target lane'}), "
+                f"({why}), "
                 f"{counts['too_short']} with under {(self.history_len + self.horizon) * self.dt:g} s of joint track "
                 f"around the change, {counts['mixed_speed']} neither all <= {self.v_max:g} m/s nor all > "
                 f"{self.v_max:g} m/s." + (" Try require_swap=False." if self.require_swap else ""))

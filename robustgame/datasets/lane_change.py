@@ -29,7 +29,8 @@ reports the shares of windows where each car's lane change falls inside the wind
 
 A trial is kept only if neither car crashed, both completed their lane change within the
 trial, the ego's midline crossing lies inside the future (``require_ego_lc_in_future``; it
-can fall outside only when the crossing comes less than H steps after the start), and the window passes the speed filter: ``"train"``, ``"test"`` and ``"extra"`` keep
+can fall outside only when the crossing comes less than H steps after the start), and the
+window passes the speed filter: ``"train"``, ``"test"`` and ``"extra"`` keep
 windows where every |vx|, |vy| of both cars is <= ``v_max`` = 35 m/s; ``"ood"`` is simulated
 in the fast regime and keeps windows where every vx of both cars is > 35 m/s (a covariate
 shift: same drivers, higher speeds). Trials are drawn until each split has its size.
@@ -138,7 +139,8 @@ class LaneChangeDataset(ForecastDataset):
     def __init__(self, seed: int = 0, dtype="float32", cache_dir=None, cache: bool = True, *,
                  n_train: int = 500, n_test: int = 100, n_ood: int = 100, n_extra: int | None = None,
                  behaviour: str = "negotiate", history_len: int = 20, horizon: int = 20, dt: float = 0.1,
-                 sim_hz: int = 20, trial_seconds: float = 10.0, lead_in_seconds: float = 2.0, crossing_step: Sequence[int] = (3, 17),
+                 sim_hz: int = 20, trial_seconds: float = 10.0, lead_in_seconds: float = 2.0,
+                 crossing_step: Sequence[int] = (3, 17),
                  v_max: float = 35.0, regimes: Mapping[str, Mapping[str, Any]] | None = None,
                  relative_x: bool = True, require_ego_lc_in_future: bool = True, workers: int = 1,
                  max_trials: int | None = None,
@@ -213,7 +215,8 @@ class LaneChangeDataset(ForecastDataset):
         return {"version": GENERATOR_VERSION, "highway_env": hv, "seed": self.seed, "n": self.sizes[split],
                 "behaviour": self.behaviour, "regime": self.regimes[self._regime_name(split)],
                 "H": self.history_len, "F": self.horizon, "dt": self.dt, "sim_hz": self.sim_hz,
-                "n_record": self.n_record, "lead_in": self.lead_in, "crossing_step": list(self.crossing_step), "v_max": self.v_max,
+                "n_record": self.n_record, "lead_in": self.lead_in, "crossing_step": list(self.crossing_step),
+                "v_max": self.v_max,
                 "relative_x": self.relative_x, "require_ego_lc_in_future": self.require_ego_lc_in_future,
                 "max_trials": self.max_trials}
 

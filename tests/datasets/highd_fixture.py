@@ -67,7 +67,8 @@ def write_recording(folder, rec: int, motion, seconds: float = 10.0, fps: float 
                 nb["precedingId" if ahead else "followingId"] = o + 1
             else:
                 side = "left" if S[o, k, 1] > S[i, k, 1] else "right"
-                where = "Alongside" if abs(S[o, k, 0] - S[i, k, 0]) < LENGTH else ("Preceding" if ahead else "Following")
+                along = abs(S[o, k, 0] - S[i, k, 0]) < LENGTH
+                where = "Alongside" if along else ("Preceding" if ahead else "Following")
                 nb[f"{side}{where}Id"] = o + 1
             rows.append({"frame": int(f) + 1, "id": i + 1, "x": xc[i, k] - LENGTH / 2, "y": yc[i, k] - WIDTH / 2,
                          "width": LENGTH, "height": WIDTH, "xVelocity": xv[i, k] * velocity_scale,

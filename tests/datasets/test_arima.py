@@ -114,8 +114,10 @@ def test_matches_statsmodels_draw_for_draw():
     for i in range(5):
         mean = m["mu"][i] / (1 - m["alpha"][i])
         rows = iter(z[i])
-        ref = arma_generate_sample([1, -m["alpha"][i]], [1, m["beta"][i]], 49, scale=0.01,
-                                   distrvs=lambda size: np.array([next(rows) for _ in range(int(np.prod(size)))]), burnin=0)
+        def draws(size, rows=rows):
+            return np.array([next(rows) for _ in range(int(np.prod(size)))])
+
+        ref = arma_generate_sample([1, -m["alpha"][i]], [1, m["beta"][i]], 49, scale=0.01, distrvs=draws, burnin=0)
         np.testing.assert_allclose(s[i, 1:], ref + mean, atol=1e-12)
         assert s[i, 0] == pytest.approx(mean)
 
@@ -182,3 +184,14 @@ def test_errors():
     assert "real" not in ds.split_names
     with pytest.raises(ConfigError, match="no split 'valid'"):
         ds.split("valid")
+
+
+def test_golden_values_same_on_every_machine():
+    # fixed numbers: a change of seeding, draw order or recursion (or of numpy's streams) shows here
+    ds = make("dataset", "arima", seed=0, dtype="float64", n_train=3, real_series=())
+    m = ds.metadata("train")
+    np.testing.assert_allclose(m["mu"], [0.40339901, 0.16319155, 0.42753089], atol=1e-8)
+    np.testing.assert_allclose(m["alpha"], [0.66188129, 0.23417069, 0.31881101], atol=1e-8)
+    np.testing.assert_allclose(m["beta"], [0.86547064, 0.85927187, 0.85602564], atol=1e-8)
+    np.testing.assert_allclose(ds.split("train")["future"][:, -1, 0].numpy(), [1.17821441, 0.21260442, 0.64305318],
+                               atol=1e-8)
