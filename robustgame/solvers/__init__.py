@@ -1,4 +1,12 @@
 """Game solvers: seek a local equilibrium of min over one parameter set, max over another.
 
-Every public module here is imported when the registry is first queried.
+Registered solvers (``make("solver", NAME, min_params=..., max_params=..., lr_min=..., lr_max=...)``):
+``alternating_adam`` (the paper's), ``simultaneous_gda`` and ``follow_the_ridge``; see
+:mod:`robustgame.solvers.base` for the protocol and :mod:`robustgame.solvers.equilibrium` for
+:func:`check_equilibrium`. Every public module here is imported when the registry is first queried.
 """
+
+from robustgame.solvers.base import GameSolverBase
+from robustgame.solvers.equilibrium import EquilibriumReport, check_equilibrium
+
+__all__ = ["GameSolverBase", "EquilibriumReport", "check_equilibrium"]

@@ -235,24 +235,29 @@ class _Oracle:
         else:
             hv_db = self.hvp_db(v)
         hv_fd = self.hvp_fd(v, h)
-        # the finite difference moved the parameters in place (and back), which invalidates the
+        hv_fd2 = self.hvp_fd(v, 2.0 * h)
+        # the finite differences moved the parameters in place (and back), which invalidates the
         # graph kept for double backward: build it again at the restored point
         grads = torch.autograd.grad(self._loss(), self.params, create_graph=True, allow_unused=True,
                                     materialize_grads=True)
         self._graph_grads = list(grads)
         diff = (hv_db - hv_fd).norm().item()
         size = max(hv_db.norm().item(), hv_fd.norm().item())
-        # finite differences are only trusted to about sqrt(eps)·‖∇𝒥‖/h in rounding error
-        noise = 10.0 * float(torch.finfo(self.dtype).eps) ** 0.5 * max(self.grad.norm().item(), 1e-30)
-        if size > 0 and diff > rtol * size + noise:
+        # how far central differences can be trusted here (rounding, truncation): the spread
+        # between two step sizes; double backward is overruled only by a clearly larger gap
+        fd_spread = (hv_fd - hv_fd2).norm().item()
+        if size > 0 and diff > max(rtol * size, 10.0 * fd_spread):
             self.method = "finite_difference"
             self._graph_grads = None
             self.reason = (f"double backward disagreed with central differences along a random direction "
-                           f"(relative difference {diff / size:.2e} > {rtol:g}): the closure's backward is not "
-                           f"fully twice differentiable")
+                           f"(relative difference {diff / size:.2e} > {rtol:g}, central differences "
+                           f"self-consistent to {fd_spread / size:.1e}): the closure's backward is not fully "
+                           f"twice differentiable")
         else:
             rel = 0.0 if size == 0 else diff / size
-            self.reason = f"double backward is available and agrees with central differences (rel. diff {rel:.1e})"
+            spread = 0.0 if size == 0 else fd_spread / size
+            self.reason = (f"double backward is available and consistent with central differences along a "
+                           f"random direction (rel. diff {rel:.1e}; central differences' own spread {spread:.1e})")
 
 
 # -- eigenvalues ------------------------------------------------------------------------------
