@@ -267,7 +267,7 @@ def plan_sweep(
             raise ConfigError(f"{p} does not hold a mapping of sections")
         config_path = str(p)
     base = apply_overrides(data, overrides)
-    out = Path(out)
+    out = Path(out).absolute()  # workers need not share this process's working directory
     keys = list(grid_d)
     runs: list[SweepRun] = []
     names: dict[str, int] = {}

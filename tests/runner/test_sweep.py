@@ -1,0 +1,215 @@
+"""Sweeps on a local Ray instance: the summary against the runs' own results.json, resume of a
+killed sweep (only the missing runs run again), and a failing run that does not stop the rest.
+
+Ray starts once for the module (several seconds); every sweep here reuses it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats as st
+
+ray = pytest.importorskip("ray")
+
+from robustgame.cli import main  # noqa: E402
+from robustgame.errors import ConfigError  # noqa: E402
+from robustgame.runner import load_config, run_experiment  # noqa: E402
+from robustgame.runner.sweep import (  # noqa: E402
+    ERROR_FILE, parse_grid, parse_seeds, plan_sweep, run_state, run_sweep,
+)
+from robustgame.runner.sweep_summary import min_attainable_p, summarize  # noqa: E402
+
+CONFIG = Path(__file__).resolve().parents[2] / "configs" / "arima_quick.yaml"
+# the runner tests' tiny ARIMA set-up, without the equilibrium check and the real series (seconds per run)
+TINY = [
+    "name=tiny", "dataset.n_train=48", "dataset.n_test=24", "dataset.n_ood=24", "dataset.n_extra=48",
+    "forecaster.hidden_size=16", "adversary.hidden_size=16",
+    "pretrain.epochs=3", "pretrain.batch_size=16", "finetune.epochs=2", "finetune.batch_size=16",
+    "game.iterations=4", "evaluation.n_trajectories=1", "evaluation.conditions=[original,ood,adversarial]",
+    "equilibrium.enabled=false",
+]
+GRID = ["game.lambda_f=1,4"]
+BASELINES = ("original", "data_added", "random")
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def swept(local_ray, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "s"
+    plan = plan_sweep(CONFIG, "0-1", GRID, out, TINY)
+    summary = run_sweep(plan, echo=None)
+    return plan, summary
+
+
+# -- parsing and planning (no Ray) ------------------------------------------------------------
+def test_seed_lists_and_grids_parse_like_the_command_line():
+    assert parse_seeds("0-3,7,2") == [0, 1, 2, 3, 7]
+    assert parse_seeds("5") == [5]
+    for bad in ("3-1", "a", "0-", ""):
+        with pytest.raises(ConfigError):
+            parse_seeds(bad)
+    grid = parse_grid(["game.lambda_f=1,2.5,5", "controller.u_min=[-1.0],[-2.0]", "name=a,b"])
+    assert grid == {"game.lambda_f": [1, 2.5, 5], "controller.u_min": [[-1.0], [-2.0]], "name": ["a", "b"]}
+    for bad in (["game.lambda_f"], ["game.lambda_f=1,,2"], ["seed=1,2"], ["game.lambda_f=1,1"],
+                ["game.lambda_f=1", "game.lambda_f=2"]):
+        with pytest.raises(ConfigError):
+            parse_grid(bad)
+
+
+def test_the_plan_is_the_product_of_the_grid_and_the_seeds_and_checks_every_configuration(tmp_path):
+    plan = plan_sweep(CONFIG, [0, 2], ["game.lambda_f=1,5", "game.lambda_a=3"], tmp_path, TINY)
+    assert len(plan.runs) == 4 and plan.seeds == [0, 2]
+    for run in plan.runs:
+        cfg = load_config(CONFIG, TINY + [f"game.lambda_f={run.values['game.lambda_f']}", "game.lambda_a=3",
+                                          f"seed={run.seed}"])
+        assert run.config == json.loads(json.dumps(cfg.to_dict()))
+        assert run.out_dir == tmp_path.absolute() / "runs" / run.point / f"seed{run.seed}"
+    assert len({r.out_dir for r in plan.runs}) == 4
+    with pytest.raises(ConfigError, match="seed"):
+        plan_sweep(CONFIG, [0], GRID, tmp_path, TINY + ["seed=3"])
+    with pytest.raises(ConfigError, match="both swept"):
+        plan_sweep(CONFIG, [0], GRID, tmp_path, TINY + ["game.lambda_f=2"])
+    with pytest.raises(ConfigError, match=r"grid point game\.lambda_f=-1.*lambda_f must be"):
+        plan_sweep(CONFIG, [0], ["game.lambda_f=1,-1"], tmp_path, TINY)
+
+
+def test_the_floor_of_the_across_seed_test_is_the_exact_wilcoxon_minimum():
+    for n in (2, 5, 6, 8):
+        d = np.arange(1.0, n + 1)  # every difference of one sign: the smallest p there is
+        assert min_attainable_p(n) == pytest.approx(st.wilcoxon(d, np.zeros(n), method="exact").pvalue)
+        assert min_attainable_p(n, "less") == pytest.approx(
+            st.wilcoxon(-d, np.zeros(n), method="exact", alternative="less").pvalue)
+    assert min_attainable_p(5) > 0.05 > min_attainable_p(6)
+
+
+# -- the tiny sweep -------------------------------------------------------------------------------
+def _results(plan):
+    out = {}
+    for run in plan.runs:
+        out.setdefault(run.point, {})[run.seed] = json.loads((run.out_dir / "results.json").read_text())
+    return out
+
+
+def _check_summary(summary, plan, alpha):
+    by_point = _results(plan)
+    assert summary["n_runs"] == summary["n_finished"] == 4 and summary["n_failed"] == summary["n_missing"] == 0
+    for p in summary["points"]:
+        runs = by_point[p["point"]]
+        seeds = sorted(runs)
+        assert p["seeds"] == seeds == [0, 1]
+        for seed, res in runs.items():  # the grid's value and the seed reached the run
+            assert res["config"]["seed"] == seed
+            assert res["config"]["game"]["lambda_f"] == p["values"]["game.lambda_f"]
+        for s, conds in p["schemes"].items():
+            for c, e in conds.items():
+                per_seed = np.array([runs[k]["schemes"][s][c]["mean"] for k in seeds])
+                assert e["per_seed"] == pytest.approx(per_seed.tolist(), rel=1e-12)
+                assert e["mean"] == pytest.approx(per_seed.mean(), rel=1e-12)
+                lo, hi = st.t.interval(0.95, df=len(seeds) - 1, loc=per_seed.mean(), scale=st.sem(per_seed))
+                assert e["ci95"] == pytest.approx([lo, hi], rel=1e-9)
+        for b in BASELINES:
+            for c in p["schemes"]["robust"]:
+                rm = np.array([runs[k]["schemes"]["robust"][c]["mean"] for k in seeds])
+                bm = np.array([runs[k]["schemes"][b][c]["mean"] for k in seeds])
+                assert p["improvement_pct"][b][c] == pytest.approx(100 * (bm.mean() - rm.mean()) / abs(bm.mean()))
+                wins = sum(bool(rm[i] < bm[i] and runs[k]["wilcoxon_p"][b][c] < alpha) for i, k in enumerate(seeds))
+                assert p["significant_share"][b][c] == {"share": wins / 2, "count": wins, "n": 2}
+                ac = p["across_seeds"][b][c]
+                assert ac["p"] == pytest.approx(st.wilcoxon(rm, bm).pvalue)
+                assert ac["min_attainable_p"] == 0.5 and ac["underpowered"] == (0.5 >= alpha)
+
+
+def test_the_summary_matches_the_runs_results(swept):
+    plan, summary = swept
+    _check_summary(summary, plan, 0.05)
+    on_disk = json.loads((plan.out / "summary.json").read_text())
+    assert on_disk["points"] == json.loads(json.dumps(summary["points"]))
+    assert (plan.out / "sensitivity.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (plan.out / "summary.md").read_text()
+    assert "Rests on 4 of 4 runs" in md and "underpowered" in md
+
+
+@pytest.mark.parametrize("alpha", [0.5, 1.0])
+def test_the_significant_share_follows_alpha(swept, alpha):
+    # at alpha = 1 every seed with a lower Robust mean counts, so both branches of the share are exercised
+    plan, _ = swept
+    _check_summary(summarize(plan, alpha=alpha), plan, alpha)
+
+
+def test_a_restarted_sweep_runs_only_the_missing_runs(swept, tmp_path):
+    plan0, _ = swept
+    out = tmp_path / "s"
+    shutil.copytree(plan0.out, out)
+    plan = plan_sweep(CONFIG, "0-1", GRID, out, TINY)
+    before = {r.label: json.loads((r.out_dir / "results.json").read_text()) for r in plan.runs}
+    # one run killed after it finished training but before results.json (its checkpoint is whole) ...
+    lost = plan.runs[1]
+    (lost.out_dir / "results.json").unlink()
+    # ... and one killed in the middle (after pre-training): its folder holds only that checkpoint
+    killed = plan.runs[2]
+    shutil.rmtree(killed.out_dir)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in the Ray tasks, so the resumed run repeats the same numbers
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_experiment(load_config(data=killed.config), killed.out_dir, progress=False,
+                           stop_after=("pretrain", -1))
+    finally:
+        torch.set_num_threads(threads)
+    assert run_state(killed.out_dir, killed.config) == "resumable"
+    mtimes = {r.label: (r.out_dir / "results.json").stat().st_mtime_ns for r in plan.runs if r not in (lost, killed)}
+
+    code = main(["sweep", str(CONFIG), *TINY, "--seeds", "0-1", "--grid", *GRID, "--out", str(out)])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["this_invocation"]["ran"] == sorted([lost.label, killed.label])
+    for r in plan.runs:
+        if r.label in mtimes:
+            assert (r.out_dir / "results.json").stat().st_mtime_ns == mtimes[r.label]
+        assert run_state(r.out_dir, r.config) == "finished"
+    log = (killed.out_dir / "run.log").read_text()
+    assert "resuming" in log and "[pretrain]" not in log.split("resuming", 1)[1]  # continued, not restarted
+    for r in (lost, killed):
+        now = json.loads((r.out_dir / "results.json").read_text())
+        for s, conds in before[r.label]["schemes"].items():
+            for c, e in conds.items():
+                assert now["schemes"][s][c]["mean"] == pytest.approx(e["mean"], rel=1e-5)
+    _check_summary(summary, plan, 0.05)
+    # nothing left to do: a third start runs nothing
+    again = run_sweep(plan, echo=None)
+    assert again["this_invocation"]["ran"] == [] and again["n_finished"] == 4
+
+
+def test_a_failing_run_is_recorded_and_the_others_finish(local_ray, tmp_path):
+    # u_min above u_max passes the configuration check but fails when the controller is built
+    plan = plan_sweep(CONFIG, [0], ["controller.u_min=[-1.0],[5.0]"], tmp_path / "f", TINY)
+    summary = run_sweep(plan, echo=None)
+    good, bad = plan.runs
+    assert summary["n_runs"] == 2 and summary["n_finished"] == 1 and summary["n_failed"] == 1
+    assert run_state(good.out_dir, good.config) == "finished"
+    assert [(f["point"], f["seed"]) for f in summary["failed"]] == [(bad.point, 0)]
+    assert "u_min > u_max" in summary["failed"][0]["error"]
+    text = (bad.out_dir / ERROR_FILE).read_text()
+    assert "u_min > u_max" in text and "Traceback" in text
+    points = {p["point"]: p for p in summary["points"]}
+    assert points[bad.point]["n_seeds"] == 0 and points[bad.point]["failed_seeds"] == [0]
+    assert points[good.point]["n_seeds"] == 1
+    assert math.isfinite(points[good.point]["improvement_pct"]["random"]["ood"])
+    md = (tmp_path / "f" / "summary.md").read_text()
+    assert "Rests on 1 of 2 runs" in md and "u_min > u_max" in md
+    # a failed run has not finished, so a restart tries it again (and only it)
+    again = run_sweep(plan, echo=None)
+    assert again["this_invocation"]["ran"] == [bad.label] and again["n_failed"] == 1
