@@ -13,7 +13,7 @@ $(PY):
 	$(PIP) install --quiet --upgrade pip
 
 $(STAMP): $(PY) pyproject.toml constraints.txt
-	$(PIP) install --quiet -c constraints.txt -e ".[dev]"
+	$(PIP) install --quiet -c constraints.txt -e ".[dev,sweep]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -31,7 +31,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/mpc.py
 
 docs: $(STAMP)
-	$(PIP) install --quiet -c constraints.txt -e ".[dev,docs]"
+	$(PIP) install --quiet -c constraints.txt -e ".[dev,sweep,docs]"
 	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
 
 clean:
