@@ -6,7 +6,7 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torch import Tensor
 
@@ -44,6 +44,9 @@ class AdversaryBase(TensorDictModuleBase):
         history_mean, history_std: per-channel statistics ``[p]`` (default 0 and 1).
         in_keys: ``[history key]``, default ``["history"]``.
         out_keys: ``[perturbed history key]``, default ``["history_adv"]``.
+
+    Call it on a TensorDict (``adversary(td)`` writes ``history_adv`` into ``td``), with keyword
+    tensors (``adversary(history=h)`` returns the perturbed history), or use :meth:`attack`.
 
     Subclassing: call ``super().__init__(...)``, build the network for ``self.num_attacked``
     output channels with a zero last layer, and implement :meth:`_perturb`
@@ -136,6 +139,7 @@ class AdversaryBase(TensorDictModuleBase):
         attacked = history.index_select(-1, self.attacked) + delta
         return history.index_copy(-1, self.attacked, attacked)
 
+    @dispatch(auto_batch_size=False)  # also callable as module(history=tensor) -> tensor
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         history = tensordict.get(self.in_keys[0], None)
         if history is None:

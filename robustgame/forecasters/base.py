@@ -6,7 +6,7 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torch import Tensor
 
@@ -37,8 +37,8 @@ class ForecasterBase(TensorDictModuleBase):
             history under this key).
         out_keys: ``[forecast key]``, default ``["forecast"]``.
 
-    Call it on a TensorDict (``forecaster(td)`` writes the forecast into ``td``) or on a tensor
-    with :meth:`predict`.
+    Call it on a TensorDict (``forecaster(td)`` writes the forecast into ``td``), with keyword
+    tensors (``forecaster(history=h)`` returns the forecast), or on a tensor with :meth:`predict`.
 
     Subclassing: call ``super().__init__(...)`` with the sizes, build the network, and implement
     :meth:`_forecast` ``(normalised history [N, H, p]) -> normalised forecast [N, F, q]``.
@@ -88,6 +88,7 @@ class ForecasterBase(TensorDictModuleBase):
                              f"{list(expected)} [N, F, q]")
         return self.future_norm.denormalize(out)
 
+    @dispatch(auto_batch_size=False)  # also callable as module(history=tensor) -> tensor
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         history = tensordict.get(self.in_keys[0], None)
         if history is None:

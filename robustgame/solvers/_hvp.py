@@ -18,7 +18,7 @@ from typing import Callable, Sequence, TypeVar
 import torch
 from torch import Tensor
 
-__all__ = ["conjugate_gradient", "CGResult", "flat_grad", "hvp_double_backward", "fd_step_size", "lanczos_extremes",
+__all__ = ["conjugate_gradient", "CGResult", "hvp_double_backward", "fd_step_size", "lanczos_extremes",
            "LanczosResult"]
 
 V = TypeVar("V")
@@ -77,13 +77,6 @@ def conjugate_gradient(
         rr = rr_new
         it += 1
     return CGResult(x, rr ** 0.5 / b_norm, it, negative)
-
-
-def flat_grad(loss: Tensor, params: Sequence[Tensor], create_graph: bool = False) -> Tensor:
-    """∇ loss with respect to ``params``, flattened and concatenated (zeros where unused)."""
-    grads = torch.autograd.grad(loss, list(params), allow_unused=True, materialize_grads=True,
-                                create_graph=create_graph, retain_graph=create_graph or None)
-    return torch.cat([g.reshape(-1) for g in grads])
 
 
 def hvp_double_backward(grads: Sequence[Tensor], wrt: Sequence[Tensor], vectors: Sequence[Tensor]) -> list[Tensor]:

@@ -92,3 +92,11 @@ def test_gradient_reaches_the_parameters(name: str) -> None:
     loss = (a.attack(h) - target).pow(2).sum()
     g = torch.autograd.grad(loss, [p for p in a.parameters()], allow_unused=True, materialize_grads=True)
     assert sum(x.abs().sum() for x in g) > 0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_keyword_call_returns_the_tensor(name: str) -> None:
+    a = _make(name, channel_mask=[1])
+    _randomise(a)
+    h = torch.randn(3, H, P)
+    torch.testing.assert_close(a(history=h), a.attack(h))

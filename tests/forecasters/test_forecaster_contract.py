@@ -88,3 +88,10 @@ def test_float64_and_rows_are_independent(name: str) -> None:
     torch.testing.assert_close(f.predict(h[2:3]), full[2:3])  # no mixing across the batch
     with pytest.raises(InvalidInputError, match="float32"):
         f.predict(h.float())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_keyword_call_returns_the_tensor(name: str) -> None:
+    f = _make(name)
+    h = torch.randn(3, H, P)
+    torch.testing.assert_close(f(history=h), f.predict(h))
