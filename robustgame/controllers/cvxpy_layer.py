@@ -249,9 +249,11 @@ class MPCCvxpyLayers(ControllerBase):
     def _solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
         p = self.problem
         dtype, N = x0.dtype, x0.shape[0]
+        if N == 0:  # nothing to solve; cvxpylayers does not take an empty batch
+            return self.reference_qp.solve_rows(x0, reference)
         x0_ = x0.to(torch.float64)
         ref_ = reference.to(torch.float64)
-        ref_flat = ref_.reshape(N, -1)
+        ref_flat = ref_.flatten(1)
         z, failed, state = self._layer_rows(x0_, ref_)
         c, h = (t.detach().numpy() for t in self.reference_qp.qp_data(x0_, ref_flat))
         zn = z.detach().numpy()

@@ -73,7 +73,7 @@ class LQTracking(ControllerBase):
         p = self.problem
         dtype = x0.dtype
         x0_ = x0.to(torch.float64)
-        ref = reference.to(torch.float64).reshape(x0.shape[0], -1)
+        ref = reference.to(torch.float64).flatten(1)
         U = x0_ @ self.K_x0.T + ref @ self.K_ref.T
         x = self.qp.states(x0_, ref, U)
         return x.to(dtype), U.reshape(-1, p.horizon, p.m).to(dtype)

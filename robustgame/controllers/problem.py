@@ -198,7 +198,7 @@ class MPCProblem:
         if reference.shape[0] != x0.shape[0]:
             raise ShapeError(f"x0 has {x0.shape[0]} rows but {reference_name} has {reference.shape[0]}")
         for t, name in ((x0, "x0"), (reference, reference_name)):
-            bad = (~torch.isfinite(t)).reshape(t.shape[0], -1).any(dim=1).nonzero().flatten()
+            bad = (~torch.isfinite(t)).flatten(1).any(dim=1).nonzero().flatten()
             if bad.numel():
                 raise InvalidInputError(
                     f"{name} contains NaN or inf in batch row(s) {_rows(bad)}; clean or drop those rows"

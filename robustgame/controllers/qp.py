@@ -157,7 +157,7 @@ class MPCQP(ControllerBase):
         p = self.problem
         dtype, N = x0.dtype, x0.shape[0]
         x0_ = x0.to(torch.float64)
-        ref = reference.to(torch.float64).reshape(N, -1)
+        ref = reference.to(torch.float64).flatten(1)
         c, h = self.qp_data(x0_, ref)
         sols, status = solve_qp_rows(self.shared, c.detach().numpy(), h.detach().numpy())
         ids = np.arange(N) if row_ids is None else np.asarray(row_ids)

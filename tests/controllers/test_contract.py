@@ -83,3 +83,11 @@ def test_make_accepts_nested_lists_and_tensors_alike(lib) -> None:
     _, u_t = make("controller", "mpc_qp", **case.kwargs).solve(x0, ref)
     _, u_l = make("controller", "mpc_qp", **as_lists).solve(x0, ref)
     torch.testing.assert_close(u_l, u_t)
+
+
+@pytest.mark.parametrize("name", ["lq_tracking", "mpc_qp", "mpc_cvxpylayers"])
+def test_empty_batch(lib, name: str) -> None:
+    case = lib.arima_case()
+    ctrl = lib.make_for_case(name, case)
+    x, u = ctrl.solve(torch.zeros(0, 1), torch.zeros(0, 25, 1))
+    assert x.shape == (0, 26, 1) and u.shape == (0, 25, 1) and u.dtype == torch.float32
