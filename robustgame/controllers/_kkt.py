@@ -172,6 +172,37 @@ def _infeasible(qp: SharedQP, h: np.ndarray) -> bool:
     return bool(res.fun > 1e-7 * (1.0 + float(np.abs(h).max(initial=0.0))))
 
 
+def _piqp_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> list[tuple[bool, np.ndarray, np.ndarray]] | None:
+    """PIQP's dense solver set up once for the batch and updated per row (P and G are shared).
+
+    The same solver and settings qpsolvers would use, without its per-call set-up; ``None``
+    if this PIQP build lacks the interface (then qpsolvers is used).
+    """
+    try:
+        import piqp
+
+        solver = piqp.DenseSolver()
+        for key, value in qp.solver_options.items():
+            setattr(solver.settings, key, value)
+        P = np.asfortranarray(qp.P)
+        G = np.asfortranarray(qp.G)
+        empty = np.zeros((0, qp.nz), order="F")
+        solver.setup(P, c[0], empty, np.zeros(0), G, None, h[0], None, None)
+    except Exception:  # noqa: BLE001 - an older or different PIQP: go through qpsolvers
+        return None
+    out = []
+    for i in range(c.shape[0]):
+        try:
+            if i:
+                solver.update(c=c[i], h_u=h[i])
+            status = solver.solve()
+            x = np.array(solver.result.x)
+            out.append((status == piqp.PIQP_SOLVED and bool(np.isfinite(x).all()), x, np.array(solver.result.z_u)))
+        except Exception:  # noqa: BLE001 - a failure of this row, handled by the caller
+            out.append((False, np.zeros(qp.nz), np.zeros(qp.p)))
+    return out
+
+
 def solve_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> tuple[list[RowSolution | None], np.ndarray]:
     """Solve every row; returns the solutions and a status per row (OK, INFEASIBLE, FAILED)."""
     from qpsolvers import Problem, solve_problem
@@ -186,6 +217,7 @@ def solve_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> tuple[list[RowSolu
 
         P, G = scipy.sparse.csc_matrix(P), scipy.sparse.csc_matrix(G)
     sols: list[RowSolution | None] = []
+    direct = _piqp_rows(qp, c, h) if qp.solver == "piqp" and qp.p > 0 else None
     for i in range(N):
         if qp.p == 0:
             K = qp.P
@@ -193,14 +225,18 @@ def solve_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> tuple[list[RowSolu
             z = _kkt_solve(K, lu, -c[i])
             sols.append(RowSolution(z, np.zeros(0), np.zeros(0, dtype=np.int64), lu, K, True))
             continue
-        try:
-            res = solve_problem(Problem(P, c[i], G, h[i]), solver=qp.solver, **qp.solver_options)
-            found = bool(res.found) and res.x is not None and np.isfinite(res.x).all()
-        except Exception:  # a solver crash is a failure of this row, handled below
-            res, found = None, False
+        if direct is not None:
+            found, x_i, lam = direct[i]
+        else:
+            try:
+                res = solve_problem(Problem(P, c[i], G, h[i]), solver=qp.solver, **qp.solver_options)
+                found = bool(res.found) and res.x is not None and np.isfinite(res.x).all()
+                x_i = res.x
+                lam = res.z if res.z is not None else np.zeros(qp.p)
+            except Exception:  # a solver crash is a failure of this row, handled below
+                found = False
         if found:
-            lam = res.z if res.z is not None else np.zeros(qp.p)
-            sol = polish(qp, c[i], h[i], np.asarray(res.x, dtype=np.float64), np.asarray(lam, dtype=np.float64))
+            sol = polish(qp, c[i], h[i], np.asarray(x_i, dtype=np.float64), np.asarray(lam, dtype=np.float64))
             viol = float((qp.G @ sol.z - h[i]).max())
             if sol.polished or viol <= 1e-6 * (1.0 + float(np.abs(h[i]).max())):
                 sols.append(sol)

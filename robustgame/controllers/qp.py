@@ -65,7 +65,10 @@ class MPCQP(ControllerBase):
     constraint matrix; see :mod:`robustgame.controllers._condensed`). Each row is solved by
     ``solver`` and then polished to the exact active-set solution; the backward pass solves
     the KKT system on that active set (:mod:`robustgame.controllers._kkt`), which is exact.
-    Computed in float64 row by row on the CPU; returned in the input dtype.
+    Computed in float64 row by row on the CPU; returned in the input dtype. With PIQP, its
+    dense solver is set up once per batch and only c and h are updated per row (same
+    settings as through qpsolvers, without the per-call set-up); other solvers go through
+    ``qpsolvers.solve_problem``.
 
     Args:
         A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the problem
