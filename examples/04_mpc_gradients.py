@@ -23,7 +23,7 @@ from robustgame.controllers import check_gradients
 from robustgame.controllers.dynamics import double_integrator
 
 TINY = os.environ.get("ROBUSTGAME_EXAMPLE_SIZE") == "tiny"
-F = 10 if TINY else 20  # horizon
+F = 20  # horizon
 N = 2 if TINY else 4  # batch rows
 DT = 0.1
 
@@ -44,7 +44,7 @@ t = torch.arange(1, F + 1, dtype=torch.float64) * DT
 reference = torch.zeros(N, F, 4, dtype=torch.float64)
 x0 = torch.tensor([[0.0, 0.0, 25.0, 0.0]], dtype=torch.float64).repeat(N, 1)
 for i in range(N):
-    T = F * DT * (1.6 - 0.25 * i)  # manoeuvre time
+    T = 3.2 - 1.2 * i / (N - 1)  # manoeuvre time, 3.2 s down to 2 s
     s = (t / T).clamp(max=1.0)
     reference[i, :, 0] = 25.0 * t
     reference[i, :, 1] = -4.0 * (10 * s**3 - 15 * s**4 + 6 * s**5)
