@@ -54,8 +54,9 @@ controller:
       [0.0, 1.0]]
   # Actuator and speed limits of a passenger car (our choice; the paper gives no values):
   # longitudinal acceleration in [-6, 3] m/s^2 (hard braking .. brisk acceleration), lateral in
-  # [-4, 4] m/s^2 (the data's lane changes peak near 6, so it binds there); forward speed in [0, 60] m/s (above every OoD speed, so x0 is always inside the
-  # box), lateral speed in [-6, 6] m/s (the data's lane changes reach about 4 m/s). No position bounds.
+  # [-4, 4] m/s^2 (the data's lane changes peak near 6 m/s^2, so this binds during them);
+  # forward speed in [0, 60] m/s (above every OoD speed, so x0 is always inside the box), lateral
+  # speed in [-6, 6] m/s (the data's lane changes reach about 4 m/s). No position bounds.
   u_min: [-6.0, -4.0]
   u_max: [3.0, 4.0]
   x_min: [-.inf, -.inf, 0.0, -6.0]

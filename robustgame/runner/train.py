@@ -208,6 +208,11 @@ class GameTrainer:
         self.iteration += 1
         row = {k: float(v) for k, v in dict(info).items() if _is_number(v)}
         row["step_time_s"] = elapsed
+        stats = getattr(self.game_cost.controller, "stats_dict", None)
+        if callable(stats):  # what the controller's last solve did (active bounds, fallbacks), for the log
+            for k, v in stats().items():
+                if k in ("active_share", "fallback_rows", "pdas_iterations") and _is_number(v):
+                    row[f"controller_{k}"] = float(v)
         _check_finite(row.get("game_cost", 0.0), "the game cost 𝒥", self.iteration)
         for k in set(self.log) | set(row):
             self.log.setdefault(k, [float("nan")] * (self.iteration - 1)).append(row.get(k, float("nan")))

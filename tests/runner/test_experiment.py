@@ -12,29 +12,18 @@ import torch
 
 from robustgame.cli import main
 from robustgame.errors import ConfigError
-from robustgame.runner import OUTPUT_FILES, RunInterrupted, load_config, run_experiment
+from robustgame.runner import OUTPUT_FILES, RunInterrupted, run_experiment
 from robustgame.runner.build import load_data
 from robustgame.runner.experiment import added_rows, scheme_training_set
 from robustgame.runner.train import ADV_MASK
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-TINY = [
-    "name=tiny", "dataset.n_train=48", "dataset.n_test=24", "dataset.n_ood=24", "dataset.n_extra=48",
-    "dataset.real_series=[nile]", "dataset.real_stride=10",
-    "forecaster.hidden_size=16", "adversary.hidden_size=16",
-    "pretrain.epochs=3", "pretrain.batch_size=16", "finetune.epochs=2", "finetune.batch_size=16",
-    "game.iterations=4", "equilibrium.n_samples=24", "evaluation.n_trajectories=2",
-]
 SCHEMES = {"original", "data_added", "random", "robust"}
 CONDITIONS = {"original", "ood", "adversarial", "real"}
 
 
-def tiny(*extra: str):
-    return load_config(CONFIGS / "arima_quick.yaml", TINY + list(extra))
-
-
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory) -> tuple[Path, dict]:
+def finished(tmp_path_factory, tiny) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("run") / "tiny"
     return out, run_experiment(tiny(), out, progress=False)
 
@@ -43,7 +32,7 @@ def _finite(x) -> bool:
     return isinstance(x, float) and math.isfinite(x)
 
 
-def test_every_output_file_exists_and_results_have_the_documented_shape(finished):
+def test_every_output_file_exists_and_results_have_the_documented_shape(finished, tiny):
     out, results = finished
     for name in OUTPUT_FILES:
         assert (out / name).is_file(), name
@@ -94,7 +83,7 @@ def test_adversarial_condition_is_worse_for_the_clean_baseline_than_clean_data(f
     assert s["adversarial"]["mean"] >= s["original"]["mean"] - 1e-6
 
 
-def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(finished, tmp_path):
+def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(finished, tmp_path, tiny):
     _, reference = finished
     out = tmp_path / "resumed"
     cfg = tiny()
@@ -115,7 +104,7 @@ def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(finished, tmp_pat
     assert "resuming" in (out / "run.log").read_text()
 
 
-def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished):
+def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished, tiny):
     out, _ = finished
     with pytest.raises(ConfigError, match="already holds a run"):
         run_experiment(tiny(), out, progress=False)
@@ -123,7 +112,7 @@ def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(
         run_experiment(tiny("game.iterations=9"), out, resume=True, progress=False)
 
 
-def test_scheme_training_sets_have_the_same_number_of_added_examples():
+def test_scheme_training_sets_have_the_same_number_of_added_examples(tiny):
     cfg = tiny()
     data = load_data(cfg, ("train", "extra"))
     n = data.splits["train"].batch_size[0]
