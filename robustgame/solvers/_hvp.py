@@ -46,21 +46,22 @@ def conjugate_gradient(
     """Solve ``A x = b`` for a symmetric positive definite A given only as ``matvec``.
 
     Works on any vector type with ``+``, ``-`` and scalar ``*`` (tensors, TensorDicts). Stops
-    when ``‖r‖ ≤ tol · ‖b‖`` or after ``max_iter`` iterations. If a search direction p has
+    when ``‖r‖ ≤ tol · ‖b‖`` or after ``max_iter`` iterations; a warm start ``x0`` is used only
+    if its residual is smaller than ‖b‖. If a search direction p has
     ``pᵀAp ≤ 0`` (A is not positive definite there), it stops and returns the current
     iterate (truncated CG, as in Steihaug's method) with ``negative_curvature=True``.
     """
     b_norm = float(dot(b, b).sqrt())
     if b_norm == 0.0:
         return CGResult(b * 0.0, 0.0, 0, False)
-    if x0 is None:
-        x = b * 0.0
-        r = b
-    else:
-        x = x0
-        r = b - matvec(x0)
+    x, r = b * 0.0, b
+    rr = b_norm**2
+    if x0 is not None:
+        r0 = b - matvec(x0)
+        rr0 = float(dot(r0, r0))
+        if rr0 < rr:  # a warm start worse than zero is dropped
+            x, r, rr = x0, r0, rr0
     p = r
-    rr = float(dot(r, r))
     it = 0
     negative = False
     while it < max_iter and rr ** 0.5 > tol * b_norm:

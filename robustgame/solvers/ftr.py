@@ -49,10 +49,15 @@ class FollowTheRidge(GameSolverBase):
         damping: δ ≥ 0 added to −∇²aa (keeps the solve bounded where ∇²aa is near singular).
         cg_max_iter, cg_tol: CG iteration cap and relative residual target.
         warm_start: start CG from the previous solution (kept in the solver's state).
+        on_negative_curvature: what to do when CG finds that −∇²aa + δI is not positive definite
+            (θa is not at a strict local maximum, so the ridge is not defined there): ``"drop"``
+            (default) takes that step without the correction; ``"truncate"`` uses CG's iterate
+            so far (Steihaug's truncated solve).
 
     Logged per step: ``game_cost``, ``grad_norm_min``, ``grad_norm_max``, ``cg_residual``
-    (‖b − A z‖/‖b‖), ``cg_iterations``, ``cg_negative_curvature`` (1.0 if CG met a direction
-    where −∇²aa + δI is not positive definite and stopped early), ``correction_norm``.
+    (‖b − A z‖/‖b‖ of the correction z used; 1.0 when it was dropped), ``cg_iterations``, ``cg_negative_curvature`` (1.0 if CG met a direction
+    where −∇²aa + δI is not positive definite and stopped early), ``correction_dropped`` (1.0
+    when the correction was dropped for that reason), ``correction_norm``.
 
     Raises:
         SolverFailedError: the closure is not twice differentiable (the message says what to do).
@@ -65,7 +70,8 @@ class FollowTheRidge(GameSolverBase):
     def __init__(self, min_params: ParamsLike, max_params: ParamsLike, lr_min: float = 1e-2, lr_max: float = 1e-2,
                  *, optimizer: str = "sgd", momentum: float = 0.9, betas: Sequence[float] = (0.9, 0.999),
                  eps: float = 1e-8, damping: float = 1e-4, cg_max_iter: int = 20, cg_tol: float = 1e-6,
-                 warm_start: bool = True, max_grad_norm: float | None = None) -> None:
+                 warm_start: bool = True, on_negative_curvature: str = "drop",
+                 max_grad_norm: float | None = None) -> None:
         super().__init__(min_params, max_params, lr_min, lr_max, max_grad_norm=max_grad_norm)
         if not damping >= 0:
             raise InvalidInputError(f"damping must be ≥ 0, got {damping!r}")
@@ -73,7 +79,10 @@ class FollowTheRidge(GameSolverBase):
             raise InvalidInputError(f"cg_max_iter must be a positive integer, got {cg_max_iter!r}")
         if not cg_tol > 0:
             raise InvalidInputError(f"cg_tol must be > 0, got {cg_tol!r}")
+        if on_negative_curvature not in ("drop", "truncate"):
+            raise InvalidInputError(f"on_negative_curvature must be 'drop' or 'truncate', got {on_negative_curvature!r}")
         self.damping, self.cg_max_iter, self.cg_tol, self.warm_start = float(damping), cg_max_iter, cg_tol, warm_start
+        self.on_negative_curvature = on_negative_curvature
         self.dir_min = Direction(optimizer, lr_min, momentum=momentum, betas=betas, eps=eps)
         self.dir_max = Direction(optimizer, lr_max, momentum=momentum, betas=betas, eps=eps)
         self.state.set("min", self.dir_min.init(self.min_params))
@@ -113,7 +122,13 @@ class FollowTheRidge(GameSolverBase):
         x0 = warm.clone() if self.warm_start and td_norm(warm).item() > 0 else None
         cg = conjugate_gradient(matvec, b, td_dot, x0=x0, tol=self.cg_tol, max_iter=self.cg_max_iter)
         correction = cg.x  # z ≈ −(∇²aa)⁻¹ ∇²af Δf
-        residual = cg.residual  # CG's recurrence residual: no extra product
+        dropped = cg.negative_curvature and self.on_negative_curvature == "drop"
+        if dropped:
+            # off the region where θa is a strict local maximiser the ridge is not defined, and a
+            # truncated solve can point anywhere (even downhill for the maximiser): plain step
+            correction = td_zeros_like(self.max_params)
+        # relative residual of the correction actually used (CG's recurrence: no extra product)
+        residual = 1.0 if dropped else cg.residual
         del g_min, g_max, g_max_leaves  # free the double-backward graph before moving the parameters
 
         self._apply(self.min_params, up_min)
@@ -122,4 +137,5 @@ class FollowTheRidge(GameSolverBase):
         self._count_step()
         return {"game_cost": loss.item(), "grad_norm_min": norm_min, "grad_norm_max": norm_max,
                 "cg_residual": float(residual), "cg_iterations": float(cg.iterations),
-                "cg_negative_curvature": float(cg.negative_curvature), "correction_norm": td_norm(correction).item()}
+                "cg_negative_curvature": float(cg.negative_curvature), "correction_dropped": float(dropped),
+                "correction_norm": td_norm(correction).item()}

@@ -165,3 +165,30 @@ def test_errors_name_the_problem() -> None:
     ftr = make("solver", "follow_the_ridge", min_params=[x], max_params=[y], lr_min=0.1, lr_max=0.1)
     with pytest.raises(SolverFailedError, match="linear in max_params"):
         ftr.step(lambda: (x**2).sum() + y.sum())  # ∇²yy = 0: no ridge
+
+
+def test_follow_the_ridge_off_the_ridge_drops_or_truncates_the_correction() -> None:
+    """With ∇²yy = diag(−2, +1) the maximiser is not at a local maximum and the ridge is not
+    defined: CG meets negative curvature. "drop" then takes the plain simultaneous step;
+    "truncate" keeps CG's first iterate (the Cauchy point along b)."""
+    def f(x, y):
+        return (x**2 - y[0] ** 2 + 0.5 * y[1] ** 2 + 3 * x * y[0] + 0.5 * x * y[1]).sum()
+
+    def one_step(name: str, **opts):
+        x = torch.nn.Parameter(torch.tensor([1.0], dtype=torch.float64))
+        y = torch.nn.Parameter(torch.tensor([0.2, -0.1], dtype=torch.float64))
+        log = make("solver", name, min_params=[x], max_params=[y], lr_min=0.1, lr_max=0.1, **opts).step(lambda: f(x, y))
+        return y.detach().clone(), log
+
+    y_gda, _ = one_step("simultaneous_gda")
+    y_drop, log = one_step("follow_the_ridge", damping=0.0)
+    assert log["cg_negative_curvature"] == 1.0 and log["correction_dropped"] == 1.0
+    torch.testing.assert_close(y_drop, y_gda)
+    y_trunc, log = one_step("follow_the_ridge", damping=0.0, on_negative_curvature="truncate")
+    assert log["correction_dropped"] == 0.0
+    # first CG iterate: z = (bᵀb / bᵀMb) b with M = −∇²yy = diag(2, −1), b = ∇²yx Δx
+    gx = 2 * 1.0 + 3 * 0.2 + 0.5 * -0.1
+    b = torch.tensor([3.0, 0.5], dtype=torch.float64) * (-0.1 * gx)
+    M = torch.diag(torch.tensor([2.0, -1.0], dtype=torch.float64))
+    z = (b @ b) / (b @ M @ b) * b
+    torch.testing.assert_close(y_trunc, y_gda + z)
