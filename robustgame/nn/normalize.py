@@ -50,10 +50,21 @@ class ChannelNormalizer(nn.Module):
                                     f"use 1.0 for a constant channel")
         self.register_buffer("mean", mean_t)
         self.register_buffer("std", std_t)
+        # cached as a Python flag (checking the buffers on every call would sync a GPU);
+        # refreshed whenever a state_dict is loaded
+        self._identity = self._compute_identity()
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._refresh())
+
+    def _compute_identity(self) -> bool:
+        return bool((self.mean == 0).all() and (self.std == 1).all())
+
+    def _refresh(self) -> None:
+        self._identity = self._compute_identity()
 
     @property
     def is_identity(self) -> bool:
-        return bool((self.mean == 0).all() and (self.std == 1).all())
+        """Whether both maps are the identity (mean 0, std 1 on every channel)."""
+        return self._identity
 
     def normalize(self, x: Tensor) -> Tensor:
         if self.is_identity:
