@@ -29,7 +29,7 @@ import scipy.linalg
 import torch
 from torch import Tensor
 
-__all__ = ["SharedQP", "RowSolution", "polish", "solve_rows", "QPFunction", "OK", "INFEASIBLE", "FAILED"]
+__all__ = ["SharedQP", "RowSolution", "polish", "is_infeasible", "solve_rows", "QPFunction", "OK", "INFEASIBLE", "FAILED"]
 
 OK, INFEASIBLE, FAILED = 0, 1, 2
 
@@ -152,7 +152,7 @@ def polish(
     return RowSolution(z0, np.maximum(lam0, 0.0), active, _factor(K), K, False)
 
 
-def _infeasible(qp: SharedQP, h: np.ndarray) -> bool:
+def is_infeasible(qp: SharedQP, h: np.ndarray) -> bool:
     """Whether ``G z ≤ h`` has no solution (an LP with elastic state rows)."""
     from scipy.optimize import linprog
 
@@ -242,7 +242,7 @@ def solve_rows(qp: SharedQP, c: np.ndarray, h: np.ndarray) -> tuple[list[RowSolu
                 sols.append(sol)
                 continue
         sols.append(None)
-        status[i] = INFEASIBLE if _infeasible(qp, h[i]) else FAILED
+        status[i] = INFEASIBLE if is_infeasible(qp, h[i]) else FAILED
     return sols, status
 
 

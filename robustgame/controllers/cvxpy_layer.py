@@ -10,7 +10,7 @@ import torch
 from tensordict.utils import NestedKey
 from torch import Tensor
 
-from robustgame.controllers._kkt import _infeasible, polish
+from robustgame.controllers._kkt import is_infeasible, polish
 from robustgame.controllers.base import ControllerBase
 from robustgame.controllers.problem import MatrixLike, _rows
 from robustgame.controllers.qp import DEFAULT_STATE_PENALTY, MPCQP
@@ -268,7 +268,7 @@ class MPCCvxpyLayers(ControllerBase):
         bad = np.flatnonzero(failed)
         if bad.size:
             if not self.fallback:
-                infeasible = [i for i in bad if _infeasible(self.reference_qp.shared, h[i])]
+                infeasible = [i for i in bad if is_infeasible(self.reference_qp.shared, h[i])]
                 if infeasible:
                     raise InfeasibleProblemError(
                         f"mpc_cvxpylayers: the state bounds cannot be met with the control bounds for batch "

@@ -13,6 +13,12 @@ states ``[N, F+1, n]`` with ``x[:, 0] = x0``; controls ``[N, F, m]`` with ``u[:,
 C ``[q, n]`` defaults to the identity (q = n), E ``[n, q]`` to zero, Q_F to Q. Each bound is
 optional, per channel, and may be ±inf.
 
+State bounds are hard by default: x0 must lie in the box (checked, rows named) and a row
+whose state bounds cannot be met is an :class:`~robustgame.errors.InfeasibleProblemError`.
+``mpc_qp`` and ``mpc_cvxpylayers`` take ``soft_state_bounds=True`` for an exact L1 penalty
+instead (same solution whenever the hard problem is feasible and the penalty is large
+enough), for training against adversarial forecasts that can make hard bounds infeasible.
+
 The same rollout and cost score a plan against the *truth* (J^C in SPEC §1): the plan u is
 rolled out from x0 with the true future as the exogenous input and tracked against it.
 """
