@@ -162,7 +162,8 @@ class _Oracle:
                     raise SolverFailedError(f"double backward of the closure failed: {exc}; use "
                                             f"method='finite_difference' or 'auto'") from exc
                 self.grad = self._flat_grad(self._loss())
-                self.method, self.reason = "finite_difference", f"the closure has no graph for second derivatives ({exc})"
+                self.method = "finite_difference"
+                self.reason = f"the closure has no graph for second derivatives ({exc})"
             if self.method != "finite_difference":
                 self.method = "double_backward"
                 if method == "auto":
@@ -429,7 +430,8 @@ def check_equilibrium(
         method_reason=orc.reason,
         eig_method=eig_method,
         tolerances={"grad_atol": grad_atol, "grad_rtol": grad_rtol, "eig_atol": eig_atol, "eig_rtol": eig_rtol,
-                    "lanczos_tol": lanczos_tol, "lanczos_max_iter": lanczos_max_iter, "cg_tol": cg_tol, "probe_rtol": probe_rtol,
+                    "lanczos_tol": lanczos_tol, "lanczos_max_iter": lanczos_max_iter, "cg_tol": cg_tol,
+                    "probe_rtol": probe_rtol,
                     "fd_eps": orc.fd_h if orc.method == "finite_difference" else None},
         num_min_params=nf,
         num_max_params=na,

@@ -55,9 +55,10 @@ class FollowTheRidge(GameSolverBase):
             so far (Steihaug's truncated solve).
 
     Logged per step: ``game_cost``, ``grad_norm_min``, ``grad_norm_max``, ``cg_residual``
-    (‖b − A z‖/‖b‖ of the correction z used; 1.0 when it was dropped), ``cg_iterations``, ``cg_negative_curvature`` (1.0 if CG met a direction
-    where −∇²aa + δI is not positive definite and stopped early), ``correction_dropped`` (1.0
-    when the correction was dropped for that reason), ``correction_norm``.
+    (‖b − A z‖/‖b‖ of the correction z used; 1.0 when it was dropped), ``cg_iterations``,
+    ``cg_negative_curvature`` (1.0 if CG met a direction where −∇²aa + δI is not positive
+    definite), ``correction_dropped`` (1.0 when the correction was dropped for that reason),
+    ``correction_norm``.
 
     Raises:
         SolverFailedError: the closure is not twice differentiable (the message says what to do).
@@ -80,7 +81,8 @@ class FollowTheRidge(GameSolverBase):
         if not cg_tol > 0:
             raise InvalidInputError(f"cg_tol must be > 0, got {cg_tol!r}")
         if on_negative_curvature not in ("drop", "truncate"):
-            raise InvalidInputError(f"on_negative_curvature must be 'drop' or 'truncate', got {on_negative_curvature!r}")
+            raise InvalidInputError(
+                f"on_negative_curvature must be 'drop' or 'truncate', got {on_negative_curvature!r}")
         self.damping, self.cg_max_iter, self.cg_tol, self.warm_start = float(damping), cg_max_iter, cg_tol, warm_start
         self.on_negative_curvature = on_negative_curvature
         self.dir_min = Direction(optimizer, lr_min, momentum=momentum, betas=betas, eps=eps)
@@ -102,8 +104,8 @@ class FollowTheRidge(GameSolverBase):
         g_max_leaves = td_leaves(g_max)
         if not any(g.requires_grad for g in g_max_leaves):
             raise SolverFailedError(
-                "follow_the_ridge: ∇θa 𝒥 carries no graph, so ∇²aa 𝒥 is zero (𝒥 linear in max_params) or the "
-                "closure's backward is not differentiable; the ridge correction needs an invertible ∇²aa. "
+                "follow_the_ridge: ∇θa 𝒥 carries no graph, so ∇²aa 𝒥 is zero (𝒥 linear in max_params) "
+                "or the closure's backward is not differentiable; the ridge correction needs an invertible ∇²aa. "
                 "Use simultaneous_gda or alternating_adam here.")
 
         gd_min, norm_min = self._clip(g_min.detach())

@@ -69,7 +69,8 @@ def test_check_on_the_game_cost_matches_the_dense_hessian() -> None:
     r = check_equilibrium(lambda: game(td)["loss", "game"], fore, adv, dense_max_dim=0, lanczos_tol=1e-10)
     assert r.method == "double_backward"
 
-    names = [f"forecaster.{n}" for n, _ in fore.named_parameters()] + [f"adversary.{n}" for n, _ in adv.named_parameters()]
+    names = ([f"forecaster.{n}" for n, _ in fore.named_parameters()]
+             + [f"adversary.{n}" for n, _ in adv.named_parameters()])
     tensors = list(fore.parameters()) + list(adv.parameters())
     shapes, sizes = [t.shape for t in tensors], [t.numel() for t in tensors]
     theta = torch.cat([t.detach().reshape(-1) for t in tensors])
