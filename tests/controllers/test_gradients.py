@@ -21,15 +21,17 @@ def test_gradients_match_finite_differences(lib, case, name: str) -> None:
     assert result.grad.abs().max() > 0.1  # a real gradient, not a vacuous pass
 
 
-def test_soft_bounds_gradient_with_active_slack() -> None:
+@pytest.mark.parametrize("name", ["mpc_qp", "mpc_cvxpylayers"])
+def test_soft_bounds_gradient_with_active_slack(name: str) -> None:
     kwargs = dict(A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=10, u_min=-0.1, u_max=0.1,
                   x_min=-1.0, x_max=1.0, E=[[1.0]])
-    ctrl = make("controller", "mpc_qp", **kwargs, soft_state_bounds=True, state_penalty=50.0)
-    x0 = torch.tensor([[0.5], [0.2]], dtype=torch.float64)
-    ref = 0.3 + 0.05 * torch.randn(2, 10, 1, dtype=torch.float64)
-    ctrl.solve(x0, ref)
-    assert float(ctrl.last_info["slack"].min()) > 0.1  # the bounds are violated in both rows
-    assert check_gradients(ctrl, x0, ref).passed
+    ctrl = make("controller", name, **kwargs, soft_state_bounds=True, state_penalty=50.0)
+    x0 = torch.tensor([[0.5], [0.2], [1.3]], dtype=torch.float64)  # the last starts outside the box
+    ref = 0.3 + 0.05 * torch.randn(3, 10, 1, dtype=torch.float64)
+    x, _ = ctrl.solve(x0, ref)
+    assert float((x[:, 1:] - 1.0).amax((1, 2)).min()) > 0.1  # the bounds are violated in every row
+    result = check_gradients(ctrl, x0, ref)
+    assert result.passed, str(result)
 
 
 class _WrongGradient(torch.autograd.Function):
