@@ -150,14 +150,19 @@ class NativeQP:
         self.AHinv = self.A @ Hinv  # [p, nz]
         D = self.AHinv @ self.A.T
         self.D = 0.5 * (D + D.T)  # dual Hessian [p, p]
+        # D = Ã Ãᵀ with Ã = A L⁻ᵀ, plus a zero dummy row p (the padding of gathered blocks); a tiny
+        # ridge δ keeps (rare, degenerate) dependent active rows factorable; its effect on a
+        # solution is about δ·|y|, far below the KKT tolerance
+        self.delta = 100 * torch.finfo(dtype).eps * float(self.D.diagonal().max()) if self.p else 0.0
+        A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
+        self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
         # ADMM: ρ per row from the scale of D (constant rows are well balanced at ρ·D_ii ≈ 1)
         self.rho_base = 1.0 / self.D.diagonal().clamp_min(1e-12) if self.p else torch.zeros(0, dtype=f64)
-        self.sigma = 1e-6
 
         self.dtype, self.device = dtype, device
         for name in (
-            "H", "Hinv", "Gx", "Gr", "A", "AHinv", "D", "Phi", "Gamma", "Psi", "raw_lo", "raw_hi", "raw_ox",
+            "H", "Hinv", "Gx", "Gr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo", "raw_hi", "raw_ox",
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base",
         ):
             setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
@@ -196,24 +201,32 @@ class NativeQP:
         return torch.cat([x0.unsqueeze(1), X.reshape(-1, self.F, self.n)], 1)
 
     # -- the equality-constrained solve on an active set ----------------------------------------
-    def _gather(self, active: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Active row indices ``[M, k]`` (padded), their validity ``[M, k]`` and ``S + δI`` ``[M, k, k]``."""
-        cnt = active.sum(1)
-        k = int(cnt.max()) if active.numel() else 0
-        order = torch.argsort((~active).to(torch.int8), dim=1, stable=True)[:, :k]
-        valid = torch.arange(k, device=active.device) < cnt[:, None]
+    def order(self, active: Tensor, k: int | None = None) -> tuple[Tensor, Tensor]:
+        """Active row indices ``[M, k]`` in increasing order, padded with the dummy index ``p``, and
+        their validity ``[M, k]``."""
         M = active.shape[0]
-        # two cheap gathers instead of one 2-D advanced index (much slower on CPU)
-        S = self.D.index_select(0, order.reshape(-1)).reshape(M, k, self.p)
-        S = S.gather(2, order.unsqueeze(1).expand(M, k, k))
-        both = valid.unsqueeze(2) & valid.unsqueeze(1)
-        eye = torch.eye(k, dtype=self.dtype, device=active.device)
-        S = torch.where(both, S, eye)
-        # a tiny ridge keeps (rare, degenerate) dependent active rows factorable; its effect on
-        # the solution is δ·|y|, far below the KKT tolerance
-        delta = 100 * self.eps * float(self.D.diagonal().max()) if self.p else 0.0
-        S = S + delta * eye
-        return order, valid, S
+        cnt = active.sum(1)
+        if k is None:
+            k = int(cnt.max()) if active.numel() else 0
+        pos = torch.where(active, active.cumsum(1) - 1, k)  # inactive rows go to a dump column
+        order = torch.zeros((M, k + 1), dtype=torch.long, device=active.device)
+        src = torch.arange(self.p, device=active.device).expand(M, self.p)
+        order = order.scatter(1, pos, src)[:, :k]
+        valid = torch.arange(k, device=active.device) < cnt[:, None]
+        return torch.where(valid, order, self.p), valid
+
+    def factor(self, active: Tensor, k: int | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(order, valid, L, failed)``: the Cholesky factor ``L`` ``[M, k, k]`` of the gathered block
+        ``S = A_𝒜 H⁻¹ A_𝒜ᵀ + δI`` of each row (identity on the padding) and a ``[M]`` flag of rows
+        where it failed."""
+        order, valid = self.order(active, k)
+        M, k = order.shape
+        # S = Ã_𝒜 Ã_𝒜ᵀ with Ã = A L_H⁻ᵀ: gathering k rows of Ã [·, nz] is cheaper than gathering a
+        # k × k block of D [p, p]; the dummy row p of Ã is zero and the padding gets a unit diagonal
+        At = self.A_tilde_ext.index_select(0, order.reshape(-1)).reshape(M, k, self.nz)
+        S = torch.baddbmm(torch.diag_embed((~valid).to(self.dtype) + self.delta), At, At.transpose(1, 2))
+        L, info = torch.linalg.cholesky_ex(S)
+        return order, valid, L, info != 0
 
     def solve_active(
         self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None = None
@@ -221,64 +234,68 @@ class NativeQP:
         """Exact solution ``(z [M, nz], y [M, p])`` of the QP with the active rows as equalities.
 
         Sign convention: ``y > 0`` on upper-active rows and ``y < 0`` on lower-active rows at a
-        KKT point; ``H z + g + Aᵀ y = 0`` holds by construction. Also returns the factor (for
-        reuse) and a ``[M]`` flag of rows whose Cholesky failed. Written in differentiable ops:
-        autograd differentiates it in g, lo and hi (the factor is constant data).
+        KKT point; ``H z + g + Aᵀ y = 0`` holds by construction. Also returns the factor
+        ``(order, valid, L)`` (for reuse) and a ``[M]`` flag of rows whose Cholesky failed.
+        Written in differentiable ops: autograd differentiates it in g, lo and hi (the factor
+        is constant data), to any order.
         """
         z0 = -(g @ self.Hinv)
-        if self.p == 0 or not bool(aset.active.any()):
-            empty = (torch.zeros(g.shape[0], 0, dtype=torch.long, device=g.device),) * 2
-            return z0, g.new_zeros(g.shape[0], self.p), (empty[0], empty[1].bool(), g.new_zeros(g.shape[0], 0, 0)), \
-                torch.zeros(g.shape[0], dtype=torch.bool, device=g.device)
+        M = g.shape[0]
         if factor is None:
-            order, valid, S = self._gather(aset.active)
-            L, info = torch.linalg.cholesky_ex(S)
-            failed = info != 0
+            order, valid, L, failed = self.factor(aset.active)
             factor = (order, valid, L)
         else:
             order, valid, L = factor
-            failed = torch.zeros(g.shape[0], dtype=torch.bool, device=g.device)
+            failed = torch.zeros(M, dtype=torch.bool, device=g.device)
+        if order.shape[1] == 0:
+            return z0, g.new_zeros(M, self.p), factor, failed
+        zero = torch.zeros((), dtype=g.dtype, device=g.device)
         b = torch.where(aset.upper, hi, lo)
         w = g @ self.AHinv.T
-        rhs = torch.where(valid, b.gather(1, order) + w.gather(1, order), torch.zeros((), dtype=g.dtype, device=g.device))
-        y_act = torch.cholesky_solve(-rhs.unsqueeze(-1), L).squeeze(-1)
-        y_act = torch.where(valid, y_act, torch.zeros((), dtype=g.dtype, device=g.device))
-        y = torch.zeros_like(w).scatter(1, order, y_act)
+        pad = g.new_zeros(M, 1)
+        rhs = torch.cat([b + w, pad], 1).gather(1, order)  # padding reads the zero column
+        y_act = torch.cholesky_solve(-rhs.unsqueeze(-1), L).squeeze(-1)  # zero on the padding
+        y = torch.cat([torch.zeros_like(w), pad], 1).scatter(1, order, y_act)[:, : self.p]
         z = z0 - y @ self.AHinv
         return z, y, factor, failed
 
     # -- KKT check ----------------------------------------------------------------------------
-    def kkt_residuals(self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, y: Tensor, aset: ActiveSet) -> Tensor:
-        """``[M]`` largest relative KKT residual of each row.
+    def scales(self, g: Tensor, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """Per-row scales ``[M]`` of the KKT residuals: ``1 + max|finite bound|`` and ``1 + max|g|``."""
+        fin = torch.maximum(lo.nan_to_num(0.0, 0.0, 0.0).abs(), hi.nan_to_num(0.0, 0.0, 0.0).abs())
+        bscale = 1.0 + (fin.amax(1) if self.p else g.new_zeros(g.shape[0]))
+        return bscale, 1.0 + g.abs().amax(1)
 
-        Primal feasibility ``max(Az − hi, lo − Az, 0)``, complementarity ``|Az − b|`` on active
-        rows (``y = 0`` elsewhere by construction), dual sign ``max(−y, 0)`` on upper and
-        ``max(y, 0)`` on lower rows, stationarity ``|Hz + g + Aᵀy|``. Bound terms are divided by
-        ``1 + max|finite bound|`` of the row, multiplier and stationarity terms by
-        ``1 + max|g|``.
+    def kkt_residuals(
+        self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, y: Tensor, aset: ActiveSet,
+        scales: tuple[Tensor, Tensor] | None = None,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``[M]`` largest relative KKT residual of each row, and ``A z − hi``, ``lo − A z`` ``[M, p]``.
+
+        Primal feasibility ``max(Az − hi, lo − Az, 0)`` on inactive rows, complementarity
+        ``|Az − b|`` on active rows (``y = 0`` on inactive rows by construction), multiplier sign
+        ``max(−y, 0)`` on upper- and ``max(y, 0)`` on lower-active rows (either sign on an
+        equality row, lo = hi), stationarity ``|Hz + g + Aᵀy|``. Bound terms are divided by
+        ``1 + max|finite bound|`` of the row, multiplier and stationarity terms by ``1 + max|g|``.
         """
+        bscale, gscale = self.scales(g, lo, hi) if scales is None else scales
+        stat = torch.addmm(torch.addmm(g, z, self.H), y, self.A).abs().amax(1)
         Az = z @ self.A.T
-        fin_lo = torch.where(torch.isfinite(lo), lo, 0.0).abs()
-        fin_hi = torch.where(torch.isfinite(hi), hi, 0.0).abs()
-        bscale = 1.0 + torch.maximum(fin_lo, fin_hi).amax(1) if self.p else 1.0 + z.new_zeros(z.shape[0])
-        gscale = 1.0 + g.abs().amax(1)
-        prim = torch.maximum(Az - hi, lo - Az).clamp_min(0.0)
-        comp = torch.where(aset.upper, (Az - hi).abs(), torch.where(aset.lower, (Az - lo).abs(), 0.0))
-        pb = torch.maximum(prim, comp).amax(1) if self.p else z.new_zeros(z.shape[0])
-        equal = lo == hi  # an equality row: either sign is right
-        dual = torch.where(aset.upper & ~equal, (-y).clamp_min(0), torch.where(aset.lower & ~equal, y.clamp_min(0), 0.0))
-        dual = torch.where(aset.active, dual, y.abs())
-        db = dual.amax(1) if self.p else z.new_zeros(z.shape[0])
-        stat = (z @ self.H + g + y @ self.A).abs().amax(1)
-        return torch.maximum(pb / bscale, torch.maximum(db, stat) / gscale)
+        e_hi, e_lo = Az - hi, lo - Az
+        if self.p == 0:
+            return stat / gscale, e_hi, e_lo
+        prim = torch.where(aset.upper, e_hi.abs(), torch.where(aset.lower, e_lo.abs(), torch.maximum(e_hi, e_lo)))
+        sign_err = torch.where(aset.upper, -y, y)  # ≤ 0 at a KKT point on active rows
+        sign_err = torch.where(aset.active & (lo != hi), sign_err, 0.0)
+        res = torch.maximum(prim.amax(1).clamp_min(0.0) / bscale, torch.maximum(sign_err.amax(1).clamp_min(0.0), stat) / gscale)
+        return res, e_hi, e_lo
 
     # -- ADMM (OSQP iteration) ------------------------------------------------------------------
     def _admm_inverse(self, rho_scale: float) -> Tensor:
         K = self._admm_cache.get(rho_scale)
         if K is None:
             rho = self.rho_base * rho_scale
-            M = self.H + self.sigma * torch.eye(self.nz, dtype=self.dtype, device=self.device)
-            M = M + (self.A.T * rho) @ self.A
+            M = self.H + (self.A.T * rho) @ self.A  # no σ-proximal term: H is positive definite
             K = torch.cholesky_inverse(torch.linalg.cholesky(M))
             self._admm_cache[rho_scale] = 0.5 * (K + K.T)
         return K
@@ -301,13 +318,12 @@ class NativeQP:
         while done < iters:
             K = self._admm_inverse(rho_scale)
             rho = self.rho_base * rho_scale
-            gK = g @ K
+            gK = -(g @ K)
             AK = self.A @ K
-            sK = self.sigma * K
             for _ in range(min(25, iters - done)):
-                xt = x @ sK - gK + (rho * zc - y) @ AK
-                zt = xt @ self.A.T
-                x = alpha * xt + (1 - alpha) * x
+                # σ = 0 (H ≻ 0): the x-update is the exact minimiser and needs no relaxation of x
+                x = torch.addmm(gK, rho * zc - y, AK)
+                zt = x @ self.A.T
                 zr = alpha * zt + (1 - alpha) * zc
                 zn = (zr + y / rho).clamp(lo, hi)
                 y = y + rho * (zr - zn)
@@ -338,40 +354,75 @@ class NativeQP:
 
     def pdas(
         self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float
-    ) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int]:
+    ) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int, Tensor]:
         """Primal-dual active-set iterations on every row until each row's KKT residual ≤ tol.
 
         Works on the shrinking subset of unconverged rows. Returns ``(z, y, active set,
-        converged [M] bool, residual [M], iterations)``.
+        converged [M] bool, residual [M], iterations, L)``, where ``L`` ``[M, k, k]`` holds each
+        converged row's Cholesky factor of its final active set (``blockdiag(L_𝒜, I)``; see
+        :meth:`final_factor`).
         """
         M = g.shape[0]
-        z = g.new_zeros(M, self.nz)
-        y = g.new_zeros(M, self.p)
-        res = g.new_full((M,), float("inf"))
-        upper, lower = aset.upper.clone(), aset.lower.clone()
+        upper, lower = aset.upper.clone(), aset.lower.clone()  # updated in place below
+        scales = self.scales(g, lo, hi)
         todo = torch.arange(M, device=g.device)
+        z = y = res = Lbuf = None
         it = 0
         while todo.numel() and it < max_iters:
             it += 1
-            sub = ActiveSet(upper[todo], lower[todo])
-            gs, ls, hs = g[todo], lo[todo], hi[todo]
-            zs, ys, _, failed = self.solve_active(gs, ls, hs, sub)
-            r = self.kkt_residuals(gs, ls, hs, zs, ys, sub)
-            r = torch.where(failed | ~torch.isfinite(r), torch.full_like(r, float("inf")), r)
-            z[todo], y[todo], res[todo] = zs, ys, r
+            full = todo.numel() == M  # the first pass: no copies
+            sub = ActiveSet(upper, lower) if full else ActiveSet(upper[todo], lower[todo])
+            gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
+            sc = scales if full else (scales[0][todo], scales[1][todo])
+            zs, ys, (_, _, L), failed = self.solve_active(gs, ls, hs, sub)
+            r, e_hi, e_lo = self.kkt_residuals(gs, ls, hs, zs, ys, sub, sc)
+            r = torch.where(failed | torch.isnan(r), torch.full_like(r, float("inf")), r)
             ok = r <= tol
+            if full:
+                z, y, res, Lbuf = zs, ys, r, L
+            else:
+                z[todo], y[todo], res[todo] = zs, ys, r
+                Lbuf = self._store_factor(Lbuf, todo[ok], L[ok])
             # next active set: keep active rows with the right multiplier sign, add violated rows
-            Az = zs @ self.A.T
             act = sub.active
-            viol_tol = tol * (1.0 + torch.maximum(
-                torch.where(torch.isfinite(ls), ls, 0.0).abs(), torch.where(torch.isfinite(hs), hs, 0.0).abs()))
-            nu = torch.where(act, sub.upper & (ys > 0), Az > hs + viol_tol)
-            nl = torch.where(act, sub.lower & (ys < 0), Az < ls - viol_tol) & ~nu
+            vtol = tol * sc[0][:, None]
+            nu = torch.where(act, sub.upper & (ys > 0), e_hi > vtol)
+            nl = torch.where(act, sub.lower & (ys < 0), e_lo > vtol) & ~nu
             if bool(failed.any()):  # a singular system: restart those rows from the violated set
-                nu = torch.where(failed[:, None], (Az > hs) & ~act, nu)
-                nl = torch.where(failed[:, None], (Az < ls) & ~act & ~nu, nl)
+                nu = torch.where(failed[:, None], (e_hi > 0) & ~act, nu)
+                nl = torch.where(failed[:, None], (e_lo > 0) & ~act & ~nu, nl)
             keep = ~ok
             idx = todo[keep]
             upper[idx], lower[idx] = nu[keep], nl[keep]
             todo = idx
-        return z, y, ActiveSet(upper, lower), res <= tol, res, it
+        if z is None:  # max_iters == 0 or no rows
+            z, y = g.new_zeros(M, self.nz), g.new_zeros(M, self.p)
+            res = g.new_full((M,), float("inf"))
+            Lbuf = g.new_zeros(M, 0, 0)
+        return z, y, ActiveSet(upper, lower), res <= tol, res, it, Lbuf
+
+    def _store_factor(self, Lbuf: Tensor, rows: Tensor, L: Tensor) -> Tensor:
+        """Write per-row factors ``L`` ``[r, k, k]`` into the buffer ``[M, K, K]`` (growing it if k > K)."""
+        if rows.numel() == 0:
+            return Lbuf
+        M, K, k = Lbuf.shape[0], Lbuf.shape[1], L.shape[1]
+        if k > K:
+            grown = torch.eye(k, dtype=self.dtype, device=L.device).expand(M, k, k).clone()
+            grown[:, :K, :K] = Lbuf
+            Lbuf, K = grown, k
+        block = torch.eye(K, dtype=self.dtype, device=L.device).expand(rows.numel(), K, K).clone()
+        block[:, :k, :k] = L
+        Lbuf[rows] = block
+        return Lbuf
+
+    def final_factor(self, aset: ActiveSet, Lbuf: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The factor ``(order, valid, L)`` of every row's final active set, from :meth:`pdas`.
+
+        Each row's factor is ``blockdiag(L_𝒜, I)``; cut to the batch's largest active set it stays
+        the factor of that row's padded block, so nothing is factored again.
+        """
+        order, valid = self.order(aset.active)
+        K = order.shape[1]
+        if Lbuf.shape[1] < K:  # not expected (every converged row stored its factor); refactor
+            return order, valid, self.factor(aset.active)[2]
+        return order, valid, Lbuf[:, :K, :K]

@@ -71,7 +71,7 @@ class NativeMPC(ControllerBase):
             :class:`~robustgame.controllers.base.ControllerBase`.
         compute_dtype: ``"float64"`` (default), ``"float32"`` or ``"input"`` (the input's dtype).
         warm_start: start from the previous call's active set when the batch size matches.
-        admm_iters: ADMM iterations for a cold start (default 50).
+        admm_iters: ADMM iterations for a cold start (default 20).
         max_active_set_iters: active-set iterations per stage (default 25).
         fallback_admm_iters: ADMM iterations for rows that did not converge (default 2000).
         kkt_tol: KKT tolerance (default by compute dtype, see above).
@@ -104,7 +104,7 @@ class NativeMPC(ControllerBase):
         *,
         compute_dtype: str = "float64",
         warm_start: bool = True,
-        admm_iters: int = 50,
+        admm_iters: int = 20,
         max_active_set_iters: int = 25,
         fallback_admm_iters: int = 2000,
         kkt_tol: float | None = None,
@@ -158,23 +158,25 @@ class NativeMPC(ControllerBase):
         g = qp.linear_term(x0c, ref)
         lo, hi = qp.bounds(x0c, ref)
         with torch.no_grad():
-            aset, z, stats = self._search(qp, x0c.detach(), ref.detach(), g.detach(), lo.detach(), hi.detach())
+            aset, z, factor, stats = self._search(qp, x0c.detach(), ref.detach(), g.detach(), lo.detach(), hi.detach())
         self.last_stats = stats
         if torch.is_grad_enabled() and (g.requires_grad or lo.requires_grad or hi.requires_grad):
-            z, _, _, _ = qp.solve_active(g, lo, hi, aset)  # the same linear system, now on the tape
+            # the same linear system, now on the autograd tape, with the factor found by the search
+            z, _, _, _ = qp.solve_active(g, lo, hi, aset, factor)
         x = qp.states(x0c, ref, z)
         return x.to(out_dtype), z.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
 
     def _search(
         self, qp: NativeQP, x0: Tensor, ref: Tensor, g: Tensor, lo: Tensor, hi: Tensor
-    ) -> tuple[ActiveSet, Tensor, SolveStats]:
+    ) -> tuple[ActiveSet, Tensor, tuple[Tensor, Tensor, Tensor], SolveStats]:
         N = g.shape[0]
         tol = self._tol(qp.dtype)
         stats = SolveStats(rows=N)
         self._check_trivially_infeasible(qp, x0, ref, lo, hi, tol)
         if qp.p == 0:
-            return ActiveSet(lo.new_zeros(N, 0, dtype=torch.bool), lo.new_zeros(N, 0, dtype=torch.bool)), \
-                -(g @ qp.Hinv), stats
+            none = ActiveSet(lo.new_zeros(N, 0, dtype=torch.bool), lo.new_zeros(N, 0, dtype=torch.bool))
+            empty = torch.zeros(N, 0, dtype=torch.long, device=g.device)
+            return none, -(g @ qp.Hinv), (empty, empty.bool(), g.new_zeros(N, 0, 0)), stats
 
         warm = self._warm
         if self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == g.device:
@@ -184,7 +186,7 @@ class NativeMPC(ControllerBase):
             zs, ys, it = qp.admm(g, lo, hi, self.admm_iters)
             stats.admm_iterations += it
             aset0 = qp.pdas_guess(zs, ys, lo, hi, qp.rho_base)
-        z, y, aset, conv, res, it = qp.pdas(g, lo, hi, aset0, self.max_active_set_iters, tol)
+        z, y, aset, conv, res, it, Lbuf = qp.pdas(g, lo, hi, aset0, self.max_active_set_iters, tol)
         stats.pdas_iterations += it
 
         bad = (~conv).nonzero().flatten()
@@ -196,8 +198,9 @@ class NativeMPC(ControllerBase):
                 zs, ys, it = qp.admm(gb, lb, hb, iters, zs, ys)
                 stats.admm_iterations += it
                 guess = qp.pdas_guess(zs, ys, lb, hb, qp.rho_base)
-                zb, yb, ab, cb, rb, it = qp.pdas(gb, lb, hb, guess, self.max_active_set_iters, tol)
+                zb, yb, ab, cb, rb, it, Lb = qp.pdas(gb, lb, hb, guess, self.max_active_set_iters, tol)
                 stats.pdas_iterations += it
+                Lbuf = qp._store_factor(Lbuf, bad[cb], Lb[cb])
                 z[bad], res[bad] = zb, rb
                 aset.upper[bad], aset.lower[bad] = ab.upper, ab.lower
                 zs, ys = zs[~cb], ys[~cb]
@@ -212,7 +215,7 @@ class NativeMPC(ControllerBase):
         stats.max_kkt_residual = float(res.max()) if N else 0.0
         if self.warm_start:
             self._warm = ActiveSet(aset.upper.clone(), aset.lower.clone())
-        return aset, z, stats
+        return aset, z, qp.final_factor(aset, Lbuf), stats
 
     def _check_trivially_infeasible(self, qp: NativeQP, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, tol: float) -> None:
         """Rows where two parallel bounds, or a bound no control can move, contradict each other."""
