@@ -22,9 +22,10 @@ x forward, y to the left); lane changes are allowed after a 2 s lead-in. One win
   -4 m to 0 (``relative_x=False`` keeps the simulator's px).
 
 Alignment: the window is placed so that the ego crosses the lane midline ``k`` steps into
-the future, k uniform on ``crossing_step`` = (3, 17) (clipped where the trial is too short);
-the ego's manoeuvre is therefore partly in the history and partly in the future, and the
-other car's is in the window whenever the swap is quick. :meth:`LaneChangeDataset.summary`
+the future, k uniform on ``crossing_step`` = (3, 17), narrowed where needed so that the other
+car's crossing falls inside the 40-step window too (``both_in_window``; the paper's windows
+hold the whole swap), and clipped where the trial is too short. The ego's manoeuvre is
+therefore partly in the history and partly in the future. :meth:`LaneChangeDataset.summary`
 reports the shares of windows where each car's lane change falls inside the window.
 
 A trial is kept only if neither car crashed, both completed their lane change within the
@@ -37,7 +38,9 @@ shift: same drivers, higher speeds). Trials are drawn until each split has its s
 
 Reproducibility and cost: trial ``i`` of split ``s`` uses seeds derived from
 ``(seed, "lane_change", s, i)``, so the data do not depend on ``workers`` or on the order
-splits are generated in. Generating 500 windows takes of the order of 15-25 s on one core;
+splits are generated in. Generating the 500 training windows took 38-94 s on one (shared)
+core of a 2-core machine, about 98 % of negotiate trials and 60 % of stock trials being kept
+(benchmarks/results/datasets.md);
 splits are cached on disk keyed by every parameter (and the highway-env version), with the
 training normalisation statistics beside them (:mod:`robustgame.datasets.cache`).
 """
@@ -128,6 +131,8 @@ class LaneChangeDataset(ForecastDataset):
         relative_x: px from the ego's px at the last history step (True).
         require_ego_lc_in_future: drop trials whose ego crosses the midline so early (or late)
             that no window puts the crossing inside the future (True).
+        both_in_window: where the lag between the two crossings allows, draw the ego's crossing
+            step so that the other car's crossing is inside the window too (True).
         workers: processes used for simulation (1; trials are independent, so 2 cores give
             close to 2x).
         max_trials: give up on a split after this many trials (default 5·n + 100).
@@ -142,7 +147,8 @@ class LaneChangeDataset(ForecastDataset):
                  sim_hz: int = 20, trial_seconds: float = 10.0, lead_in_seconds: float = 2.0,
                  crossing_step: Sequence[int] = (3, 17),
                  v_max: float = 35.0, regimes: Mapping[str, Mapping[str, Any]] | None = None,
-                 relative_x: bool = True, require_ego_lc_in_future: bool = True, workers: int = 1,
+                 relative_x: bool = True, require_ego_lc_in_future: bool = True, both_in_window: bool = True,
+                 workers: int = 1,
                  max_trials: int | None = None,
                  progress: bool = True) -> None:
         super().__init__(seed=seed, dtype=dtype, cache_dir=cache_dir, cache=cache)
@@ -194,6 +200,7 @@ class LaneChangeDataset(ForecastDataset):
         self.regimes = merged
         self.relative_x = bool(relative_x)
         self.require_ego_lc_in_future = bool(require_ego_lc_in_future)
+        self.both_in_window = bool(both_in_window)
         self.max_trials = max_trials
         self.progress = bool(progress)
         self.split_names = ("train", "test", "ood", "extra")
@@ -218,6 +225,7 @@ class LaneChangeDataset(ForecastDataset):
                 "n_record": self.n_record, "lead_in": self.lead_in, "crossing_step": list(self.crossing_step),
                 "v_max": self.v_max,
                 "relative_x": self.relative_x, "require_ego_lc_in_future": self.require_ego_lc_in_future,
+                "both_in_window": self.both_in_window,
                 "max_trials": self.max_trials}
 
     # -- generation ----------------------------------------------------------------------------
@@ -239,8 +247,16 @@ class LaneChangeDataset(ForecastDataset):
         if not (done_ego and done_oth):
             return "incomplete", None
         _, rng = self._trial_seeds(split, trial)
-        k = int(rng.integers(self.crossing_step[0], self.crossing_step[1] + 1))
         H, F = self.history_len, self.horizon
+        lo, hi = self.crossing_step
+        if self.both_in_window:
+            # narrow the ego's crossing step so the other car's crossing also lands in the window
+            # (when the lag between the two allows it), as in the paper's whole-swap windows
+            lag = c_oth - c_ego
+            hi_both, lo_both = min(hi, F - 1 - lag), max(lo, -lag - H)
+            if lo_both <= hi_both:
+                lo, hi = lo_both, hi_both
+        k = int(rng.integers(lo, hi + 1))
         start = int(np.clip(c_ego - H - k, 0, S.shape[1] - H - F))
         if self.require_ego_lc_in_future and not 0 <= c_ego - start - H < F:
             return "ego_lc_outside", None  # the ego changed lanes too early or too late to centre it

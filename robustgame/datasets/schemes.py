@@ -1,8 +1,8 @@
 """Training-set transforms of the baseline training schemes (SPEC §4).
 
 Every scheme adds the same number ``n_added`` of new examples to the original training
-set (the Robust scheme adds as many adversarial histories as there are training samples, so
-the runner passes ``n_added = len(train)`` by default):
+set; the runner passes the number the Robust scheme adds (one adversarial history per
+training sample gives ``n_added = len(train)``, which the ``"extra"`` splits are sized for):
 
 * **Data Added** (:func:`data_added`): ``n_added`` fresh samples of the training
   distribution, taken in order from the dataset's ``"extra"`` split.

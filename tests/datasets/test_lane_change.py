@@ -77,6 +77,12 @@ def test_lane_changes_happen_inside_the_windows(ds):
         assert s["ego_lc_in_future"] == 1.0 and s["n"] == td.batch_size[0]
         # the other car moves from py ~ -4 toward 0 (its lane change is at least under way)
         assert (h[:, -1, 5] - h[:, 0, 5] >= -0.05).all()
+        # both_in_window: whenever the lag between the crossings allows it, both are in the window
+        m = ds.metadata(split)
+        lag = m["other_cross"] - m["ego_cross"]
+        fits = (lag <= 20 - 1 - 3) & (lag >= -20 - 17)
+        assert np.all((m["other_cross"][fits] >= -20) & (m["other_cross"][fits] < 20))
+        assert np.all((m["ego_cross"] >= 3) | (m["start"] == 0))
     s = ds.summary("train")
     assert 0 < s["ego_first"] < 1 and s["n_trials"] >= 12 and 0 < s["acceptance"] <= 1
 
