@@ -307,7 +307,8 @@ class LaneChangeDataset(ForecastDataset):
                 n_chunks = self.workers
                 batches = []
                 for _ in range(n_chunks):
-                    size = min(chunk, max_trials - trial)
+                    # no bigger than what is still missing: most trials are kept, so little is wasted
+                    size = min(chunk, max(1, n - len(samples)), max_trials - trial)
                     if size <= 0:
                         break
                     batches.append(list(range(trial, trial + size)))

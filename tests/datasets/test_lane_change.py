@@ -151,3 +151,26 @@ def test_errors():
                regimes={"ood": {"v_init": (25, 30), "v0": (25, 30), "v_cap": 33}})
     with pytest.raises(ConfigError, match=r"only 0 of 2 windows after 6 trials"):
         bad.split("ood")
+
+
+def test_interrupted_generation_leaves_no_cache_file(tmp_path, monkeypatch):
+    from robustgame.datasets import _highway_sim as sim
+
+    real = sim.simulate_many
+    calls = []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:  # the user presses Ctrl-C during the second chunk of trials
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sim, "simulate_many", interrupted)
+    ds = make("dataset", "lane_change", seed=9, n_test=20, cache_dir=tmp_path, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        ds.split("test")
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+    monkeypatch.setattr(sim, "simulate_many", real)
+    again = make("dataset", "lane_change", seed=9, n_test=20, cache_dir=tmp_path, progress=False)
+    assert again.split("test").batch_size == torch.Size([20])
+    assert len([p for p in tmp_path.iterdir() if p.suffix == ".npz"]) == 1
