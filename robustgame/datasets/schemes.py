@@ -80,6 +80,11 @@ def random_noise(train_td: TensorDict, n_added: int, normalizer: Normalizer, gen
         std: noise standard deviation in normalised units (1, as in the paper).
         channels: history channels that get noise (``None``: all). Passing the dataset's
             ``adversary_channels`` makes Random perturb the same channels as the adversary.
+
+    The rows are drawn first, as
+    ``torch.cat([torch.randperm(N, generator=generator) for _ in range(ceil(n_added / N))])[:n_added]``,
+    and the noise after them from the same generator (a stable contract: the runner picks the
+    Robust scheme's rows the same way, so Random and Robust perturb the same training rows).
     """
     n_added = _check_n(n_added)
     _check_td(train_td, "train_td")

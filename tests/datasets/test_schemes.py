@@ -66,3 +66,12 @@ def test_random_noise_channels_and_reproducibility():
         random_noise(tr, 5, norm, channels=[3])
     with pytest.raises(ConfigError, match="n_added"):
         random_noise(tr, -1, norm)
+
+
+def test_random_noise_row_choice_is_the_documented_permutation():
+    tr = toy(7)
+    norm = Normalizer.fit(tr["history"], tr["future"], dtype=torch.float64)
+    out = random_noise(tr, 16, norm, torch.Generator().manual_seed(3))
+    g = torch.Generator().manual_seed(3)
+    rows = torch.cat([torch.randperm(7, generator=g) for _ in range(3)])[:16]
+    assert torch.equal(out[7:]["future"], tr["future"][rows]) and torch.equal(out[7:]["x0"], tr["x0"][rows])
