@@ -99,13 +99,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     # the sweep lives in robustgame.runner.sweep (Ray is imported there, only when runs start)
-    from robustgame.runner.sweep import plan_sweep, run_sweep
+    from robustgame.runner.sweep import load_plan, plan_sweep, run_sweep
 
     config, overrides = _split_config(args.items)
     if config is None:
-        print("error: give a configuration file (e.g. configs/arima_quick.yaml)", file=sys.stderr)
-        return 2
-    plan = plan_sweep(config, args.seeds, args.grid, args.out, overrides + list(args.set))
+        if args.grid or args.seeds or overrides or args.set:
+            print("error: --seeds, --grid and overrides need a configuration file; without one, the sweep in "
+                  "--out continues as it was started", file=sys.stderr)
+            return 2
+        plan = load_plan(args.out)
+    else:
+        plan = plan_sweep(config, args.seeds or "0-4", args.grid, args.out, overrides + list(args.set))
     summary = run_sweep(plan, address=args.address, num_cpus=args.num_cpus, cpus_per_task=args.cpus_per_task,
                         max_concurrent=args.max_concurrent, send_files=args.send_files, alpha=args.alpha)
     return 0 if summary["n_failed"] == 0 and summary["n_missing"] == 0 else 1
@@ -139,8 +143,9 @@ def _parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("sweep", help="run a configuration over seeds x a grid of values, as Ray tasks (needs ray)")
     sw.add_argument("items", nargs="*", metavar="CONFIG [key.sub=value ...]",
-                    help="a YAML configuration file, then overrides applied to every run")
-    sw.add_argument("--seeds", default="0-4", help="seeds, e.g. 0-9 or 0,3,7 (default 0-4)")
+                    help="a YAML configuration file, then overrides applied to every run (none: continue "
+                         "the sweep in --out as it was started)")
+    sw.add_argument("--seeds", default=None, help="seeds, e.g. 0-9 or 0,3,7 (default 0-4)")
     sw.add_argument("--grid", nargs="+", action="extend", default=[], metavar="KEY=V1,V2",
                     help="swept values, e.g. game.lambda_f=1,2,5 game.lambda_a=1,2,5 (the product is run)")
     sw.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",

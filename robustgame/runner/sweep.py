@@ -49,6 +49,7 @@ __all__ = [
     "parse_seeds",
     "parse_grid",
     "plan_sweep",
+    "load_plan",
     "run_state",
     "is_finished",
     "execute_run",
@@ -192,6 +193,8 @@ class SweepPlan:
         grid: ``{key: [values]}``, in the order given (the first key is the heat map's rows).
         seeds: the seeds.
         runs: every run, grid points in product order, seeds innermost.
+        base: the configuration data with ``overrides`` applied, before the grid and the
+            seed (saved in ``sweep.yaml``, so :func:`load_plan` does not need the file again).
     """
 
     out: Path
@@ -200,6 +203,7 @@ class SweepPlan:
     grid: dict[str, list[Any]]
     seeds: list[int]
     runs: list[SweepRun]
+    base: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def points(self) -> list[tuple[str, dict[str, Any]]]:
@@ -215,7 +219,7 @@ class SweepPlan:
     def to_dict(self) -> dict[str, Any]:
         return {"config_path": self.config_path, "overrides": list(self.overrides), "grid": self.grid,
                 "seeds": list(self.seeds), "points": [p for p, _ in self.points],
-                "n_runs": len(self.runs)}
+                "n_runs": len(self.runs), "base": self.base}
 
 
 def _plain(cfg: ExperimentConfig) -> dict[str, Any]:
@@ -288,11 +292,31 @@ def plan_sweep(
             except ConfigError as exc:
                 raise ConfigError(f"grid point {name}, seed {seed}: {exc}") from None
             runs.append(SweepRun(name, values, seed, out / "runs" / name / f"seed{seed}", _plain(cfg)))
-    return SweepPlan(out, config_path, overrides, grid_d, seed_list, runs)
+    return SweepPlan(out, config_path, overrides, grid_d, seed_list, runs, json.loads(json.dumps(base)))
+
+
+def load_plan(out: str | Path) -> SweepPlan:
+    """The plan of the sweep in ``out``, from its ``sweep.yaml`` (configuration, overrides,
+    grid and seeds as they were started), so a sweep continues even after its configuration
+    file has changed or moved."""
+    path = Path(out) / _PLAN_FILE
+    if not path.is_file():
+        raise ConfigError(f"{path} does not exist: is {out} the --out directory of a sweep? "
+                          f"(to start one, give a configuration file, --seeds and --grid)")
+    try:
+        saved = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(saved, Mapping) or not isinstance(saved.get("base"), Mapping):
+        raise ConfigError(f"{path} does not hold a sweep's plan (no 'base' configuration); start it again "
+                          f"with its configuration file")
+    plan = plan_sweep(saved["base"], saved["seeds"], saved["grid"], out)
+    plan.config_path, plan.overrides = saved.get("config_path"), list(saved.get("overrides") or [])
+    return plan
 
 
 # -- the state of one run on disk ------------------------------------------------------------
-def _complete_results(results: Any, config: Mapping[str, Any] | None) -> bool:
+def _complete_results(results: Any) -> bool:
     if not isinstance(results, dict):
         return False
     from robustgame.runner.report import RESULT_KEYS
@@ -329,7 +353,7 @@ def run_state(out_dir: str | Path, config: Mapping[str, Any] | None = None) -> s
     res_path = out / "results.json"
     if res_path.is_file():
         results = _read_json(res_path)
-        if _complete_results(results, config):
+        if _complete_results(results):
             if config is not None and results["config"] != config:
                 raise ConfigError(f"{out} holds a finished run of another configuration; a sweep restarted in "
                                   f"the same DIR must use the same configuration and overrides (or use another --out)")
@@ -428,12 +452,13 @@ def _init_ray(address: str | None, num_cpus: int | None) -> bool:
     if ray.is_initialized():
         return False
     # workers must not print their logs into the sweep's terminal: each run has its run.log
-    common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
     if address:
-        ray.init(address=address, **common)
+        # an existing cluster: its CPUs and its dashboard are the cluster's own settings
+        ray.init(address=address, log_to_driver=False)
     else:
         # "local" starts a private instance even if a `ray start` cluster runs on this machine
-        ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **common)
+        ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False,
+                 log_to_driver=False, configure_logging=False)
     return True
 
 

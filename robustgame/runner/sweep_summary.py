@@ -126,6 +126,7 @@ def summarize(plan, alpha: float = 0.05) -> dict[str, Any]:
         "grid": plan.grid, "seeds": list(plan.seeds), "alpha": alpha, "alternative": alternative,
         "n_runs": len(plan.runs), "n_finished": n_fin, "n_failed": len(failed), "n_missing": len(missing),
         "failed": failed, "missing": missing, "run_seconds_total": run_seconds, "points": points,
+        "base_config": getattr(plan, "base", None) or None,  # what ran, even if the file changes later
     }
 
 

@@ -188,9 +188,11 @@ def test_a_restarted_sweep_runs_only_the_missing_runs(swept, tmp_path):
             for c, e in conds.items():
                 assert now["schemes"][s][c]["mean"] == pytest.approx(e["mean"], rel=1e-5)
     _check_summary(summary, plan, 0.05)
-    # nothing left to do: a third start runs nothing
-    again = run_sweep(plan, echo=None)
+    # nothing left to do: a third start, from the plan saved in --out alone, runs nothing
+    assert main(["sweep", "--out", str(out)]) == 0
+    again = json.loads((out / "summary.json").read_text())
     assert again["this_invocation"]["ran"] == [] and again["n_finished"] == 4
+    assert again["points"] == summary["points"]
 
 
 def test_a_failing_run_is_recorded_and_the_others_finish(local_ray, tmp_path):
