@@ -298,7 +298,10 @@ def check_equilibrium(
             needs its largest eigenvalue below ``−(eig_atol + eig_rtol·s)``.
         method: ``"auto"`` (default), ``"double_backward"`` or ``"finite_difference"``. Auto uses
             double backward if it runs and one product along a random direction agrees with
-            central differences to ``probe_rtol``; otherwise central differences.
+            central differences (to ``probe_rtol``, or to within the central differences' own
+            spread between two step sizes); otherwise central differences. Central differences
+            of a ReLU network's gradients straddle its kinks, and in float32 their steps are
+            large: for a finite-difference check prefer float64.
         dense_max_dim: at most this many parameters in all: build the full Hessian (one product
             per parameter) and use dense eigensolvers; above it, Lanczos.
         lanczos_tol, lanczos_max_iter: Lanczos stops when the Ritz residual bound of the wanted

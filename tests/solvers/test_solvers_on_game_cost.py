@@ -87,3 +87,45 @@ def test_check_on_the_game_cost_matches_the_dense_hessian() -> None:
     assert r.hess_min_eig == pytest.approx(ef[0].item(), abs=1e-6 * scale + 1e-8)
     assert r.hess_max_eig == pytest.approx(ea[-1].item(), abs=1e-6 * scale + 1e-8)
     assert r.hess_max_spectrum[0] == pytest.approx(ea[0].item(), abs=1e-6 * scale + 1e-8)
+
+
+def test_check_in_float32_keeps_double_backward_and_agrees_with_float64() -> None:
+    """A ReLU forecaster in float32: central differences straddle ReLU kinks and are poor, so
+    the probe must not mistake their noise for a missing second derivative; the eigenvalues
+    agree with the same game in float64. About 6,600 parameters: this is also the scale test."""
+    import copy
+    import time
+
+    torch.manual_seed(0)
+    n, h = 64, 25
+    g = torch.Generator().manual_seed(2)
+    series = 1.0 + torch.cumsum(0.1 * torch.randn(n, 2 * h, 1, generator=g), dim=1)
+    controller = make("controller", "lq_tracking", A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=h)
+    fore = make("forecaster", "mlp", history_len=h, in_channels=1, horizon=h, out_channels=1, hidden_size=64)
+    adv = make("adversary", "mlp", history_len=h, in_channels=1, hidden_size=64)
+    opt = torch.optim.Adam(fore.parameters(), lr=1e-2)
+    for _ in range(100):  # pre-train (a trained ReLU net has its kinks close to the data)
+        opt.zero_grad()
+        torch.nn.functional.mse_loss(fore.predict(series[:, :h]), series[:, h:]).backward()
+        opt.step()
+    game = GameCost(fore, adv, controller, lambda_f=2.0, lambda_a=2.0)
+    td = TensorDict(history=series[:, :h], future=series[:, h:], x0=torch.ones(n, 1), batch_size=[n])
+    solver = make("solver", "alternating_adam", min_params=fore, max_params=adv, lr_min=1e-3, lr_max=1e-3)
+    for _ in range(100):  # play the game for a while: every Hessian block becomes non-trivial
+        solver.step(lambda: game(td)["loss", "game"])
+    reports = {}
+    for dtype in (torch.float32, torch.float64):
+        f, a = copy.deepcopy(fore).to(dtype), copy.deepcopy(adv).to(dtype)
+        game = GameCost(f, a, controller, lambda_f=2.0, lambda_a=2.0)
+        td = TensorDict(history=series[:, :h].to(dtype), future=series[:, h:].to(dtype),
+                        x0=torch.ones(n, 1, dtype=dtype), batch_size=[n])
+        t0 = time.perf_counter()
+        reports[dtype] = check_equilibrium(lambda: game(td)["loss", "game"], f, a)
+        seconds = time.perf_counter() - t0
+    r32, r64 = reports[torch.float32], reports[torch.float64]
+    assert r32.num_min_params + r32.num_max_params > 6000
+    assert r32.method == "double_backward" and r64.method == "double_backward"
+    for key in ("hess_min_spectrum", "hess_max_spectrum"):
+        for v32, v64 in zip(getattr(r32, key), getattr(r64, key)):
+            assert v32 == pytest.approx(v64, rel=1e-2, abs=1e-2 * max(map(abs, getattr(r64, key))))
+    assert seconds < 60.0  # a few seconds on one core; generous for a loaded machine
