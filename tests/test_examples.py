@@ -220,3 +220,40 @@ def test_06_lane_change_plans_are_consistent(run_example):
     on_truth = rollout_cost(A, B, np.eye(4), np.eye(2), g["u_true"], test[keys.X0], test[keys.FUTURE])
     np.testing.assert_allclose(g["cost_forecast_plan"].double().numpy(), on_forecast, rtol=1e-4)
     assert (on_forecast >= on_truth - 1e-3).all()
+
+
+# -- the documentation's code blocks ----------------------------------------------------------
+DOCS = EXAMPLES.parent / "docs"
+#: pages whose ``.. code-block:: python`` blocks run as one script (the others show commands
+#: that start long runs)
+RUNNABLE_PAGES = ["getting_started.rst", "howto/plugin.rst", "howto/controller.rst", "howto/dataset.rst"]
+
+
+def python_blocks(text: str) -> list[str]:
+    """The bodies of the ``.. code-block:: python`` directives of a reST page, dedented."""
+    blocks, lines, i = [], text.splitlines(), 0
+    while i < len(lines):
+        if lines[i].strip() == ".. code-block:: python":
+            i += 1
+            body = []
+            while i < len(lines) and (not lines[i].strip() or lines[i].startswith("   ")):
+                body.append(lines[i][3:])
+                i += 1
+            blocks.append("\n".join(body).strip("\n"))
+        else:
+            i += 1
+    return blocks
+
+
+@pytest.mark.parametrize("page", RUNNABLE_PAGES)
+def test_documentation_code_runs(page, monkeypatch, tmp_path):
+    monkeypatch.setenv("ROBUSTGAME_CACHE", str(tmp_path / "cache"))
+    blocks = python_blocks((DOCS / page).read_text())
+    assert blocks, f"{page} has no python code blocks"
+    before = REGISTRY.available()
+    try:
+        exec(compile("\n\n".join(blocks), str(DOCS / page), "exec"), {"__name__": "__docs__"})
+    finally:
+        for kind, names in REGISTRY.available().items():
+            for name in set(names) - set(before[kind]):
+                REGISTRY.unregister(kind, name)
