@@ -279,6 +279,7 @@ def check_equilibrium(
     dense_max_dim: int = 64,
     lanczos_tol: float = 1e-6,
     lanczos_max_iter: int = 300,
+    schur_max_iter: int = 100,
     cg_tol: float | None = None,
     cg_max_iter: int | None = None,
     fd_eps: float | None = None,
@@ -306,7 +307,9 @@ def check_equilibrium(
             per parameter) and use dense eigensolvers; above it, Lanczos.
         lanczos_tol, lanczos_max_iter: Lanczos stops when the Ritz residual bound of the wanted
             end is below ``lanczos_tol`` times the operator's largest |Ritz value|, or after
-            ``lanczos_max_iter`` products (each Schur product costs an inner CG solve).
+            ``lanczos_max_iter`` products.
+        schur_max_iter: the Lanczos cap for the Schur complement, whose every product costs an
+            inner CG solve (so at most ``schur_max_iter · (cg_max_iter + 2)`` products there).
         cg_tol, cg_max_iter: inner CG for H_aa⁻¹ in the Schur operator (defaults: relative
             residual 0.1·sqrt(eps) of the dtype, at most ``min(n_a + 10, 200)`` iterations).
         fd_eps: central-difference step (parameter-space length); default ``eps^(1/3)·max(1, rms θ)``.
@@ -370,10 +373,10 @@ def check_equilibrium(
         def h_aa(v: Tensor) -> Tensor:
             return orc.hvp(torch.cat([zeros_f, v]))[nf:]
 
-        def block(fn: Callable[[Tensor], Tensor], dim: int, s: int,
-                  need: tuple[str, ...] = ("smallest", "largest")) -> tuple[float, float, bool]:
+        def block(fn: Callable[[Tensor], Tensor], dim: int, s: int, need: tuple[str, ...] = ("smallest", "largest"),
+                  max_iter: int = lanczos_max_iter) -> tuple[float, float, bool]:
             res = lanczos_extremes(lambda v: fn(v.to(dt)), dim, device=dev, tol=lanczos_tol,
-                                   max_iter=lanczos_max_iter, need=need, seed=seed + s)
+                                   max_iter=max_iter, need=need, seed=seed + s)
             return res.smallest, res.largest, res.converged
 
         f_lo, f_hi, c1 = block(h_ff, nf, 0)
@@ -392,7 +395,7 @@ def check_equilibrium(
                 cg_worst[0] = max(cg_worst[0], cg.residual)
                 return hff_v + orc.hvp(torch.cat([zeros_f, cg.x]))[:nf]
 
-            lo, _, c3 = block(s_mv, nf, 2, need=("smallest",))
+            lo, _, c3 = block(s_mv, nf, 2, need=("smallest",), max_iter=schur_max_iter)
             converged = converged and c3
             return lo
 
@@ -433,7 +436,8 @@ def check_equilibrium(
         method_reason=orc.reason,
         eig_method=eig_method,
         tolerances={"grad_atol": grad_atol, "grad_rtol": grad_rtol, "eig_atol": eig_atol, "eig_rtol": eig_rtol,
-                    "lanczos_tol": lanczos_tol, "lanczos_max_iter": lanczos_max_iter, "cg_tol": cg_tol,
+                    "lanczos_tol": lanczos_tol, "lanczos_max_iter": lanczos_max_iter,
+                    "schur_max_iter": schur_max_iter, "cg_tol": cg_tol, "cg_max_iter": cg_cap,
                     "probe_rtol": probe_rtol,
                     "fd_eps": orc.fd_h if orc.method == "finite_difference" else None},
         num_min_params=nf,
