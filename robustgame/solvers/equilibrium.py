@@ -178,6 +178,9 @@ class _Oracle:
         loss = loss.reshape(())
         if not torch.isfinite(loss):
             raise SolverFailedError(f"the closure returned {loss.item()} at the point being checked")
+        if not loss.requires_grad:
+            raise InvalidInputError("the closure's value does not depend on the parameters (requires_grad=False); "
+                                    "is it evaluated under torch.no_grad()?")
         return loss
 
     def _flat_grad(self, loss: Tensor) -> Tensor:

@@ -172,3 +172,12 @@ def test_lanczos_on_a_known_spectrum() -> None:
     res = lanczos_extremes(lambda v: M @ v, n, tol=1e-8)
     assert res.converged and res.iterations < 100  # well-separated ends converge fast
     assert res.smallest == pytest.approx(-5.0, abs=1e-6) and res.largest == pytest.approx(7.0, abs=1e-6)
+
+
+def test_a_closure_without_graph_is_an_error() -> None:
+    from robustgame.errors import InvalidInputError
+
+    x = torch.zeros(2, requires_grad=True)
+    y = torch.zeros(2, requires_grad=True)
+    with pytest.raises(InvalidInputError, match="no_grad"):
+        check_equilibrium(lambda: (x * y).sum().detach(), [x], [y])
