@@ -1,0 +1,405 @@
+"""``mpc_native`` against independent computations: cvxpy, finite differences, closed forms."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from robustgame import keys
+from robustgame.controllers import check_gradients
+from robustgame.controllers.dynamics import double_integrator
+from robustgame.controllers.native import NativeMPC
+from robustgame.errors import InfeasibleProblemError, InvalidInputError
+from robustgame.registry import available, make
+
+INF = float("inf")
+
+
+# -- problems and instances (bounds bind on most rows) -------------------------------------------
+def arima_kwargs(**extra: Any) -> dict[str, Any]:
+    return dict(A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=25, u_min=-0.5, u_max=0.5,
+                x_min=-1.5, x_max=1.5, **extra)
+
+
+def arima_draw(N: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Levels far enough from x0 that |u| ≤ 0.5 binds early and |x| ≤ 1.5 binds later."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.float64
+    x0 = (1.0 + 0.3 * torch.randn(N, 1, generator=g, dtype=d)).clamp(-1.4, 1.4)
+    level = 6 * torch.rand(N, 1, generator=g, dtype=d) - 3
+    rate = 0.3 + 1.2 * torch.rand(N, 1, generator=g, dtype=d)
+    t = torch.arange(1, 26, dtype=d)
+    ref = x0 + (level - x0) * (1 - torch.exp(-rate * t)) + 0.05 * torch.randn(N, 25, generator=g, dtype=d).cumsum(1)
+    return x0, ref.unsqueeze(-1)
+
+
+def lane_kwargs(**extra: Any) -> dict[str, Any]:
+    A, B = double_integrator(0.1)
+    return dict(A=A, B=B, Q=torch.eye(4), R=torch.eye(2), horizon=20, u_min=[-2.0, -1.0], u_max=[2.0, 1.0],
+                x_min=[-INF, -INF, 0.0, -1.0], x_max=[INF, INF, 30.0, 1.0], **extra)
+
+
+def lane_draw(N: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A lane change (minimum-jerk lateral reference over 2 s) with a speed change."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.float64
+    v0 = 20 + 10 * torch.rand(N, 1, generator=g, dtype=d)
+    vref = v0 + 8 * torch.rand(N, 1, generator=g, dtype=d) - 4
+    lane = 3.5 * torch.sign(torch.randn(N, 1, generator=g, dtype=d))
+    x0 = torch.cat([torch.zeros(N, 1, dtype=d), 0.3 * torch.randn(N, 1, generator=g, dtype=d),
+                    v0.clamp(max=29.9), 0.2 * torch.randn(N, 1, generator=g, dtype=d)], 1)
+    s = torch.arange(1, 21, dtype=d) * 0.1 / 2.0
+    blend, dblend = 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / 2.0
+    t = torch.arange(1, 21, dtype=d) * 0.1
+    ref = torch.stack([vref * t, lane * blend, vref.expand(N, 20), lane * dblend], -1)
+    return x0, ref
+
+
+CASES = {"arima": (arima_kwargs, arima_draw), "lane_change": (lane_kwargs, lane_draw)}
+
+
+# -- an independent oracle: cvxpy on the uncondensed problem --------------------------------------
+def _sqrt_psd(M: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(M)
+    return (V * np.sqrt(np.clip(w, 0, None))) @ V.T
+
+
+class CvxpyOracle:
+    """The MPC problem written directly in cvxpy (states as variables), parameters x0 and r."""
+
+    def __init__(self, kw: dict[str, Any]) -> None:
+        import cvxpy as cp
+
+        A = np.asarray(torch.as_tensor(kw["A"], dtype=torch.float64))
+        B = np.asarray(torch.as_tensor(kw["B"], dtype=torch.float64))
+        n, m = B.shape
+        C = np.asarray(torch.as_tensor(kw.get("C", np.eye(n)), dtype=torch.float64))
+        q = C.shape[0]
+        Q = np.asarray(torch.as_tensor(kw["Q"], dtype=torch.float64))
+        Qf = np.asarray(torch.as_tensor(kw.get("Qf", Q), dtype=torch.float64))
+        R = np.asarray(torch.as_tensor(kw["R"], dtype=torch.float64))
+        E = np.asarray(torch.as_tensor(kw.get("E", np.zeros((n, q))), dtype=torch.float64))
+        F = kw["horizon"]
+
+        def bound(key: str, size: int, fill: float) -> np.ndarray:
+            v = kw.get(key)
+            return np.full(size, fill) if v is None else np.broadcast_to(np.asarray(v, dtype=float), (size,))
+
+        umin, umax = bound("u_min", m, -INF), bound("u_max", m, INF)
+        xmin, xmax = bound("x_min", n, -INF), bound("x_max", n, INF)
+        self.x0 = cp.Parameter(n)
+        self.r = cp.Parameter((F, q))
+        self.x = cp.Variable((F + 1, n))
+        self.u = cp.Variable((F, m))
+        cons = [self.x[0] == self.x0]
+        cost = 0
+        for t in range(F):
+            cons.append(self.x[t + 1] == A @ self.x[t] + B @ self.u[t] + E @ self.r[t])
+            e = C @ self.x[t + 1] - self.r[t]
+            cost += cp.sum_squares(_sqrt_psd(Qf if t == F - 1 else Q) @ e) + cp.sum_squares(_sqrt_psd(R) @ self.u[t])
+        for j in range(m):
+            if np.isfinite(umin[j]):
+                cons.append(self.u[:, j] >= umin[j])
+            if np.isfinite(umax[j]):
+                cons.append(self.u[:, j] <= umax[j])
+        for j in range(n):
+            if np.isfinite(xmin[j]):
+                cons.append(self.x[1:, j] >= xmin[j])
+            if np.isfinite(xmax[j]):
+                cons.append(self.x[1:, j] <= xmax[j])
+        self.prob = cp.Problem(cp.Minimize(cost), cons)
+
+    def __call__(self, x0: torch.Tensor, ref: torch.Tensor) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        us, costs, status = [], [], []
+        for i in range(x0.shape[0]):
+            self.x0.value, self.r.value = x0[i].numpy(), ref[i].numpy()
+            self.prob.solve(solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=500)
+            status.append(self.prob.status)
+            us.append(self.u.value if self.u.value is not None else np.full(self.u.shape, np.nan))
+            costs.append(self.prob.value)
+        return np.stack(us), np.asarray(costs), status
+
+
+def active_share(ctrl: NativeMPC, x: torch.Tensor, u: torch.Tensor, tol: float = 1e-7) -> float:
+    p = ctrl.problem
+    tu = ((u - p.u_min).abs() < tol) | ((u - p.u_max).abs() < tol)
+    tx = ((x[:, 1:] - p.x_min).abs() < tol) | ((x[:, 1:] - p.x_max).abs() < tol)
+    return float((tu.flatten(1).any(1) | tx.flatten(1).any(1)).double().mean())
+
+
+# -- agreement and exactness -----------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(CASES))
+def test_agrees_with_cvxpy_and_reports_active_share(name: str) -> None:
+    kw_fn, draw = CASES[name]
+    kw = kw_fn()
+    ctrl = make("controller", "mpc_native", **kw)
+    x0, ref = draw(40, seed=1)
+    x, u = ctrl.solve(x0, ref)
+    u_cvx, cost_cvx, status = CvxpyOracle(kw)(x0, ref)
+    assert all(s == "optimal" for s in status)
+    share = active_share(ctrl, x, u)
+    print(f"{name}: bounds active on {share:.0%} of rows (solver: {ctrl.last_stats.active_share:.0%})")
+    assert share >= 0.5, "the test instances should make bounds bind on most rows"
+    assert ctrl.last_stats.active_share == pytest.approx(share, abs=0.05)
+    np.testing.assert_allclose(u.numpy(), u_cvx, atol=1e-6, rtol=0)
+    # the plan's cost is the optimal value (cvxpy's value is the full MPC cost)
+    cost = ctrl.problem.cost(x, u, ref).numpy()
+    np.testing.assert_allclose(cost, cost_cvx, rtol=1e-8, atol=1e-8)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_kkt_residuals_feasibility_and_dynamics(name: str) -> None:
+    kw_fn, draw = CASES[name]
+    ctrl = NativeMPC(**kw_fn())
+    x0, ref = draw(200, seed=2)
+    x, u = ctrl.solve(x0, ref)
+    assert ctrl.last_stats.max_kkt_residual <= 1e-9
+    p = ctrl.problem
+    assert bool((u >= p.u_min - 1e-10).all() and (u <= p.u_max + 1e-10).all())
+    assert bool((x[:, 1:] >= p.x_min - 1e-10).all() and (x[:, 1:] <= p.x_max + 1e-10).all())
+    torch.testing.assert_close(x, p.rollout(x0, u, ref), atol=1e-10, rtol=0)
+    # KKT recomputed here, independently of the condensation: with g_i(u) ≤ 0 the bounds that are
+    # tight at the plan, ∇J(u) + Σ μ_i ∇g_i(u) = 0 must have a solution μ ≥ 0 (NNLS residual ≈ 0)
+    from scipy.optimize import nnls
+
+    uu = u.clone().requires_grad_(True)
+    J = p.cost(p.rollout(x0, uu, ref), uu, ref).sum()
+    (grad,) = torch.autograd.grad(J, uu)
+    N, F, m = u.shape
+    dx = torch.autograd.functional.jacobian(lambda v: p.rollout(x0[:1], v, ref[:1])[0, 1:], u[:1])  # [F, n, 1, F, m]
+    dx = dx.reshape(F * p.n, F * m).numpy()  # linear in u: the same for every row (x0, r enter affinely)
+    xs = x[:, 1:].reshape(N, -1).numpy()
+    xmin, xmax = p.x_min.repeat(F).numpy(), p.x_max.repeat(F).numpy()
+    umin, umax = p.u_min.repeat(F).numpy(), p.u_max.repeat(F).numpy()
+    worst = 0.0
+    for i in range(N):
+        ui = u[i].reshape(-1).numpy()
+        cols = [np.eye(F * m)[j] for j in np.flatnonzero(np.abs(ui - umax) < 1e-9)]
+        cols += [-np.eye(F * m)[j] for j in np.flatnonzero(np.abs(ui - umin) < 1e-9)]
+        cols += [dx[j] for j in np.flatnonzero(np.abs(xs[i] - xmax) < 1e-9)]
+        cols += [-dx[j] for j in np.flatnonzero(np.abs(xs[i] - xmin) < 1e-9)]
+        gi = grad[i].reshape(-1).numpy()
+        if cols:
+            _, res = nnls(np.stack(cols, 1), -gi)
+        else:
+            res = float(np.abs(gi).max())
+        worst = max(worst, res / (1 + np.abs(gi).max()))
+    assert worst < 1e-8
+
+
+def test_general_problem_with_output_map_exogenous_input_and_terminal_weight() -> None:
+    g = torch.Generator().manual_seed(5)
+    n, m, q, F = 3, 2, 2, 8
+    d = torch.float64
+    kw = dict(
+        A=torch.eye(n, dtype=d) + 0.2 * torch.randn(n, n, generator=g, dtype=d),
+        B=torch.randn(n, m, generator=g, dtype=d), Q=torch.eye(q), R=0.5 * torch.eye(m), horizon=F,
+        u_min=-0.7, u_max=0.6, x_min=[-1.0, -2.0, -INF], x_max=[1.0, 2.0, 1.5],
+        C=torch.randn(q, n, generator=g, dtype=d), E=0.3 * torch.randn(n, q, generator=g, dtype=d),
+        Qf=3 * torch.eye(q),
+    )
+    ctrl = NativeMPC(**kw)
+    x0 = 0.3 * torch.randn(30, n, generator=g, dtype=d)
+    ref = 0.8 * torch.randn(30, F, q, generator=g, dtype=d)
+    u_cvx, _, status = CvxpyOracle(kw)(x0, ref)
+    ok = torch.tensor([s == "optimal" for s in status])
+    assert ok.sum() >= 25
+    x, u = ctrl.solve(x0[ok], ref[ok])
+    assert ctrl.last_stats.active_share > 0.5
+    np.testing.assert_allclose(u.numpy(), u_cvx[ok.numpy()], atol=1e-6, rtol=0)
+
+
+def test_parallel_bounds_that_coincide() -> None:
+    """ARIMA with x0 = 1: x_1 = 1 − u_0 ≤ 1.5 is the same bound as u_0 ≥ −0.5; rows are merged."""
+    kw = arima_kwargs()
+    ctrl = NativeMPC(**kw)
+    assert ctrl.qp(torch.float64, torch.device("cpu")).num_merged == 1  # two-sided rows: x_1 into u_0
+    x0 = torch.ones(20, 1, dtype=torch.float64)
+    ref = torch.linspace(2.2, 3.0, 20, dtype=torch.float64)[:, None, None].expand(20, 25, 1).clone()
+    x, u = ctrl.solve(x0, ref)
+    assert bool(((x[:, 1] - 1.5).abs() < 1e-12).all())  # both bounds hold with equality
+    u_cvx, _, _ = CvxpyOracle(kw)(x0, ref)
+    np.testing.assert_allclose(u.numpy(), u_cvx, atol=1e-6, rtol=0)
+    # at the coincidence the map has a kink in x0; the gradient is the one-sided derivative that
+    # keeps the control bound (x0 decreasing: x_1 < 1.5 and u_0 = −0.5 stays)
+    x0r = x0[:4].clone().requires_grad_(True)
+    _, ur = ctrl.solve(x0r, ref[:4])
+    (grad,) = torch.autograd.grad(ur[:, 0].sum(), x0r)
+    eps = 1e-6
+    u0 = lambda a: ctrl.solve(a, ref[:4])[1][:, 0, 0]  # noqa: E731
+    one_sided = (u0(x0[:4]) - u0(x0[:4] - eps)) / eps
+    other_side = (u0(x0[:4] + eps) - u0(x0[:4])) / eps
+    torch.testing.assert_close(grad[:, 0], one_sided, atol=1e-6, rtol=0)
+    torch.testing.assert_close(one_sided, torch.zeros(4, dtype=torch.float64), atol=1e-6, rtol=0)
+    torch.testing.assert_close(other_side, torch.ones(4, dtype=torch.float64), atol=1e-6, rtol=0)  # a kink
+
+
+def test_unconstrained_matches_lq_tracking() -> None:
+    kw = {k: v for k, v in lane_kwargs().items() if k not in ("u_min", "u_max", "x_min", "x_max")}
+    x0, ref = lane_draw(16, seed=3)
+    _, u = NativeMPC(**kw).solve(x0, ref)
+    _, u_lq = make("controller", "lq_tracking", **kw).solve(x0, ref)
+    torch.testing.assert_close(u, u_lq, atol=1e-10, rtol=0)
+
+
+# -- dtypes, warm start, fallback -------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(CASES))
+def test_float32(name: str) -> None:
+    kw_fn, draw = CASES[name]
+    x0, ref = draw(50, seed=4)
+    _, u64 = NativeMPC(**kw_fn()).solve(x0, ref)
+    x, u = NativeMPC(**kw_fn()).solve(x0.float(), ref.float())
+    assert x.dtype == u.dtype == torch.float32
+    assert float((u.double() - u64).abs().max()) < 1e-5  # computed in float64 by default
+    ctrl = NativeMPC(**kw_fn(), compute_dtype="input")  # all in float32
+    x, u = ctrl.solve(x0.float(), ref.float())
+    assert u.dtype == torch.float32 and ctrl.last_stats.max_kkt_residual <= 1e-4
+    assert float((u.double() - u64).abs().max()) < 1e-2
+    x0r = x0.float().requires_grad_(True)
+    x, u = ctrl.solve(x0r, ref.float())
+    (g,) = torch.autograd.grad(u.sum() + x.sum(), x0r)
+    assert g.dtype == torch.float32 and bool(torch.isfinite(g).all())
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_warm_start_gives_the_same_answer(name: str) -> None:
+    kw_fn, draw = CASES[name]
+    x0, ref = draw(100, seed=6)
+    cold = NativeMPC(**kw_fn(), warm_start=False)
+    warm = NativeMPC(**kw_fn())
+    warm.solve(x0, ref)
+    assert not warm.last_stats.warm_started
+    # a nearby problem (as in training, one step later) and an unrelated one
+    for x0b, refb in ((x0, ref + 0.05 * torch.randn_like(ref)), draw(100, seed=7)):
+        _, u_warm = warm.solve(x0b, refb)
+        assert warm.last_stats.warm_started
+        _, u_cold = cold.solve(x0b, refb)
+        torch.testing.assert_close(u_warm, u_cold, atol=1e-10, rtol=0)
+    assert warm.last_stats.max_kkt_residual <= 1e-9
+    # a different batch size starts cold
+    warm.solve(x0[:10], ref[:10])
+    assert not warm.last_stats.warm_started
+
+
+def test_fallback_rows_still_exact() -> None:
+    kw = lane_kwargs()
+    x0, ref = lane_draw(60, seed=8)
+    _, u_ref = NativeMPC(**kw).solve(x0, ref)
+    ctrl = NativeMPC(**kw, admm_iters=0, max_active_set_iters=2, fallback_admm_iters=300)  # rows fall back
+    _, u = ctrl.solve(x0, ref)
+    assert ctrl.last_stats.fallback_rows > 0
+    torch.testing.assert_close(u, u_ref, atol=1e-9, rtol=0)
+
+
+# -- gradients ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(CASES))
+def test_check_gradients(name: str) -> None:
+    kw_fn, draw = CASES[name]
+    ctrl = NativeMPC(**kw_fn())
+    x0, ref = draw(8, seed=9)
+    result = check_gradients(ctrl, x0, ref, eps=1e-6, tol=1e-6)
+    assert result.passed, str(result)
+
+
+def test_check_gradients_catches_the_unconstrained_gradient() -> None:
+    """The check above can fail: the exact plan with the closed form's (wrong) gradient."""
+    kw = lane_kwargs()
+    native = NativeMPC(**kw)
+    lq = make("controller", "lq_tracking", **{k: v for k, v in kw.items() if k not in ("u_min", "u_max", "x_min", "x_max")})
+
+    def straight_through(x0: torch.Tensor, ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x, u = native.solve(x0, ref)
+        x_lq, u_lq = lq.solve(x0, ref)
+        return x.detach() + (x_lq - x_lq.detach()), u.detach() + (u_lq - u_lq.detach())
+
+    x0, ref = lane_draw(6, seed=9)
+    result = check_gradients(straight_through, x0, ref, eps=1e-6, tol=1e-6)
+    assert not result.passed
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_hessian_vector_product_of_the_control_cost(name: str) -> None:
+    """HVP of J^C(π(x0, f_θ(h)); x0, s) in θ (double backward) vs a difference of gradients."""
+    kw_fn, draw = CASES[name]
+    ctrl = NativeMPC(**kw_fn())
+    x0, truth = draw(12, seed=10)
+    N, F, q = truth.shape
+    g = torch.Generator().manual_seed(11)
+    hist = torch.randn(N, 6, generator=g, dtype=torch.float64)
+    # a forecaster with a nonlinearity, so that the cost has curvature beyond the MPC's own
+    W0 = 0.05 * torch.randn(6, F * q, generator=g, dtype=torch.float64)
+
+    def cost(W: torch.Tensor) -> torch.Tensor:
+        forecast = truth + torch.tanh(hist @ W).reshape(N, F, q)
+        _, u = ctrl.solve(x0, forecast)
+        return ctrl.control_cost(u, x0, truth).mean()
+
+    def grad(W: torch.Tensor, create_graph: bool) -> torch.Tensor:
+        W = W.clone().requires_grad_(True) if not W.requires_grad else W
+        return torch.autograd.grad(cost(W), W, create_graph=create_graph)[0]
+
+    W = W0.clone().requires_grad_(True)
+    v = torch.randn(W0.shape, generator=g, dtype=torch.float64)
+    gW = grad(W, create_graph=True)
+    (hvp,) = torch.autograd.grad((gW * v).sum(), W)
+    eps = 1e-6
+    fd = (grad(W0 + eps * v, False) - grad(W0 - eps * v, False)) / (2 * eps)
+    assert float(hvp.abs().max()) > 1e-3
+    assert float((hvp - fd).abs().max()) <= 1e-6 * (1 + float(fd.abs().max()))
+    assert ctrl.last_stats.active_share > 0.5  # the bounds are active where the HVP is taken
+
+
+def test_double_backward_of_the_solution_map_is_zero_on_a_fixed_active_set() -> None:
+    """With the active set fixed the solution is affine in (x0, reference): ∂²u/∂x0² = 0."""
+    ctrl = NativeMPC(**arima_kwargs())
+    x0, ref = arima_draw(6, seed=12)
+    x0r = x0.clone().requires_grad_(True)
+    _, u = ctrl.solve(x0r, ref)
+    (g,) = torch.autograd.grad((u**2).sum(), x0r, create_graph=True)
+    (h,) = torch.autograd.grad(g.sum(), x0r)
+    # d²(Σu²)/dx0² = 2 Σ (du/dx0)²  (row-wise), since d²u/dx0² = 0
+    jac = torch.autograd.functional.jacobian(lambda a: ctrl.solve(a, ref)[1].sum(0), x0)  # [F, 1, N, 1]
+    expected = 2 * (jac[:, 0, :, 0] ** 2).sum(0)
+    torch.testing.assert_close(h[:, 0], expected, atol=1e-10, rtol=1e-8)
+
+
+# -- contract details ---------------------------------------------------------------------------------
+def test_registered_and_tensordict_form() -> None:
+    assert "mpc_native" in available("controller")
+    kw = arima_kwargs()
+    x0, ref = arima_draw(5, seed=13)
+    ctrl = make("controller", "mpc_native", **kw, in_keys=["start", "ref"], out_keys=["xs", "us"])
+    out = ctrl(TensorDict({"start": x0, "ref": ref}, batch_size=[5]))
+    x, u = ctrl.solve(x0, ref)
+    torch.testing.assert_close(out["us"], u)
+    torch.testing.assert_close(out["xs"], x)
+    td = make("controller", "mpc_native", **kw)(TensorDict({keys.X0: x0, keys.FORECAST: ref}, batch_size=[5]))
+    torch.testing.assert_close(td.get(keys.PLAN_U), u)
+
+
+@pytest.mark.parametrize("when", ["first_step", "later_step"])
+def test_infeasible_rows_are_named(when: str) -> None:
+    """x_{t+1} = x_t − u_t + r_{t+1}, |u| ≤ 0.1, |x| ≤ 0.5: a push r = 1 cannot be cancelled."""
+    kw = dict(A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], E=[[1.0]], horizon=5, u_min=-0.1, u_max=0.1,
+              x_min=-0.5, x_max=0.5)
+    x0 = torch.zeros(5, 1, dtype=torch.float64)
+    ref = torch.zeros(5, 5, 1, dtype=torch.float64)
+    t = 0 if when == "first_step" else 2  # x_1 (a bound parallel to u_0's) or x_3 (a general row)
+    ref[[1, 3], t] = 1.0
+    with pytest.raises(InfeasibleProblemError, match=r"row\(s\) 1, 3\b"):
+        NativeMPC(**kw).solve(x0, ref)
+    x, u = NativeMPC(**kw).solve(x0[[0, 2, 4]], ref[[0, 2, 4]])  # the other rows are fine
+    assert bool((x.abs() <= 0.5 + 1e-12).all())
+
+
+def test_bad_options() -> None:
+    with pytest.raises(InvalidInputError, match="compute_dtype"):
+        NativeMPC(**arima_kwargs(), compute_dtype="half")
+    with pytest.raises(InvalidInputError, match="max_active_set_iters"):
+        NativeMPC(**arima_kwargs(), max_active_set_iters=0)
+    with pytest.raises(InvalidInputError, match="kkt_tol"):
+        NativeMPC(**arima_kwargs(), kkt_tol=-1.0)
