@@ -110,8 +110,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         plan = load_plan(args.out)
     else:
         plan = plan_sweep(config, args.seeds or "0-4", args.grid, args.out, overrides + list(args.set))
-    summary = run_sweep(plan, address=args.address, num_cpus=args.num_cpus, cpus_per_task=args.cpus_per_task,
-                        max_concurrent=args.max_concurrent, send_files=args.send_files, alpha=args.alpha)
+    try:
+        summary = run_sweep(plan, address=args.address, num_cpus=args.num_cpus, cpus_per_task=args.cpus_per_task,
+                            max_concurrent=args.max_concurrent, send_files=args.send_files, alpha=args.alpha)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished runs and checkpoints are kept: continue with robustgame sweep --out {args.out}",
+              file=sys.stderr)
+        return 130
     return 0 if summary["n_failed"] == 0 and summary["n_missing"] == 0 else 1
 
 

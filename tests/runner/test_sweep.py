@@ -84,6 +84,10 @@ def test_the_plan_is_the_product_of_the_grid_and_the_seeds_and_checks_every_conf
         plan_sweep(CONFIG, [0], GRID, tmp_path, TINY + ["game.lambda_f=2"])
     with pytest.raises(ConfigError, match=r"grid point game\.lambda_f=-1.*lambda_f must be"):
         plan_sweep(CONFIG, [0], ["game.lambda_f=1,-1"], tmp_path, TINY)
+    # without a configuration file the CLI continues the sweep saved in --out, and there is none here
+    assert main(["sweep", "--out", str(tmp_path / "none")]) == 2
+    assert main(["sweep", "--seeds", "0-1", "--out", str(tmp_path / "none")]) == 2
+    assert not (tmp_path / "none").exists()
 
 
 def test_the_floor_of_the_across_seed_test_is_the_exact_wilcoxon_minimum():
@@ -215,3 +219,18 @@ def test_a_failing_run_is_recorded_and_the_others_finish(local_ray, tmp_path):
     # a failed run has not finished, so a restart tries it again (and only it)
     again = run_sweep(plan, echo=None)
     assert again["this_invocation"]["ran"] == [bad.label] and again["n_failed"] == 1
+
+
+def test_without_a_shared_file_system_the_runs_files_come_back(local_ray, tmp_path):
+    # --send-files: the task runs in a temporary folder on its worker and returns its files
+    plan = plan_sweep(CONFIG, [3], [], tmp_path / "sf", TINY)
+    summary = run_sweep(plan, send_files=True, echo=None)
+    (run,) = plan.runs
+    assert summary["n_finished"] == 1 and run_state(run.out_dir, run.config) == "finished"
+    for name in ("results.json", "table.md", "config.yaml", "run.log", "costs.png"):
+        assert (run.out_dir / name).is_file(), name
+    assert not (run.out_dir / "checkpoints").exists()
+    assert str(run.out_dir) not in (run.out_dir / "run.log").read_text()  # it ran elsewhere
+    results = json.loads((run.out_dir / "results.json").read_text())
+    assert results["config"]["seed"] == 3
+    assert summary["points"][0]["schemes"]["robust"]["ood"]["mean"] == results["schemes"]["robust"]["ood"]["mean"]
