@@ -110,3 +110,28 @@ html_theme_options = {
 }
 html_sidebars = {"**": ["about.html", "navigation.html", "relations.html", "searchbox.html"]}
 html_show_sourcelink = False
+
+
+# -- pages other parts of the project write --------------------------------------------------
+#: ``reproduction`` (the runner's reproduction of the paper) and ``sweeps`` (the sweep
+#: command) are written alongside their code; the index lists each one that exists, so a
+#: checkout without one still builds without a warning.
+OPTIONAL_PAGES = ("reproduction", "sweeps")
+
+
+def _drop_missing_optional_pages(app, docname, source):
+    srcdir = Path(app.srcdir)
+    missing = [p for p in OPTIONAL_PAGES if not any((srcdir / f"{p}{ext}").exists() for ext in (".rst", ".md"))]
+    if not missing:
+        return
+    text = source[0]
+    for m in missing:
+        if docname == "index":  # its toctree entry and its line in the list of pages
+            text = "\n".join(l for l in text.splitlines() if l.strip() != m and f":doc:`{m}`" not in l)
+        for ref in (f":doc:`{m}`", f":doc:`/{m}`"):
+            text = text.replace(ref, f"the {m} page")
+    source[0] = text
+
+
+def setup(app):
+    app.connect("source-read", _drop_missing_optional_pages)

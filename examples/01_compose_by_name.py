@@ -3,7 +3,7 @@ Compose components by name and compute the game cost
 =====================================================
 
 Every piece of robustgame — dataset, forecaster, adversary, controller, solver — is
-registered under a name and built with :func:`robustgame.make`. A configuration file does
+registered under a name and built with :func:`~robustgame.registry.make`. A configuration file does
 exactly what this script does: it names components and gives their arguments.
 
 Here we build the paper's ARIMA setting from names, then evaluate the game cost
@@ -13,7 +13,7 @@ Here we build the paper's ARIMA setting from names, then evaluate the game cost
    \\mathcal{J}(\\theta_f, \\theta_a) = J^C(\\hat u; x_0, s_F) - J^C(u; x_0, s_F)
    + \\lambda_f \\|s_F - \\hat s_F\\|^2 - \\lambda_a \\|s_H - s_H^{adv}\\|^2
 
-on a batch with :class:`robustgame.GameCost`, and look at each of its terms.
+on a batch with :class:`~robustgame.costs.GameCost`, and look at each of its terms.
 """
 
 import os
@@ -72,7 +72,7 @@ print(controller)
 # %%
 # The game cost
 # -------------
-# :class:`~robustgame.GameCost` runs adversary → forecaster → controller (twice: on the
+# :class:`~robustgame.costs.GameCost` runs adversary → forecaster → controller (twice: on the
 # forecast and on the truth) and writes every term under its own key. Per-sample terms are
 # sums over time and channels, shape ``[N]``; the scalar 𝒥 is their batch mean. The norms are
 # taken in units of the training data's standard deviation, as the runner does.

@@ -3,7 +3,7 @@ Register a custom forecaster and train it robustly
 ==================================================
 
 A new component is a class with a ``@register`` decorator; from then on configurations and
-:func:`robustgame.make` can name it. This example adds a linear autoregressive forecaster,
+:func:`~robustgame.registry.make` can name it. This example adds a linear autoregressive forecaster,
 pre-trains it with MSE, and then trains it *robustly*: a forecaster–adversary game on 𝒥
 with the paper's solver, alternating Adam.
 """
@@ -93,7 +93,7 @@ pretrained = copy.deepcopy(forecaster)
 # :class:`~robustgame.runner.train.MaskedAdversary` applies the adversary only to the rows
 # flagged in ``adv_mask``. The truth's plan depends on neither player, so its cost is
 # computed once and stored under ``("game", "control_true_plan")``, where
-# :class:`~robustgame.GameCost` reuses it.
+# :class:`~robustgame.costs.GameCost` reuses it.
 from robustgame.runner.train import ADV_MASK, MaskedAdversary  # noqa: E402
 
 robust_set = torch.cat([train, train.clone()])

@@ -92,7 +92,7 @@ plt.show()
 # %%
 # What kind of point did follow-the-ridge find?
 # ---------------------------------------------
-# :func:`robustgame.check_equilibrium` tests the first- and second-order conditions (on the
+# :func:`~robustgame.solvers.equilibrium.check_equilibrium` tests the first- and second-order conditions (on the
 # dense Hessian here; with Lanczos on Hessian-vector products for large models).
 x, y = final["follow_the_ridge"]
 report = rg.check_equilibrium(lambda: f(x, y).sum(), [x], [y])

@@ -10,7 +10,7 @@ This example plans a lane change for the lane-change experiment's ego car (a dou
 integrator, ``x = [px, py, vx, vy]``, ``u = [ax, ay]``, ``dt = 0.1`` s) with acceleration
 bounds, looks at the sensitivity of the plan to the reference, and checks the gradients of
 two controllers against finite differences with
-:func:`robustgame.controllers.check_gradients`.
+:func:`~robustgame.controllers.gradcheck.check_gradients`.
 """
 
 import os
@@ -84,7 +84,7 @@ plt.show()
 # %%
 # Check the gradients
 # -------------------
-# :func:`~robustgame.controllers.check_gradients` compares the autograd gradient of a random
+# :func:`~robustgame.controllers.gradcheck.check_gradients` compares the autograd gradient of a random
 # linear functional of the plan ``(x, u)`` with respect to x0 and the reference against
 # central finite differences (``2·(n + F·q)`` batched solves). Use it for every controller
 # you write (see :doc:`/howto/controller`). The same check runs here on ``mpc_qp``

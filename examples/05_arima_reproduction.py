@@ -10,8 +10,8 @@ paired Wilcoxon signed-rank test), and check the equilibrium the game reached.
 
 ``robustgame run configs/arima_quick.yaml --out runs/arima_quick`` does this from the command
 line (``make demo``). Here the same happens through the Python API, at a much smaller size so
-that it runs in a minute; the numbers are therefore noisy, and the paper-sized results are
-on :doc:`/reproduction`.
+that it runs in a minute; the numbers are therefore noisy (the paper-sized results are on
+the reproduction page).
 """
 
 import os
@@ -45,8 +45,7 @@ if TINY:
 else:
     overrides = ["dataset.n_train=256", "dataset.n_test=128", "dataset.n_ood=128", "dataset.n_extra=256",
                  "forecaster.hidden_size=32", "adversary.hidden_size=32", "pretrain.epochs=60",
-                 "finetune.epochs=20", "game.iterations=60", "equilibrium.n_samples=64",
-                 "equilibrium.options={lanczos_maxiter: 200}"]
+                 "finetune.epochs=20", "game.iterations=60", "equilibrium.n_samples=64"]
 cfg = load_config(CONFIG, overrides)
 print(f"{cfg.name}: {cfg.dataset.name} {cfg.dataset.args}")
 print(f"forecaster {cfg.forecaster.name}, adversary {cfg.adversary.name}, controller {cfg.controller.name}, "

@@ -53,7 +53,7 @@ def fix_lines(lines: list[str]) -> None:
             continue
         if stripped.endswith("::"):
             pending_literal = _indent(line)
-        if stripped.startswith(("|", "+-", "+=")) or not stripped:
+        if stripped in ("|", "") or stripped.startswith(("| ", "+-", "+=")):
             continue
         new = _LITERAL_THEN_LETTER.sub(r"\1\\ ", line)
         lines[i] = _escape_bars(new) if "|" in new else new
