@@ -145,6 +145,9 @@ for name, c in costs.items():
     print(f"{name:18s} " + "   ".join(f"{k}: {v:8.3f}" for k, v in c.items()))
 
 # %%
-# Here the game is short and the data small; the full procedure — four training schemes,
-# three test conditions, confidence intervals and Wilcoxon tests — is the runner's job
-# (:ref:`sphx_glr_auto_examples_05_arima_reproduction.py`).
+# Against the adversary it was trained with, the robust forecaster does far better than the
+# pre-trained one; on clean inputs it gives up some of the pre-trained forecaster's accuracy
+# (a linear model fitted almost exactly to clean data has nothing left to gain there). The
+# paper's comparison is against baselines that get the same number of added examples, on
+# several test conditions, with confidence intervals and Wilcoxon tests: that is the
+# runner's job (:ref:`sphx_glr_auto_examples_05_arima_reproduction.py`).
