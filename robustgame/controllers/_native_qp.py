@@ -32,6 +32,7 @@ the differentiable output is that linear system written in torch ops (``differen
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -170,6 +171,7 @@ class NativeQP:
         self.rounds = [(a.to(device), b.to(device)) for a, b in self.rounds]
         self.eps = torch.finfo(dtype).eps
         self._admm_cache: dict[float, Tensor] = {}
+        self._scratch: tuple[Tensor, Tensor] | None = None
 
     # -- instance data, differentiable in x0 and Rf --------------------------------------------
     def linear_term(self, x0: Tensor, ref: Tensor) -> Tensor:
@@ -223,10 +225,27 @@ class NativeQP:
         M, k = order.shape
         # S = Ã_𝒜 Ã_𝒜ᵀ with Ã = A L_H⁻ᵀ: gathering k rows of Ã [·, nz] is cheaper than gathering a
         # k × k block of D [p, p]; the dummy row p of Ã is zero and the padding gets a unit diagonal
-        At = self.A_tilde_ext.index_select(0, order.reshape(-1)).reshape(M, k, self.nz)
-        S = torch.baddbmm(torch.diag_embed((~valid).to(self.dtype) + self.delta), At, At.transpose(1, 2))
+        # the two temporaries live in a workspace reused across calls: fresh multi-megabyte
+        # tensors cost page faults that took as long as the factorisation itself (glibc returns
+        # large blocks to the OS); L is returned and must be a new tensor
+        At, S = self._workspace(M, k)
+        torch.index_select(self.A_tilde_ext, 0, order.reshape(-1), out=At.view(M * k, self.nz))
+        torch.bmm(At, At.mT, out=S)
+        S.diagonal(dim1=1, dim2=2).add_((~valid).to(self.dtype) + self.delta)
         L, info = torch.linalg.cholesky_ex(S)
         return order, valid, L, info != 0
+
+    def _workspace(self, M: int, k: int) -> tuple[Tensor, Tensor]:
+        """Scratch tensors ``[M, k, nz]`` and ``[M, k, k]`` (grown on demand, reused)."""
+        need = M * k * max(self.nz, k)
+        if self._scratch is None or self._scratch[0].numel() < M * k * self.nz or self._scratch[1].numel() < M * k * k:
+            grow = max(need, 2 * (self._scratch[0].numel() if self._scratch is not None else 0))
+            self._scratch = (
+                torch.empty(max(grow, M * k * self.nz), dtype=self.dtype, device=self.device),
+                torch.empty(max(grow, M * k * k), dtype=self.dtype, device=self.device),
+            )
+        a, b = self._scratch
+        return a[: M * k * self.nz].view(M, k, self.nz), b[: M * k * k].view(M, k, k)
 
     def solve_active(
         self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None = None
@@ -302,13 +321,13 @@ class NativeQP:
 
     def admm(
         self, g: Tensor, lo: Tensor, hi: Tensor, iters: int, z: Tensor | None = None, y: Tensor | None = None,
-        alpha: float = 1.6,
     ) -> tuple[Tensor, Tensor, int]:
-        """``iters`` OSQP-style iterations from (z, y) (default: the unconstrained solution, y = 0).
+        """``iters`` ADMM (OSQP) iterations from (z, y) (default: the unconstrained solution, y = 0).
 
-        The ρ scale is shared by the batch and adapted every 25 iterations from the median ratio
-        of primal to dual residuals (OSQP's rule), so the linear system stays shared. Returns
-        ``(z, y, iterations)``.
+        σ = 0 (H ≻ 0) and no over-relaxation: the iterate only has to reveal the active set, and
+        this form needs seven tensor operations per iteration. The ρ scale is shared by the
+        batch and adapted every 25 iterations from the median ratio of primal to dual residuals
+        (OSQP's rule), so the linear system stays shared. Returns ``(z, y, iterations)``.
         """
         x = -(g @ self.Hinv) if z is None else z.clone()
         y = torch.zeros_like(lo) if y is None else y.clone()
@@ -318,17 +337,17 @@ class NativeQP:
         while done < iters:
             K = self._admm_inverse(rho_scale)
             rho = self.rho_base * rho_scale
+            inv_rho = 1.0 / rho
             gK = -(g @ K)
             AK = self.A @ K
             for _ in range(min(25, iters - done)):
-                # σ = 0 (H ≻ 0): the x-update is the exact minimiser and needs no relaxation of x
-                x = torch.addmm(gK, rho * zc - y, AK)
+                x = torch.addmm(gK, torch.addcmul(-y, rho, zc), AK)  # argmin of the augmented Lagrangian
                 zt = x @ self.A.T
-                zr = alpha * zt + (1 - alpha) * zc
-                zn = (zr + y / rho).clamp(lo, hi)
-                y = y + rho * (zr - zn)
-                zc = zn
+                zc = torch.addcmul(zt, y, inv_rho).clamp_(lo, hi)  # projection onto [lo, hi]
+                y = y.addcmul_(rho, zt - zc)
                 done += 1
+            if done >= iters:
+                break
             # adapt ρ (batch-shared) from the residual balance, as OSQP does
             Ax = x @ self.A.T
             r_p = (Ax - zc).abs().amax(1) / (1e-30 + torch.maximum(Ax.abs().amax(1), zc.abs().amax(1)))
@@ -340,8 +359,7 @@ class NativeQP:
             ratio = float(torch.sqrt(r_p / r_d.clamp_min(1e-30)).median())
             if ratio > 5 or ratio < 0.2:
                 # quantise the scale so that the shared inverse is reused across calls
-                new = rho_scale * ratio
-                rho_scale = float(2.0 ** round(torch.log2(torch.tensor(new)).clamp(-20, 20).item()))
+                rho_scale = float(2.0 ** round(max(-20.0, min(20.0, math.log2(rho_scale * ratio)))))
         return x, y, done
 
     # -- the whole search ----------------------------------------------------------------------
