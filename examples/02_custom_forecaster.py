@@ -54,14 +54,17 @@ print("forecasters:", rg.available("forecaster"))
 # Data, players and the game
 # --------------------------
 # The same pieces as in :ref:`sphx_glr_auto_examples_01_compose_by_name.py`, except that the
-# forecaster is now ours, made by name.
+# forecaster is now ours, made by name, and the adversary's perturbation is bounded: each
+# perturbed value moves by less than 0.05 training standard deviations (about one OoD
+# innovation), as in ``configs/arima.yaml``. Without a bound, the adversary's best response
+# here is unbounded and the game diverges (see :doc:`/concepts`).
 data = rg.make("dataset", "arima", seed=0, n_train=N, n_test=N, n_ood=N, n_extra=N)
 info, stats = data.info, data.normalizer.as_kwargs()
 train, ood = data.split("train"), data.split("ood")
 forecaster = rg.make("forecaster", "linear_ar", history_len=info.history_len, in_channels=info.in_channels,
                      horizon=info.horizon, out_channels=info.out_channels, **stats)
 adversary = rg.make("adversary", "mlp", history_len=info.history_len, in_channels=info.in_channels,
-                    hidden_size=32, history_mean=stats["history_mean"], history_std=stats["history_std"])
+                    hidden_size=32, bound=0.05, history_mean=stats["history_mean"], history_std=stats["history_std"])
 controller = rg.make("controller", "mpc_native", A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]],
                      horizon=info.horizon, u_min=-1.0, u_max=1.0)
 scales = dict(history_scale=stats["history_std"], future_scale=stats["future_std"])
@@ -145,9 +148,9 @@ for name, c in costs.items():
     print(f"{name:18s} " + "   ".join(f"{k}: {v:8.3f}" for k, v in c.items()))
 
 # %%
-# Against the adversary it was trained with, the robust forecaster does far better than the
+# Against the adversary it was trained with, the robust forecaster does better than the
 # pre-trained one; on clean inputs it gives up some of the pre-trained forecaster's accuracy
-# (a linear model fitted almost exactly to clean data has nothing left to gain there). The
+# (a linear model fitted almost exactly to clean data has little left to gain there). The
 # paper's comparison is against baselines that get the same number of added examples, on
 # several test conditions, with confidence intervals and Wilcoxon tests: that is the
 # runner's job (:ref:`sphx_glr_auto_examples_05_arima_reproduction.py`).
