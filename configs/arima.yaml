@@ -32,6 +32,14 @@ adversary:
   name: mlp              # the paper's; its last layer starts at zero (no perturbation at first)
   hidden_size: 64
   num_layers: 2
+  # Bound on each perturbed value, |delta| < bound * std of the training histories (a scaled tanh;
+  # the paper has no bound). Our addition, because with lambda_f = lambda_a and H = F the adversary's
+  # best response is unbounded against any forecaster whose forecast moves one-for-one with the
+  # history's level: without it the game diverged on arima_quick (J swinging between -18 and +28,
+  # gradient norms ~100 after 150 iterations, Synthetic Adversarial costs 160-190 for every scheme;
+  # docs/reproduction.md). 0.05 std = 0.053 in series units, about one OoD innovation (sigma 0.05):
+  # the adversary may move each history step by about as much as the OoD noise does.
+  bound: 0.05
 
 controller:
   # Reading of the paper's "A = C = Q = R = 1, B = -1" (SPEC §1): the forecast is the reference the

@@ -1,5 +1,5 @@
 # ARIMA, small enough for `make demo` (a few minutes on 2 cores): the paper's setup (configs/arima.yaml)
-# with 500 training series instead of 4000 and 150 game iterations instead of 500.
+# with 500 training series instead of 4000 and 300 game iterations instead of 500.
 #
 #   robustgame run configs/arima_quick.yaml --out runs/arima_quick
 #
@@ -33,6 +33,14 @@ adversary:
   name: mlp              # the paper's; its last layer starts at zero (no perturbation at first)
   hidden_size: 64
   num_layers: 2
+  # Bound on each perturbed value, |delta| < bound * std of the training histories (a scaled tanh;
+  # the paper has no bound). Our addition, because with lambda_f = lambda_a and H = F the adversary's
+  # best response is unbounded against any forecaster whose forecast moves one-for-one with the
+  # history's level: without it the game diverged on arima_quick (J swinging between -18 and +28,
+  # gradient norms ~100 after 150 iterations, Synthetic Adversarial costs 160-190 for every scheme;
+  # docs/reproduction.md). 0.05 std = 0.053 in series units, about one OoD innovation (sigma 0.05):
+  # the adversary may move each history step by about as much as the OoD noise does.
+  bound: 0.05
 
 controller:
   # Reading of the paper's "A = C = Q = R = 1, B = -1" (SPEC §1): the forecast is the reference the
@@ -63,13 +71,13 @@ solver:
 game:
   lambda_f: 2.0
   lambda_a: 2.0
-  iterations: 150        # (the paper-size run, configs/arima.yaml, plays 500)
+  iterations: 300        # (the paper-size run, configs/arima.yaml, plays 500 on 8x the data)
   batch_size: null       # full batch, as in the paper
   tol: null              # always play all iterations (gradient norms are logged and checked after)
   scale_by_std: true     # norms of J in units of the training data's std
 
 pretrain:                # MSE on the original training set; every scheme starts here
-  epochs: 100
+  epochs: 300            # 600 Adam steps on 500 series (the paper-size run: 100 epochs = 1600 steps)
   lr: 1.0e-3
   batch_size: 256
 

@@ -228,7 +228,6 @@ class _Run:
     # -- the procedure --------------------------------------------------------------------
     def execute(self) -> dict[str, Any]:
         cfg = self.cfg
-        t_start = time.perf_counter()
         if cfg.threads is not None:
             torch.set_num_threads(cfg.threads)
         need = ["train", "test"]
@@ -293,7 +292,6 @@ class _Run:
             self.state["timing"]["equilibrium"] = time.perf_counter() - t0
             self.finish_phase("equilibrium")
 
-        self.state["timing"]["report_session_total"] = time.perf_counter() - t_start
         return self._report()
 
     def _robust_setup(self, pretrained: dict, chans):
@@ -394,7 +392,7 @@ class _Run:
         method = cfg.evaluation.ci
         kw = {"n_resamples": cfg.evaluation.bootstrap_samples, "seed": cfg.seed} if method == "bootstrap" else {}
         schemes = {s: {c: stats.summarize(ev[s][c], method, **kw) for c in cfg.conditions} for s in cfg.schemes.run}
-        timing = {k: float(v) for k, v in self.state["timing"].items() if k != "report_session_total"}
+        timing = {k: float(v) for k, v in self.state["timing"].items()}
         timing["total"] = float(sum(v for k, v in timing.items()))
         results = report.build_results(cfg.to_dict(), schemes, dict(self.state["equilibrium"] or {}), timing,
                                        cfg.evaluation.alternative)
