@@ -14,7 +14,18 @@ from __future__ import annotations
 import re
 
 _LITERAL = re.compile(r"(``.+?``)")
-_LITERAL_THEN_LETTER = re.compile(r"(``[^`]+``)(?=[A-Za-z0-9])")
+
+
+def _space_after_literals(line: str) -> str:
+    """Insert reST's escaped space between an inline literal and a letter that follows it."""
+    out, pos = [], 0
+    for m in _LITERAL.finditer(line):  # left to right, so opening and closing marks pair up
+        out.append(line[pos:m.end()])
+        if m.end() < len(line) and line[m.end()].isalnum():
+            out.append("\\ ")
+        pos = m.end()
+    out.append(line[pos:])
+    return "".join(out)
 
 
 def _escape_bars(line: str) -> str:
@@ -55,7 +66,7 @@ def fix_lines(lines: list[str]) -> None:
             pending_literal = _indent(line)
         if stripped in ("|", "") or stripped.startswith(("| ", "+-", "+=")):
             continue
-        new = _LITERAL_THEN_LETTER.sub(r"\1\\ ", line)
+        new = _space_after_literals(line)
         lines[i] = _escape_bars(new) if "|" in new else new
 
 
