@@ -257,3 +257,17 @@ def test_documentation_code_runs(page, monkeypatch, tmp_path):
         for kind, names in REGISTRY.available().items():
             for name in set(names) - set(before[kind]):
                 REGISTRY.unregister(kind, name)
+
+
+def test_docstring_math_is_escaped_for_sphinx():
+    """docs/_ext/plain_math.py: |x| becomes text, literals and literal blocks stay as written."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("plain_math", DOCS / "_ext" / "plain_math.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    lines = ["the component ``name`` of ``kind``", "plain ``nn.Module``s", "|α| < 1, ``|y|``", "Example::", "",
+             "    a |b|", "", ">>> abs(-1) | 0", "", "after |z|"]
+    module.fix_lines(lines)
+    assert lines == ["the component ``name`` of ``kind``", "plain ``nn.Module``\\ s", "\\|α\\| < 1, ``|y|``",
+                     "Example::", "", "    a |b|", "", ">>> abs(-1) | 0", "", "after \\|z\\|"]
