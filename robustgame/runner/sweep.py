@@ -499,6 +499,7 @@ def run_sweep(
     if max_concurrent is not None and max_concurrent < 1:
         raise ConfigError(f"max_concurrent must be at least 1, got {max_concurrent}")
     t_start = time.perf_counter()
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     plan.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(plan.out / _PLAN_FILE, yaml.safe_dump(plan.to_dict(), sort_keys=False))
 
@@ -519,7 +520,11 @@ def run_sweep(
 
     outcomes: dict[str, dict[str, Any]] = {}
     if todo:
-        import ray
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError('sweeps run on Ray, which is not installed: pip install "ray>=2.9" '
+                              '(or the extra, pip install "robustgame[sweep]")') from None
 
         started = _init_ray(address, num_cpus)
         try:
@@ -532,6 +537,17 @@ def run_sweep(
     summary = sweep_summary.summarize(plan, alpha=alpha)
     summary["this_invocation"] = {"wall_s": wall, "ran": sorted(outcomes),
                                   "statuses": {k: v["status"] for k, v in sorted(outcomes.items())}}
+    # the wall time of every call that ran something, kept across restarts (a call that only
+    # re-summarises must not erase how long the sweep took)
+    previous = _read_json(plan.out / "summary.json")
+    calls = list(previous.get("calls") or []) if isinstance(previous, dict) else []
+    if outcomes:
+        calls.append({"started_utc": started, "wall_s": wall, "n_ran": len(outcomes),
+                      "n_finished": sum(v["status"] == "finished" for v in outcomes.values()),
+                      "max_concurrent": max_concurrent, "cpus_per_task": cpus_per_task,
+                      "address": address, "num_cpus": num_cpus})
+    summary["calls"] = calls
+    summary["wall_s_total"] = float(sum(c["wall_s"] for c in calls))
     sweep_summary.write_summary(summary, plan.out)
     say(f"sweep {plan.out}: {summary['n_finished']}/{summary['n_runs']} runs finished, {summary['n_failed']} failed; "
         f"{wall:.0f} s. Wrote summary.json, summary.md" + (", sensitivity.png" if summary.get("figure") else ""))

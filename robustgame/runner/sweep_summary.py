@@ -161,8 +161,11 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     lines.append(f"**Rests on {summary['n_finished']} of {summary['n_runs']} runs** "
                  f"({summary['n_failed']} failed, {summary['n_missing']} not finished). "
                  f"Total compute of the finished runs: {summary['run_seconds_total']:.0f} s.")
-    if "this_invocation" in summary:
-        lines[-1] += f" Wall time of the last `robustgame sweep` call: {summary['this_invocation']['wall_s']:.0f} s."
+    calls = summary.get("calls") or []
+    if calls:
+        lines[-1] += (f" Wall time: {summary['wall_s_total']:.0f} s in {len(calls)} `robustgame sweep` "
+                      f"call{'s' if len(calls) > 1 else ''} that ran runs ("
+                      + "; ".join(f"{c['started_utc']}: {c['n_ran']} runs in {c['wall_s']:.0f} s" for c in calls) + ").")
     pts = [p for p in summary["points"] if p.get("n_seeds")]
     if pts:
         n_min = min(p["n_seeds"] for p in pts)
@@ -213,7 +216,7 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
                      condition: str = "ood") -> bool:
     """Heat map of Robust's improvement over ``baseline`` on ``condition`` over the first two
     grid keys with more than one value (rows: the first), each cell annotated with the share
-    of significant seeds; one panel per combination of any further keys. Returns whether a
+    of significant seeds and of seeds where Robust's mean is lower; one panel per combination of any further keys. Returns whether a
     figure was written (it needs a swept key and at least one finished run)."""
     from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE, _save
     import matplotlib.pyplot as plt
@@ -235,7 +238,8 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
             if all(p["values"].get(k) == v for k, v in values_fixed.items()) and p.get("n_seeds"):
                 b = p.get("improvement_pct", {}).get(baseline, {})
                 if condition in b:
-                    return b[condition], p["significant_share"][baseline][condition], p["n_seeds"]
+                    return (b[condition], p["significant_share"][baseline][condition],
+                            p["across_seeds"][baseline][condition]["robust_lower_in"])
         return None
 
     data = []
@@ -248,7 +252,8 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
                 got = cell(key)
                 if got is not None and got[0] is not None:
                     m[i, j] = got[0]
-                    notes[i][j] = f"{got[0]:+.1f} %\nsig {got[1]['count']}/{got[1]['n']}"
+                    n = got[1]["n"]
+                    notes[i][j] = f"{got[0]:+.1f} %\nsig {got[1]['count']}/{n}\nlower {got[2]}/{n}"
         data.append((fixed, m, notes))
     finite = np.concatenate([d[1][np.isfinite(d[1])] for d in data])
     if finite.size == 0:
@@ -272,7 +277,8 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
     n_seeds = len(summary["seeds"])
     fig.suptitle(f"{summary.get('name') or ''}: Robust vs {SCHEME_STYLE.get(baseline, (baseline,))[0]} on "
                  f"{CONDITION_LABELS.get(condition, condition)}, improvement of the mean over {n_seeds} seeds\n"
-                 f"(blue: Robust better; sig = seeds with Robust lower and Wilcoxon p < {summary['alpha']})",
+                 f"(blue: Robust better; lower = seeds where Robust's mean is lower; sig = of those, "
+                 f"Wilcoxon p < {summary['alpha']})",
                  fontsize=9)
     fig.colorbar(im, ax=list(axes[0]), label="improvement %", shrink=0.9)
     _save(fig, path)

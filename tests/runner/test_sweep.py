@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +90,13 @@ def test_the_plan_is_the_product_of_the_grid_and_the_seeds_and_checks_every_conf
     assert main(["sweep", "--out", str(tmp_path / "none")]) == 2
     assert main(["sweep", "--seeds", "0-1", "--out", str(tmp_path / "none")]) == 2
     assert not (tmp_path / "none").exists()
+
+
+def test_ray_is_imported_only_when_a_sweep_runs():
+    code = ("import sys, robustgame, robustgame.cli, robustgame.runner.sweep, robustgame.runner.sweep_summary; "
+            "robustgame.cli._parser(); print('ray' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_the_floor_of_the_across_seed_test_is_the_exact_wilcoxon_minimum():
@@ -197,6 +206,9 @@ def test_a_restarted_sweep_runs_only_the_missing_runs(swept, tmp_path):
     again = json.loads((out / "summary.json").read_text())
     assert again["this_invocation"]["ran"] == [] and again["n_finished"] == 4
     assert again["points"] == summary["points"]
+    # the wall time of the calls that ran something survives a call that only re-summarises
+    assert [c["n_ran"] for c in again["calls"]] == [4, 2]
+    assert again["wall_s_total"] == pytest.approx(sum(c["wall_s"] for c in again["calls"]))
 
 
 def test_a_failing_run_is_recorded_and_the_others_finish(local_ray, tmp_path):
