@@ -108,7 +108,7 @@ plt.show()
 # ``trajectories.png`` (the paper's Fig. 4): each scheme's forecast against the truth on a
 # few OoD series, with their control costs.
 image = plt.imread(out_dir / "trajectories.png")
-fig, ax = plt.subplots(figsize=(10, 10 * image.shape[0] / image.shape[1]))
+fig, ax = plt.subplots(figsize=(12, 12 * image.shape[0] / image.shape[1]))
 ax.imshow(image)
 ax.axis("off")
 fig.tight_layout()
