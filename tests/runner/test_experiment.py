@@ -144,3 +144,9 @@ def test_cli_run_show_list_and_errors(finished, tmp_path, capsys):
     assert main(["run", str(CONFIGS / "arima_quick.yaml"), "controller.name=mpc_natve", "--out", str(tmp_path / "y")]) == 2
     assert "Did you mean 'mpc_native'" in capsys.readouterr().err
     assert main(["show", str(tmp_path / "nothing")]) == 2
+    # --resume DIR on a finished run rewrites its outputs from the checkpoint and prints the table
+    before = json.loads((out / "results.json").read_text())
+    assert main(["run", "--resume", str(out), "--no-progress"]) == 0
+    assert "| **Robust** |" in capsys.readouterr().out
+    assert json.loads((out / "results.json").read_text())["schemes"] == before["schemes"]
+    assert main(["run", "--out", str(tmp_path / "z")]) == 2  # neither a config nor --resume
