@@ -46,14 +46,32 @@ __all__ = ["NativeQP", "ActiveSet", "SolveStats"]
 
 @dataclass
 class ActiveSet:
-    """Per-row active sets: ``upper``/``lower`` ``[N, p]`` bool (a row is active on one side at most)."""
+    """Per-row active sets ``[N, p]`` bool: rows held at their upper / lower bound, and (soft state
+    bounds only) rows beyond their upper / lower bound, whose multiplier is then the penalty."""
 
     upper: Tensor
     lower: Tensor
+    upper_sat: Tensor | None = None
+    lower_sat: Tensor | None = None
 
     @property
     def active(self) -> Tensor:
         return self.upper | self.lower
+
+    def rows(self, idx: Tensor) -> "ActiveSet":
+        """The active sets of the batch rows ``idx``."""
+        sat = (self.upper_sat[idx], self.lower_sat[idx]) if self.upper_sat is not None else (None, None)
+        return ActiveSet(self.upper[idx], self.lower[idx], *sat)
+
+    def set_rows(self, idx: Tensor, other: "ActiveSet") -> None:
+        """Overwrite the batch rows ``idx`` with ``other`` (in place)."""
+        self.upper[idx], self.lower[idx] = other.upper, other.lower
+        if self.upper_sat is not None:
+            self.upper_sat[idx], self.lower_sat[idx] = other.upper_sat, other.lower_sat
+
+    def clone(self) -> "ActiveSet":
+        sat = (self.upper_sat.clone(), self.lower_sat.clone()) if self.upper_sat is not None else (None, None)
+        return ActiveSet(self.upper.clone(), self.lower.clone(), *sat)
 
 
 @dataclass
@@ -73,7 +91,9 @@ class SolveStats:
 class NativeQP:
     """Condensed, row-merged QP data of an :class:`MPCProblem` in one dtype on one device."""
 
-    def __init__(self, problem: MPCProblem, dtype: torch.dtype, device: torch.device) -> None:
+    def __init__(
+        self, problem: MPCProblem, dtype: torch.dtype, device: torch.device, soft_penalty: float | None = None
+    ) -> None:
         cq = CondensedQP.build(problem)  # float64, CPU
         self.n, self.m, self.q, self.F = problem.n, problem.m, problem.q, problem.horizon
         nz = cq.H.shape[0]
@@ -99,22 +119,29 @@ class NativeQP:
         ox.append(cq.Phi[keep_x])  # the bound is on Φx0 + ΓU + ΨRf: lo − Φx0 − ΨRf ≤ ΓU
         orr.append(cq.Psi[keep_x])
         R_all, lo_all, hi_all = torch.cat(rows), torch.cat(lo), torch.cat(hi)
+        is_state = torch.cat([torch.zeros(int(keep_u.sum()), dtype=torch.bool), torch.ones(int(keep_x.sum()), dtype=torch.bool)])
+        soft = soft_penalty is not None
         ox_all, or_all = torch.cat(ox), torch.cat(orr)
 
         # -- rows that do not depend on z: feasibility only ---------------------------------------
         norms = R_all.norm(dim=1)
         scale = float(norms.max()) if norms.numel() else 1.0
         zero = norms <= 1e-13 * max(scale, 1.0)
-        self.const_lo, self.const_hi = lo_all[zero], hi_all[zero]
-        self.const_ox, self.const_or = ox_all[zero], or_all[zero]
+        check = zero & ~(is_state & soft)  # a soft bound no control can move only adds a constant
+        self.const_lo, self.const_hi = lo_all[check], hi_all[check]
+        self.const_ox, self.const_or = ox_all[check], or_all[check]
         R_all, lo_all, hi_all = R_all[~zero], lo_all[~zero], hi_all[~zero]
         ox_all, or_all, norms = ox_all[~zero], or_all[~zero], norms[~zero]
+        is_state = is_state[~zero]
 
         # -- merge parallel rows: raw row j = c_j · (kept row k_j) ------------------------------
         p_raw = R_all.shape[0]
         unit = R_all / norms[:, None] if p_raw else R_all
         cos = unit @ unit.T if p_raw else torch.zeros(0, 0, dtype=f64)
         parallel = cos.abs() >= 1.0 - 1e-12
+        if soft:  # a soft bound is a penalty of its own: never merged
+            hard = ~is_state
+            parallel = (parallel & hard[:, None] & hard[None, :]) | torch.eye(p_raw, dtype=torch.bool)
         first = parallel.to(torch.int8).argmax(dim=1) if p_raw else torch.zeros(0, dtype=torch.long)
         kept = torch.unique(first)  # sorted: u rows keep their place before x rows
         pos_of_raw = torch.searchsorted(kept, first)  # kept position of each raw row
@@ -140,6 +167,11 @@ class NativeQP:
         self.A = R_all[kept]
         self.p = self.A.shape[0]
         self.num_merged = p_raw - self.p
+        # soft rows: the multiplier of a row is capped by its penalty (the condensed objective is
+        # half the MPC cost, so the cap is half the penalty); hard rows: no cap
+        self.has_soft = soft and bool(is_state[kept].any())
+        self.cap = torch.where(is_state[kept] & soft, 0.5 * (soft_penalty or 0.0), float("inf"))
+        self.soft_rows = is_state[kept] & soft
 
         # -- shared factorisation ----------------------------------------------------------------
         H = cq.H
@@ -164,10 +196,11 @@ class NativeQP:
         self.dtype, self.device = dtype, device
         for name in (
             "H", "Hinv", "Gx", "Gr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo", "raw_hi", "raw_ox",
-            "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base",
+            "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
             setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
         self.first_raw = self.first_raw.to(device)
+        self.soft_rows = self.soft_rows.to(device)
         self.rounds = [(a.to(device), b.to(device)) for a, b in self.rounds]
         self.eps = torch.finfo(dtype).eps
         self._admm_cache: dict[float, Tensor] = {}
@@ -258,6 +291,11 @@ class NativeQP:
         Written in differentiable ops: autograd differentiates it in g, lo and hi (the factor
         is constant data), to any order.
         """
+        y_fix = None
+        if self.has_soft and aset.upper_sat is not None:
+            # saturated soft rows: their multiplier is the penalty, a constant force on z
+            y_fix = torch.where(aset.upper_sat, self.cap, torch.where(aset.lower_sat, -self.cap, 0.0))
+            g = g + y_fix @ self.A
         z0 = -(g @ self.Hinv)
         M = g.shape[0]
         if factor is None:
@@ -267,7 +305,7 @@ class NativeQP:
             order, valid, L = factor
             failed = torch.zeros(M, dtype=torch.bool, device=g.device)
         if order.shape[1] == 0:
-            return z0, g.new_zeros(M, self.p), factor, failed
+            return z0, (g.new_zeros(M, self.p) if y_fix is None else y_fix), factor, failed
         zero = torch.zeros((), dtype=g.dtype, device=g.device)
         b = torch.where(aset.upper, hi, lo)
         w = g @ self.AHinv.T
@@ -276,6 +314,8 @@ class NativeQP:
         y_act = torch.cholesky_solve(-rhs.unsqueeze(-1), L).squeeze(-1)  # zero on the padding
         y = torch.cat([torch.zeros_like(w), pad], 1).scatter(1, order, y_act)[:, : self.p]
         z = z0 - y @ self.AHinv
+        if y_fix is not None:
+            y = y + y_fix
         return z, y, factor, failed
 
     # -- KKT check ----------------------------------------------------------------------------
@@ -306,6 +346,10 @@ class NativeQP:
         prim = torch.where(aset.upper, e_hi.abs(), torch.where(aset.lower, e_lo.abs(), torch.maximum(e_hi, e_lo)))
         sign_err = torch.where(aset.upper, -y, y)  # ≤ 0 at a KKT point on active rows
         sign_err = torch.where(aset.active & (lo != hi), sign_err, 0.0)
+        if self.has_soft and aset.upper_sat is not None:
+            # a saturated row must lie beyond its bound; a held soft row's |y| ≤ its penalty
+            prim = torch.where(aset.upper_sat, -e_hi, torch.where(aset.lower_sat, -e_lo, prim))
+            sign_err = torch.maximum(sign_err, torch.where(aset.active, y.abs() - self.cap, 0.0))
         res = torch.maximum(prim.amax(1).clamp_min(0.0) / bscale, torch.maximum(sign_err.amax(1).clamp_min(0.0), stat) / gscale)
         return res, e_hi, e_lo
 
@@ -343,7 +387,10 @@ class NativeQP:
             for _ in range(min(25, iters - done)):
                 x = torch.addmm(gK, torch.addcmul(-y, rho, zc), AK)  # argmin of the augmented Lagrangian
                 zt = x @ self.A.T
-                zc = torch.addcmul(zt, y, inv_rho).clamp_(lo, hi)  # projection onto [lo, hi]
+                v = torch.addcmul(zt, y, inv_rho)
+                zc = v.clamp(lo, hi)  # projection onto [lo, hi]
+                if self.has_soft:  # the prox of cap·dist(·, [lo, hi]): move towards the box by cap/ρ at most
+                    zc = v - (v - zc).clamp_(-self.cap * inv_rho, self.cap * inv_rho)
                 y = y.addcmul_(rho, zt - zc)
                 done += 1
             if done >= iters:
@@ -368,7 +415,11 @@ class NativeQP:
         Az = z @ self.A.T
         upper = (y + c * (Az - hi) > 0) & torch.isfinite(hi)
         lower = (y + c * (Az - lo) < 0) & torch.isfinite(lo) & ~upper
-        return ActiveSet(upper, lower)
+        if not self.has_soft:
+            return ActiveSet(upper, lower)
+        near_cap = y.abs() >= (1 - 1e-3) * self.cap
+        usat, lsat = upper & near_cap & (Az > hi), lower & near_cap & (Az < lo)
+        return ActiveSet(upper & ~usat, lower & ~lsat, usat, lsat)
 
     def pdas(
         self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float
@@ -381,7 +432,10 @@ class NativeQP:
         :meth:`final_factor`).
         """
         M = g.shape[0]
-        upper, lower = aset.upper.clone(), aset.lower.clone()  # updated in place below
+        work = aset.clone()  # updated in place below
+        if self.has_soft and work.upper_sat is None:
+            work.upper_sat, work.lower_sat = torch.zeros_like(work.upper), torch.zeros_like(work.lower)
+        upper, lower, upper_sat, lower_sat = work.upper, work.lower, work.upper_sat, work.lower_sat
         scales = self.scales(g, lo, hi)
         todo = torch.arange(M, device=g.device)
         z = y = res = Lbuf = None
@@ -389,7 +443,7 @@ class NativeQP:
         while todo.numel() and it < max_iters:
             it += 1
             full = todo.numel() == M  # the first pass: no copies
-            sub = ActiveSet(upper, lower) if full else ActiveSet(upper[todo], lower[todo])
+            sub = work if full else work.rows(todo)
             gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
             sc = scales if full else (scales[0][todo], scales[1][todo])
             zs, ys, (_, _, L), failed = self.solve_active(gs, ls, hs, sub)
@@ -406,18 +460,30 @@ class NativeQP:
             vtol = tol * sc[0][:, None]
             nu = torch.where(act, sub.upper & (ys > 0), e_hi > vtol)
             nl = torch.where(act, sub.lower & (ys < 0), e_lo > vtol) & ~nu
+            if self.has_soft:
+                # held soft rows whose multiplier passes the penalty saturate; saturated rows that
+                # are back within their bound are held at it again
+                us, ls_ = sub.upper_sat, sub.lower_sat
+                to_us, to_ls = sub.upper & (ys > self.cap), sub.lower & (ys < -self.cap)
+                back_u, back_l = us & (e_hi < -vtol), ls_ & (e_lo < -vtol)
+                nus = (us & ~back_u) | to_us
+                nls = (ls_ & ~back_l) | to_ls
+                nu = ((nu & ~us & ~ls_) | back_u) & ~nus
+                nl = ((nl & ~us & ~ls_) | back_l) & ~nls & ~nu
             if bool(failed.any()):  # a singular system: restart those rows from the violated set
                 nu = torch.where(failed[:, None], (e_hi > 0) & ~act, nu)
                 nl = torch.where(failed[:, None], (e_lo > 0) & ~act & ~nu, nl)
             keep = ~ok
             idx = todo[keep]
             upper[idx], lower[idx] = nu[keep], nl[keep]
+            if self.has_soft:
+                upper_sat[idx], lower_sat[idx] = nus[keep], nls[keep]
             todo = idx
         if z is None:  # max_iters == 0 or no rows
             z, y = g.new_zeros(M, self.nz), g.new_zeros(M, self.p)
             res = g.new_full((M,), float("inf"))
             Lbuf = g.new_zeros(M, 0, 0)
-        return z, y, ActiveSet(upper, lower), res <= tol, res, it, Lbuf
+        return z, y, work, res <= tol, res, it, Lbuf
 
     def _store_factor(self, Lbuf: Tensor, rows: Tensor, L: Tensor) -> Tensor:
         """Write per-row factors ``L`` ``[r, k, k]`` into the buffer ``[M, K, K]`` (growing it if k > K)."""

@@ -15,6 +15,7 @@ from torch import Tensor
 from robustgame.controllers._native_qp import ActiveSet, NativeQP, SolveStats
 from robustgame.controllers.base import ControllerBase
 from robustgame.controllers.problem import MatrixLike, _rows
+from robustgame.controllers.qp import DEFAULT_STATE_PENALTY
 from robustgame.errors import InfeasibleProblemError, InvalidInputError, SolverFailedError
 from robustgame.registry import register
 
@@ -75,6 +76,15 @@ class NativeMPC(ControllerBase):
         max_active_set_iters: active-set iterations per stage (default 25).
         fallback_admm_iters: ADMM iterations for rows that did not converge (default 2000).
         kkt_tol: KKT tolerance (default by compute dtype, see above).
+        soft_state_bounds: replace the hard state bounds by the exact penalty
+            ``state_penalty · Σ_t Σ_j max(0, x_{t,j} − x_max_j, x_min_j − x_{t,j})``, as ``mpc_qp``
+            and ``mpc_cvxpylayers`` do (same solution as the hard problem whenever that is
+            feasible and the penalty exceeds its largest state-bound multiplier; x0 may then lie
+            outside the box). Solved without slack variables: a soft row's multiplier is capped
+            by the penalty, and a row beyond its bound is held at that cap (a third state of
+            the active-set iteration). Default hard: a plan that breaks a state bound is an
+            error to be seen, not a cost to be traded.
+        state_penalty: the penalty of the soft bounds (default 1e4, cost units per unit of violation).
         in_keys, out_keys: TensorDict keys.
 
     Attributes:
@@ -108,6 +118,8 @@ class NativeMPC(ControllerBase):
         max_active_set_iters: int = 25,
         fallback_admm_iters: int = 2000,
         kkt_tol: float | None = None,
+        soft_state_bounds: bool = False,
+        state_penalty: float = DEFAULT_STATE_PENALTY,
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
     ) -> None:
@@ -120,6 +132,10 @@ class NativeMPC(ControllerBase):
                 raise InvalidInputError(f"{name} must be a non-negative integer (≥ 1 for max_active_set_iters), got {v!r}")
         if kkt_tol is not None and not (kkt_tol > 0):
             raise InvalidInputError(f"kkt_tol must be positive, got {kkt_tol!r}")
+        if not (isinstance(state_penalty, (int, float)) and 0 < state_penalty < float("inf")):
+            raise InvalidInputError(f"state_penalty must be a positive finite number, got {state_penalty!r}")
+        self.soft_state_bounds = bool(soft_state_bounds)
+        self.state_penalty = float(state_penalty)
         self.compute_dtype = _DTYPES[compute_dtype]
         self.warm_start = bool(warm_start)
         self.admm_iters = admm_iters
@@ -135,7 +151,8 @@ class NativeMPC(ControllerBase):
         """The condensed, factored QP in ``dtype`` on ``device`` (built once, then cached)."""
         key = (dtype, torch.device(device))
         if key not in self._qps:
-            self._qps[key] = NativeQP(self.problem, dtype, key[1])
+            soft = self.state_penalty if self.soft_state_bounds else None
+            self._qps[key] = NativeQP(self.problem, dtype, key[1], soft_penalty=soft)
         return self._qps[key]
 
     def _tol(self, dtype: torch.dtype) -> float:
@@ -202,7 +219,7 @@ class NativeMPC(ControllerBase):
                 stats.pdas_iterations += it
                 Lbuf = qp._store_factor(Lbuf, bad[cb], Lb[cb])
                 z[bad], res[bad] = zb, rb
-                aset.upper[bad], aset.lower[bad] = ab.upper, ab.lower
+                aset.set_rows(bad, ab)
                 zs, ys = zs[~cb], ys[~cb]
                 bad = bad[~cb]
                 if not bad.numel():
@@ -210,11 +227,12 @@ class NativeMPC(ControllerBase):
             if bad.numel():
                 self._raise_failure(qp, bad, zs, lo[bad], hi[bad], res[bad], tol)
 
-        stats.active_share = float(aset.active.any(1).double().mean()) if N else 0.0
-        stats.active_constraints = float(aset.active.sum(1).double().mean()) if N else 0.0
+        act = aset.active if aset.upper_sat is None else aset.active | aset.upper_sat | aset.lower_sat
+        stats.active_share = float(act.any(1).double().mean()) if N else 0.0
+        stats.active_constraints = float(act.sum(1).double().mean()) if N else 0.0
         stats.max_kkt_residual = float(res.max()) if N else 0.0
         if self.warm_start:
-            self._warm = ActiveSet(aset.upper.clone(), aset.lower.clone())
+            self._warm = aset.clone()
         return aset, z, qp.final_factor(aset, Lbuf), stats
 
     def _check_trivially_infeasible(self, qp: NativeQP, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, tol: float) -> None:
@@ -233,7 +251,7 @@ class NativeMPC(ControllerBase):
 
     def _raise_failure(self, qp: NativeQP, bad: Tensor, z: Tensor, lo: Tensor, hi: Tensor, res: Tensor, tol: float) -> None:
         Az = z @ qp.A.T
-        viol = torch.maximum(Az - hi, lo - Az).clamp_min(0).amax(1)
+        viol = torch.where(qp.soft_rows, 0.0, torch.maximum(Az - hi, lo - Az)).clamp_min(0).amax(1)  # hard rows
         scale = 1 + torch.maximum(lo.abs().nan_to_num(0, 0, 0), hi.abs().nan_to_num(0, 0, 0)).amax(1)
         infeasible = viol > 1e-4 * scale
         if bool(infeasible.any()):
