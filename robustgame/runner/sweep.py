@@ -394,7 +394,9 @@ def execute_run(config: Mapping[str, Any], out_dir: str, resume: bool, threads: 
         config: plain configuration data (validated again here, on the worker).
         out_dir: the run's folder; with ``send_files`` the run goes to a temporary folder on
             the worker instead, and its files (except checkpoints) come back in the result.
-        resume: continue the checkpoint in ``out_dir``.
+        resume: continue the checkpoint in ``out_dir``. The folder is looked at again here, so a
+            task that Ray retries after its worker died continues the checkpoint that the first
+            attempt left, whatever ``resume`` says.
         threads: ``torch.set_num_threads`` for the run (one run per CPU Ray hands out).
 
     Returns:
@@ -416,6 +418,14 @@ def execute_run(config: Mapping[str, Any], out_dir: str, resume: bool, threads: 
             tmp = Path(tempfile.mkdtemp(prefix="robustgame-sweep-"))
             target = tmp / "run"
         cfg = config_from_dict(config)
+        if not send_files:
+            state = run_state(target, config)
+            if state == "finished":
+                out["status"] = "finished"
+                return out
+            resume = state == "resumable"
+            if not resume:
+                _clear(target)
         try:
             run_experiment(None if resume else cfg, target, resume=resume, progress=False)
             out["status"] = "finished"

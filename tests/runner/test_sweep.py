@@ -24,7 +24,7 @@ from robustgame.cli import main  # noqa: E402
 from robustgame.errors import ConfigError  # noqa: E402
 from robustgame.runner import load_config, run_experiment  # noqa: E402
 from robustgame.runner.sweep import (  # noqa: E402
-    ERROR_FILE, parse_grid, parse_seeds, plan_sweep, run_state, run_sweep,
+    ERROR_FILE, execute_run, parse_grid, parse_seeds, plan_sweep, run_state, run_sweep,
 )
 from robustgame.runner.sweep_summary import min_attainable_p, summarize  # noqa: E402
 
@@ -106,6 +106,21 @@ def test_the_floor_of_the_across_seed_test_is_the_exact_wilcoxon_minimum():
         assert min_attainable_p(n, "less") == pytest.approx(
             st.wilcoxon(-d, np.zeros(n), method="exact", alternative="less").pvalue)
     assert min_attainable_p(5) > 0.05 > min_attainable_p(6)
+
+
+def test_a_retried_task_continues_what_its_first_attempt_left(tmp_path):
+    # Ray retries a task whose worker died; the task looks at its folder itself (no Ray needed here)
+    (run,) = plan_sweep(CONFIG, [5], [], tmp_path, TINY).runs
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(load_config(data=run.config), run.out_dir, progress=False,
+                       stop_after=("finetune_original", -1))
+    res = execute_run(run.config, str(run.out_dir), resume=False)
+    assert res["status"] == "finished" and res["error"] is None
+    log = (run.out_dir / "run.log").read_text()
+    assert "resuming" in log and "done: pretrain, finetune_original)" in log
+    mtime = (run.out_dir / "results.json").stat().st_mtime_ns
+    assert execute_run(run.config, str(run.out_dir), resume=False)["status"] == "finished"
+    assert (run.out_dir / "results.json").stat().st_mtime_ns == mtime  # finished: not run again
 
 
 # -- the tiny sweep -------------------------------------------------------------------------------
