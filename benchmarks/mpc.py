@@ -191,7 +191,10 @@ def fmt_ms(s: float | None) -> str:
 
 
 def fmt_us(s: float | None, N: int) -> str:
-    return "—" if s is None else f"{1e6 * s / N:.3g}"
+    if s is None:
+        return "—"
+    us = 1e6 * s / N
+    return f"{us:.3g}" if us < 100 else f"{us:.0f}"
 
 
 def fmt_ratio(s: float | None, ref: float | None) -> str:
@@ -257,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     text = table(rows)
     header = (
         f"# MPC controllers: time per batch\n\n"
-        f"Made by `python benchmarks/mpc.py {' '.join(argv if argv is not None else sys.argv[1:])}` on {started}: "
+        f"Made by `{' '.join(['python benchmarks/mpc.py', *(argv if argv is not None else sys.argv[1:])])}` on {started}: "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
         f"{args.threads} thread(s), float64. Median of up to {repeats} timed calls (a first call under 1 s is "
         f"a discarded warm-up; slower first calls count; the note gives the count). All numbers "

@@ -27,7 +27,13 @@ Solving (all under ``no_grad``, batched over rows, never a Python loop over inst
    a row that still fails raises (infeasible or solver failure, naming the rows).
 
 The returned solution is the exact solution of the KKT system of its final active set, so
-the differentiable output is that linear system written in torch ops (``differentiable_solve``).
+the differentiable output is that linear system written in torch ops (:meth:`NativeQP.solve_active`
+with the search's factor).
+
+Soft state bounds (an exact L1 penalty c·dist(a_j z, [lo_j, hi_j]) per state row) need no slack
+variables: the multiplier of a soft row is capped, |y_j| ≤ c, and a row beyond its bound is
+"saturated" (y_j = ±c, a constant force on z). The active-set iteration then has a third state
+per row; soft rows are never merged with parallel rows (each is a penalty of its own).
 """
 
 from __future__ import annotations

@@ -67,6 +67,14 @@ class NativeMPC(ControllerBase):
     parallel bounds coincide (e.g. ``|x_1| ≤ x̄`` and ``|u_0| ≤ ū`` in a scalar system with
     ``x0 + ū = x̄``), the bound of the control is the one kept.
 
+    **Devices and cost.** Everything runs on the inputs' device (CPU or CUDA); each iteration
+    reads a few scalars back to the host (batch-wide maxima and "all converged?" flags). Per
+    batch, the work is a handful of small matrix products per ADMM iteration, and per
+    active-set iteration one gather, one batched Cholesky factorisation of blocks of size
+    ``k`` (the largest number of active bounds in the batch) and one solve, on the rows that
+    have not converged yet; no batched LU is ever used. The controller keeps scratch buffers
+    and the last active set: use one instance per thread.
+
     Args:
         A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: see
             :class:`~robustgame.controllers.base.ControllerBase`.

@@ -407,6 +407,27 @@ def test_soft_state_bounds_accept_x0_outside_the_box() -> None:
     np.testing.assert_allclose(u.numpy(), u_cvx, atol=1e-6, rtol=0)
 
 
+# -- devices ---------------------------------------------------------------------------------------------
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("name", list(CASES))
+def test_cuda_matches_cpu(name: str) -> None:
+    kw_fn, draw = CASES[name]
+    x0, ref = draw(64, seed=15)
+    _, u_cpu = NativeMPC(**kw_fn()).solve(x0, ref)
+    ctrl = NativeMPC(**kw_fn())
+    x0c = x0.cuda().requires_grad_(True)
+    x, u = ctrl.solve(x0c, ref.cuda())
+    assert u.device.type == "cuda"
+    torch.testing.assert_close(u.cpu(), u_cpu, atol=1e-9, rtol=0)
+    (g,) = torch.autograd.grad(u.sum() + x.sum(), x0c)
+    x0r = x0.clone().requires_grad_(True)
+    xr, ur = NativeMPC(**kw_fn()).solve(x0r, ref)
+    (gr,) = torch.autograd.grad(ur.sum() + xr.sum(), x0r)
+    torch.testing.assert_close(g.cpu(), gr, atol=1e-8, rtol=0)
+    _, u32 = NativeMPC(**kw_fn(), compute_dtype="input").solve(x0.float().cuda(), ref.float().cuda())
+    assert u32.dtype == torch.float32 and float((u32.double().cpu() - u_cpu).abs().max()) < 5e-2
+
+
 # -- contract details ---------------------------------------------------------------------------------
 def test_registered_and_tensordict_form() -> None:
     assert "mpc_native" in available("controller")
