@@ -218,7 +218,11 @@ class NativeMPC(ControllerBase):
         if bad.numel():
             stats.fallback_rows = int(bad.numel())
             zs, ys = None, None
-            for iters in (self.fallback_admm_iters, 10 * self.fallback_admm_iters):
+            # a stale warm start first gets the ordinary cold start on its failing rows
+            stages = (self.fallback_admm_iters, 10 * self.fallback_admm_iters)
+            if stats.warm_started:
+                stages = (self.admm_iters,) + stages
+            for iters in stages:
                 gb, lb, hb = g[bad], lo[bad], hi[bad]
                 zs, ys, it = qp.admm(gb, lb, hb, iters, zs, ys)
                 stats.admm_iterations += it
@@ -246,10 +250,11 @@ class NativeMPC(ControllerBase):
     def _check_trivially_infeasible(self, qp: NativeQP, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, tol: float) -> None:
         """Rows where two parallel bounds, or a bound no control can move, contradict each other."""
         viol = qp.constant_row_violation(x0, ref)
+        scale = torch.ones_like(viol)
         if qp.p:
-            viol = torch.maximum(viol, (lo - hi).clamp_min(0).amax(1))
-        bad = (viol > tol * (1 + torch.maximum(lo.abs().nan_to_num(0, 0, 0).amax(1) if qp.p else viol,
-                                                 hi.abs().nan_to_num(0, 0, 0).amax(1) if qp.p else viol))).nonzero().flatten()
+            viol = torch.maximum(viol, (lo - hi).clamp_min(0).amax(1))  # merged parallel bounds that cross
+            scale = scale + torch.maximum(lo.nan_to_num(0.0, 0.0, 0.0).abs(), hi.nan_to_num(0.0, 0.0, 0.0).abs()).amax(1)
+        bad = (viol > tol * scale).nonzero().flatten()
         if bad.numel():
             raise InfeasibleProblemError(
                 f"mpc_native: no plan meets the state bounds for batch row(s) {_rows(bad)}: an early state "
