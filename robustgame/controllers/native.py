@@ -179,7 +179,7 @@ class NativeMPC(ControllerBase):
         qp = self.qp(cdt, x0.device)
         N = x0.shape[0]
         x0c = x0.to(cdt)
-        ref = reference.to(cdt).reshape(N, -1)
+        ref = reference.to(cdt).flatten(1)
         g = qp.linear_term(x0c, ref)
         lo, hi = qp.bounds(x0c, ref)
         with torch.no_grad():
@@ -198,8 +198,8 @@ class NativeMPC(ControllerBase):
         tol = self._tol(qp.dtype)
         stats = SolveStats(rows=N)
         self._check_trivially_infeasible(qp, x0, ref, lo, hi, tol)
-        if qp.p == 0:
-            none = ActiveSet(lo.new_zeros(N, 0, dtype=torch.bool), lo.new_zeros(N, 0, dtype=torch.bool))
+        if qp.p == 0 or N == 0:
+            none = ActiveSet(lo.new_zeros(N, qp.p, dtype=torch.bool), lo.new_zeros(N, qp.p, dtype=torch.bool))
             empty = torch.zeros(N, 0, dtype=torch.long, device=g.device)
             return none, -(g @ qp.Hinv), (empty, empty.bool(), g.new_zeros(N, 0, 0)), stats
 

@@ -457,6 +457,22 @@ def test_infeasible_rows_are_named(when: str) -> None:
     assert bool((x.abs() <= 0.5 + 1e-12).all())
 
 
+def test_empty_batch_and_rows_without_active_bounds() -> None:
+    ctrl = NativeMPC(**arima_kwargs())
+    x, u = ctrl.solve(torch.zeros(0, 1, dtype=torch.float64), torch.zeros(0, 25, 1, dtype=torch.float64))
+    assert x.shape == (0, 26, 1) and u.shape == (0, 25, 1)
+    # reference = x0 inside the box: nothing binds, the plan is u = 0 and du/dx0 is the closed form's
+    x0 = torch.full((3, 1), 0.2, dtype=torch.float64, requires_grad=True)
+    ref = torch.full((3, 25, 1), 0.2, dtype=torch.float64)
+    _, u = ctrl.solve(x0, ref)
+    assert ctrl.last_stats.active_share == 0.0 and float(u.detach().abs().max()) < 1e-12
+    (g,) = torch.autograd.grad(u.sum(), x0)
+    lq = {k: v for k, v in arima_kwargs().items() if k not in ("u_min", "u_max", "x_min", "x_max")}
+    x0b = x0.detach().clone().requires_grad_(True)
+    (g_lq,) = torch.autograd.grad(make("controller", "lq_tracking", **lq).solve(x0b, ref)[1].sum(), x0b)
+    torch.testing.assert_close(g, g_lq, atol=1e-12, rtol=0)
+
+
 def test_bad_options() -> None:
     with pytest.raises(InvalidInputError, match="compute_dtype"):
         NativeMPC(**arima_kwargs(), compute_dtype="half")
