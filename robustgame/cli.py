@@ -5,6 +5,7 @@
     robustgame run CONFIG [key.sub=value ...] --out DIR      run an experiment
     robustgame run --out DIR --resume                         continue an interrupted run
     robustgame run --resume DIR                               (the same)
+    robustgame run --out DIR --resume game.iterations=300     resume with a changed game length
     robustgame list [KIND]                                    registered components, per kind
     robustgame show DIR                                       print a finished run's table
     robustgame demo                                           configs/arima_quick.yaml -> runs/arima_quick
@@ -53,10 +54,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 2
     if config is None and not resume:
         print("error: give a configuration file (e.g. configs/arima_quick.yaml), or --resume an existing run",
-              file=sys.stderr)
-        return 2
-    if config is None and overrides:
-        print("error: overrides need a configuration file; a resumed run keeps its saved configuration",
               file=sys.stderr)
         return 2
     results = run_experiment(config, out, overrides=overrides, resume=resume, progress=not args.no_progress)

@@ -176,6 +176,9 @@ class _Run:
         elapsed_before = 0.0
         if cur is not None and cur["phase"] == name:
             trainer.load_state_dict(cur["trainer"])
+            if trainer.position > trainer.total:
+                raise ConfigError(f"phase {name!r} already ran {trainer.position} steps, more than the {trainer.total} "
+                                  f"the configuration now asks for; resume with at least {trainer.position}")
             set_rng_state(cur["rng"])
             elapsed_before = float(cur["elapsed_s"])
             self._note(f"[{name}] resuming at step {trainer.position}/{trainer.total}")
@@ -454,6 +457,54 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix}: {b!r} (saved) vs {a!r} (given)"]
 
 
+#: Settings a resumed run may change (``robustgame run --out DIR --resume key=value``), with the
+#: phase whose work they affect: a change is refused once that phase is done. Everything else
+#: would make the finished phases disagree with the configuration.
+RESUMABLE: dict[str, str | None] = {
+    "game.iterations": "robust", "game.tol": "robust", "game.min_iterations": "robust",
+    "equilibrium.enabled": "equilibrium", "equilibrium.n_samples": "equilibrium", "equilibrium.options": "equilibrium",
+    "checkpoint.every_s": None, "threads": None, "evaluation.batch_size": None, "evaluation.n_trajectories": None,
+}
+
+
+def _changed_paths(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict) and not prefix.endswith("options"):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _changed_paths(a.get(k), b.get(k), f"{prefix}.{k}" if prefix else k)
+        return out
+    return [] if a == b else [prefix]
+
+
+def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict[str, Any]
+                      ) -> tuple[ExperimentConfig, list[str]]:
+    """Apply overrides to a saved run's configuration, allowing only :data:`RESUMABLE` keys
+    whose phase has not finished (e.g. more or fewer game iterations for an unfinished game)."""
+    from robustgame.runner.config import apply_overrides
+
+    new = config_from_dict(apply_overrides(saved.to_dict(), overrides))
+    old_d, new_d = saved.to_dict(), new.to_dict()
+    changed = _changed_paths(new_d, old_d)
+    bad = [k for k in changed if k not in RESUMABLE]
+    if bad:
+        raise ConfigError(f"a resumed run cannot change {', '.join(bad)} (finished phases depend on it); resumable "
+                          f"settings: {', '.join(RESUMABLE)}. Start a new run with --out elsewhere instead")
+    late = [k for k in changed if RESUMABLE[k] is not None and RESUMABLE[k] in state["done"]]
+    if late:
+        raise ConfigError(f"cannot change {', '.join(late)} on resume: phase {RESUMABLE[late[0]]!r} is already done")
+    cur = state.get("current")
+    if cur is not None and cur["phase"] == "robust" and int(cur["trainer"]["iteration"]) > new.game.iterations:
+        raise ConfigError(f"phase 'robust' already ran {int(cur['trainer']['iteration'])} steps, more than "
+                          f"game.iterations={new.game.iterations}; resume with at least that many")
+
+    def get(d, path):
+        for part in path.split("."):
+            d = d[part]
+        return d
+
+    return new, [f"{k}: {get(old_d, k)!r} -> {get(new_d, k)!r}" for k in changed]
+
+
 def run_experiment(
     config: ExperimentConfig | str | Path | None,
     out_dir: str | Path,
@@ -469,7 +520,10 @@ def run_experiment(
         config: an :class:`ExperimentConfig` or a YAML path; with ``resume`` it may be ``None``
             (the run's saved ``config.yaml`` is used) and otherwise must equal the saved one.
         out_dir: the output directory (see :data:`OUTPUT_FILES`).
-        overrides: ``key.sub=value`` strings applied to a YAML ``config``.
+        overrides: ``key.sub=value`` strings applied to a YAML ``config``; with ``resume`` and
+            no ``config``, changes to the saved configuration, limited to :data:`RESUMABLE`
+            settings whose phase is not done (e.g. ``game.iterations=300`` to end an unfinished
+            game sooner or later).
         resume: continue from ``out_dir``'s checkpoint.
         progress: show progress bars (𝒥 and gradient norms in the game's bar).
         stop_after: ``(phase, step)`` — behave as if Ctrl-C were pressed after that step
@@ -485,10 +539,15 @@ def run_experiment(
     out = Path(out_dir)
     saved_cfg = out / "config.yaml"
     ckpt = out / CHECKPOINT
+    resume_overrides: list[str] = []
     if isinstance(config, (str, Path)):
         config = load_config(config, list(overrides))
     elif overrides:
-        raise ConfigError("overrides apply to a configuration file; apply them to the ExperimentConfig instead")
+        if not (resume and config is None):
+            raise ConfigError("overrides apply to a configuration file (or, with resume, to the saved one); apply "
+                              "them to the ExperimentConfig instead")
+        resume_overrides = list(overrides)
+    changes: list[str] = []
     if resume:
         if not ckpt.is_file() or not saved_cfg.is_file():
             raise ConfigError(f"cannot resume: {out} has no {CHECKPOINT} and config.yaml; start the run without --resume")
@@ -498,6 +557,8 @@ def run_experiment(
             raise ConfigError(f"the configuration differs from the one {out} was started with: {'; '.join(diffs[:8])}. "
                               f"Resume without CONFIG (or with the same one and overrides), or use a new --out")
         config = saved
+        if resume_overrides:
+            config, changes = _resume_overrides(saved, resume_overrides, load_checkpoint(ckpt))
     else:
         if config is None:
             raise ConfigError("a configuration is needed to start a run (only --resume can do without one)")
@@ -510,6 +571,10 @@ def run_experiment(
         if resume:
             run.load()
             log.info("resuming %s (done: %s)", out, ", ".join(run.state["done"]) or "nothing")
+            if changes:
+                atomic_write_text(saved_cfg, yaml.safe_dump(config.to_dict(), sort_keys=False))
+                run.state["config"] = yaml.safe_dump(config.to_dict())
+                log.info("resumed with changed settings: %s", "; ".join(changes))
         else:
             atomic_write_text(saved_cfg, yaml.safe_dump(config.to_dict(), sort_keys=False))
             log.info("starting %s in %s", config.name, out)

@@ -104,6 +104,24 @@ def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(finished, tmp_pat
     assert "resuming" in (out / "run.log").read_text()
 
 
+def test_resume_may_change_the_length_of_an_unfinished_game_only(tmp_path, tiny):
+    out = tmp_path / "longer"
+    cfg = tiny("schemes.run=[original, robust]", "equilibrium.enabled=false", "evaluation.conditions=[original, ood]")
+    with pytest.raises(RunInterrupted):
+        run_experiment(cfg, out, progress=False, stop_after=("robust", 2))
+    with pytest.raises(ConfigError, match=r"cannot change game.lambda_f"):
+        run_experiment(None, out, overrides=["game.lambda_f=3"], resume=True, progress=False)
+    with pytest.raises(ConfigError, match=r"already ran 2 steps"):
+        run_experiment(None, out, overrides=["game.iterations=1"], resume=True, progress=False)
+    results = run_experiment(None, out, overrides=["game.iterations=6"], resume=True, progress=False)
+    assert results["config"]["game"]["iterations"] == 6
+    state = torch.load(out / "checkpoints/latest.pt", weights_only=True)
+    assert len(state["logs"]["robust"]["game_cost"]) == 6
+    assert "game.iterations: 4 -> 6" in (out / "run.log").read_text()
+    with pytest.raises(ConfigError, match=r"phase 'robust' is already done"):
+        run_experiment(None, out, overrides=["game.iterations=8"], resume=True, progress=False)
+
+
 def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished, tiny):
     out, _ = finished
     with pytest.raises(ConfigError, match="already holds a run"):
