@@ -65,7 +65,9 @@ for name, options in SOLVERS.items():
 # ``M = [[6, −4], [4, −2]]``, whose eigenvalue 2 is doubled, so every start except the origin
 # is pushed *away* at a rate of about ``(1 + 2η)`` per step. Follow-the-ridge adds the
 # correction ``η (∇²_yy)⁻¹ ∇²_yx ∇_x f`` to the maximiser's step, which keeps ``y`` on the
-# ridge ``y*(x) = 2x`` of best responses, and converges.
+# ridge ``y*(x) = 2x`` of best responses, and converges. Alternating Adam, the paper's solver,
+# does not find this point either: the maximiser's answer to each minimiser step is not
+# enough to hold ``y`` on the ridge, and the pair drifts away from the origin.
 M = np.array([[6.0, -4.0], [4.0, -2.0]])
 print("eigenvalues of I + ηM:", np.linalg.eigvals(np.eye(2) + LR * M))
 
