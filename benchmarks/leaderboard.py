@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         "improvement over the Random scheme on OoD, and the wall time of the whole run (all four schemes).",
         f"Command: `.venv/bin/python benchmarks/leaderboard.py --config {Path(args.config).relative_to(ROOT) if Path(args.config).is_relative_to(ROOT) else args.config}"
         f" --forecasters {' '.join(forecasters)} --solvers {' '.join(solvers)} --seeds {' '.join(map(str, args.seeds))}"
-        + (f" --set {' '.join(args.set)}" if args.set else "") + (" --no-equilibrium" if args.no_equilibrium else "") + "`",
+        + (f" --set {' '.join(shlex.quote(o) for o in args.set)}" if args.set else "") + (" --no-equilibrium" if args.no_equilibrium else "") + "`",
         "",
         "| forecaster | solver | Robust OoD | Robust Synthetic Adversarial | Random OoD | Robust vs Random on OoD | "
         "p < 0.05 (seeds) | wall time (s) |",
