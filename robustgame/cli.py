@@ -41,7 +41,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from robustgame.runner.experiment import run_experiment
     from robustgame.runner.report import format_table
 
-    config, overrides = _split_config(args.items)
+    items = list(args.items)
+    if isinstance(args.resume, str) and "=" in args.resume:  # `--resume key=value`: an override, not a DIR
+        items.append(args.resume)
+        args.resume = True
+    config, overrides = _split_config(items)
     out = args.out
     resume = args.resume is not None
     if isinstance(args.resume, str):

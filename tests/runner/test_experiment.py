@@ -168,3 +168,6 @@ def test_cli_run_show_list_and_errors(finished, tmp_path, capsys):
     assert "| **Robust** |" in capsys.readouterr().out
     assert json.loads((out / "results.json").read_text())["schemes"] == before["schemes"]
     assert main(["run", "--out", str(tmp_path / "z")]) == 2  # neither a config nor --resume
+    # `--resume key=value` is an override of the saved configuration, not a directory
+    assert main(["run", "--out", str(out), "--resume", "game.iterations=9", "--no-progress"]) == 2
+    assert "phase 'robust' is already done" in capsys.readouterr().err
