@@ -171,6 +171,7 @@ class MPCCvxpyLayers(ControllerBase):
         n, m, q, F = p.n, p.m, p.q, p.horizon
         A_, B_, C_, E_ = (t.numpy() for t in (p.A, p.B, p.C, p.E))
         Lq, Lqf, Lr = (_psd_sqrt(t.numpy()) for t in (p.Q, p.Qf, p.R))
+        u_min, u_max, x_min, x_max = (t.numpy() for t in (p.u_min, p.u_max, p.x_min, p.x_max))
         x0_par = cp.Parameter(n, name="x0")
         ref_par = cp.Parameter((F, q), name="reference")
         X = cp.Variable((F + 1, n), name="x")
@@ -181,11 +182,11 @@ class MPCCvxpyLayers(ControllerBase):
             cost = cost + cp.sum_squares(err[: F - 1] @ Lq)
         cons = [X[0] == x0_par, X[1:] == X[:-1] @ A_.T + U @ B_.T + ref_par @ E_.T]
         for j in range(m):
-            if np.isfinite(p.u_min[j]):
-                cons.append(U[:, j] >= float(p.u_min[j]))
-            if np.isfinite(p.u_max[j]):
-                cons.append(U[:, j] <= float(p.u_max[j]))
-        bounded = [j for j in range(n) if np.isfinite(p.x_min[j]) or np.isfinite(p.x_max[j])]
+            if np.isfinite(u_min[j]):
+                cons.append(U[:, j] >= float(u_min[j]))
+            if np.isfinite(u_max[j]):
+                cons.append(U[:, j] <= float(u_max[j]))
+        bounded = [j for j in range(n) if np.isfinite(x_min[j]) or np.isfinite(x_max[j])]
         variables = [X, U]
         if self.soft_state_bounds and bounded:
             # one slack per (time, channel), ordered like mpc_qp's (t-major, then channel)
@@ -194,10 +195,10 @@ class MPCCvxpyLayers(ControllerBase):
             variables.append(S)
         for k, j in enumerate(bounded):
             s = S[:, k] if len(variables) == 3 else 0.0
-            if np.isfinite(p.x_min[j]):
-                cons.append(X[1:, j] >= float(p.x_min[j]) - s)
-            if np.isfinite(p.x_max[j]):
-                cons.append(X[1:, j] <= float(p.x_max[j]) + s)
+            if np.isfinite(x_min[j]):
+                cons.append(X[1:, j] >= float(x_min[j]) - s)
+            if np.isfinite(x_max[j]):
+                cons.append(X[1:, j] <= float(x_max[j]) + s)
         problem = cp.Problem(cp.Minimize(cost), cons)
         if not problem.is_dpp():  # pragma: no cover - the construction above is DPP by design
             raise RuntimeError("internal error: the MPC cvxpy problem is not DPP")
