@@ -312,7 +312,6 @@ class NativeQP:
             failed = torch.zeros(M, dtype=torch.bool, device=g.device)
         if order.shape[1] == 0:
             return z0, (g.new_zeros(M, self.p) if y_fix is None else y_fix), factor, failed
-        zero = torch.zeros((), dtype=g.dtype, device=g.device)
         b = torch.where(aset.upper, hi, lo)
         w = g @ self.AHinv.T
         pad = g.new_zeros(M, 1)

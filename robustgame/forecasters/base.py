@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torch import Tensor
 
 from robustgame import keys
-from robustgame.errors import InvalidInputError, ShapeError
+from robustgame._validation import check_history, read_input
+from robustgame.errors import ShapeError
 from robustgame.nn.mlp import _check_positive
 from robustgame.nn.normalize import ChannelNormalizer
 
@@ -90,25 +90,12 @@ class ForecasterBase(TensorDictModuleBase):
 
     @dispatch(auto_batch_size=False)  # also callable as module(history=tensor) -> tensor
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        history = tensordict.get(self.in_keys[0], None)
-        if history is None:
-            raise KeyError(f"{type(self).__name__} reads {self.in_keys[0]!r}, which the input TensorDict lacks; "
-                           f"it has {list(tensordict.keys(include_nested=True, leaves_only=True))}")
+        history = read_input(tensordict, self.in_keys[0], self)
         tensordict.set(self.out_keys[0], self.predict(history))
         return tensordict
 
     def _check_history(self, history: Tensor) -> None:
-        H, p = self.history_len, self.in_channels
-        if history.ndim != 3 or tuple(history.shape[1:]) != (H, p):
-            raise ShapeError(f"{type(self).__name__} expects history [N, H, p] = [N, {H}, {p}] "
-                             f"(history_len={H}, in_channels={p}), got {list(history.shape)}")
-        dtype = self.history_norm.mean.dtype
-        if history.dtype != dtype:
-            raise InvalidInputError(f"history is {history.dtype} but the forecaster is {dtype}; convert one of "
-                                    f"them (history.to({dtype}) or forecaster.to({history.dtype}))")
-        if not torch.isfinite(history).all():
-            rows = (~torch.isfinite(history)).flatten(1).any(1).nonzero().flatten()[:10].tolist()
-            raise InvalidInputError(f"history contains NaN or inf (batch rows {rows}...); clean or drop them")
+        check_history(history, self.history_len, self.in_channels, self.history_norm.mean.dtype, self, "forecaster")
 
     def extra_repr(self) -> str:
         return (f"history_len={self.history_len}, in_channels={self.in_channels}, horizon={self.horizon}, "

@@ -390,7 +390,7 @@ class _Run:
         return d
 
     def _report(self) -> dict[str, Any]:
-        cfg, data = self.cfg, self.data
+        cfg = self.cfg
         ev = self.state["evaluation"]
         method = cfg.evaluation.ci
         kw = {"n_resamples": cfg.evaluation.bootstrap_samples, "seed": cfg.seed} if method == "bootstrap" else {}

@@ -22,7 +22,7 @@ reads back.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Callable, Iterable, Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
