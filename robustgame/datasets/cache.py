@@ -26,12 +26,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+
+from robustgame.atomic_io import atomic_path, atomic_write_text
 
 __all__ = ["DiskCache", "default_cache_dir", "params_key", "atomic_savez", "atomic_write_text"]
 
@@ -56,36 +57,14 @@ def params_key(params: Mapping[str, Any], length: int = 16) -> str:
     return hashlib.sha256(_canonical(params).encode()).hexdigest()[:length]
 
 
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        # an interrupted write (error, KeyboardInterrupt) leaves no partial file behind
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def atomic_savez(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
     """``np.savez(path, **arrays)`` through a temporary file and an atomic rename."""
     arrays = {k: np.asarray(v) for k, v in arrays.items()}
     for k, v in arrays.items():
         if v.dtype == object:
             raise TypeError(f"array {k!r} has dtype object; only plain numeric/string arrays can be cached.")
-    _atomic(Path(path), lambda f: np.savez(f, **arrays))
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` (UTF-8) through a temporary file and an atomic rename."""
-    _atomic(Path(path), lambda f: f.write(text.encode()))
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:  # a file object: savez adds no ".npz"
+        np.savez(fh, **arrays)
 
 
 class DiskCache:

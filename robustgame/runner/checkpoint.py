@@ -1,23 +1,21 @@
-"""Atomic writes, checkpoints and random-number-generator states.
+"""Checkpoints and random-number-generator states (and the atomic writes the runner uses).
 
-Every file the runner writes goes to a temporary name in the same directory and is renamed
-over the target (``os.replace`` is atomic on POSIX and Windows), so an interrupted run never
-leaves a half-written file. Checkpoints hold tensors, numbers, strings, lists and dicts only
+Every file the runner writes goes through :mod:`robustgame.atomic_io` (a temporary name in the
+same directory, renamed over the target), so an interrupted run never leaves a half-written
+file. Checkpoints hold tensors, numbers, strings, lists and dicts only
 and are read back with ``torch.load(weights_only=True)``: loading one never executes code.
 """
 
 from __future__ import annotations
 
-import json
-import os
 import random
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import torch
+
+from robustgame.atomic_io import atomic_path, atomic_write_json, atomic_write_text
 
 __all__ = [
     "atomic_path",
@@ -28,37 +26,6 @@ __all__ = [
     "rng_state",
     "set_rng_state",
 ]
-
-
-@contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success rename it over ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-
-
-def atomic_write_json(path: str | Path, data: Any) -> None:
-    # allow_nan=False: a NaN in results.json would be invalid JSON for other tools
-    atomic_write_text(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
