@@ -42,55 +42,12 @@ from typing import Any, Callable
 
 import torch
 
-from robustgame.controllers.dynamics import double_integrator
+from robustgame.controllers.benchmark_problems import PROBLEMS
 from robustgame.registry import available, make
 
 INF = float("inf")
 METHODS = ("mpc_cvxpylayers", "mpc_qp", "mpc_native", "mpc_native (warm)", "lq_tracking")
 BOUND_KEYS = ("u_min", "u_max", "x_min", "x_max")
-
-
-# -- problems -----------------------------------------------------------------------------------
-def arima_problem() -> dict[str, Any]:
-    return dict(A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=25, u_min=-0.5, u_max=0.5, x_min=-1.5, x_max=1.5)
-
-
-def arima_draw(N: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    d = torch.float64
-    x0 = (1.0 + 0.3 * torch.randn(N, 1, generator=g, dtype=d)).clamp(-1.4, 1.4)
-    level = 6 * torch.rand(N, 1, generator=g, dtype=d) - 3
-    rate = 0.3 + 1.2 * torch.rand(N, 1, generator=g, dtype=d)
-    t = torch.arange(1, 26, dtype=d)
-    ref = x0 + (level - x0) * (1 - torch.exp(-rate * t)) + 0.05 * torch.randn(N, 25, generator=g, dtype=d).cumsum(1)
-    return x0, ref.unsqueeze(-1)
-
-
-def lane_problem() -> dict[str, Any]:
-    A, B = double_integrator(0.1)
-    return dict(A=A, B=B, Q=torch.eye(4), R=torch.eye(2), horizon=20, u_min=[-2.0, -1.0], u_max=[2.0, 1.0],
-                x_min=[-INF, -INF, 0.0, -1.0], x_max=[INF, INF, 30.0, 1.0])
-
-
-def lane_draw(N: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    d = torch.float64
-    v0 = 20 + 10 * torch.rand(N, 1, generator=g, dtype=d)
-    vref = v0 + 8 * torch.rand(N, 1, generator=g, dtype=d) - 4
-    lane = 3.5 * torch.sign(torch.randn(N, 1, generator=g, dtype=d))
-    x0 = torch.cat([torch.zeros(N, 1, dtype=d), 0.3 * torch.randn(N, 1, generator=g, dtype=d),
-                    v0.clamp(max=29.9), 0.2 * torch.randn(N, 1, generator=g, dtype=d)], 1)
-    s = torch.arange(1, 21, dtype=d) * 0.1 / 2.0
-    blend, dblend = 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / 2.0
-    t = torch.arange(1, 21, dtype=d) * 0.1
-    ref = torch.stack([vref * t, lane * blend, vref.expand(N, 20), lane * dblend], -1)
-    return x0, ref
-
-
-PROBLEMS: dict[str, tuple[Callable[[], dict[str, Any]], Callable[[int, int], tuple[torch.Tensor, torch.Tensor]]]] = {
-    "arima": (arima_problem, arima_draw),
-    "lane_change": (lane_problem, lane_draw),
-}
 
 
 # -- measuring ----------------------------------------------------------------------------------

@@ -11,7 +11,9 @@ from tensordict import TensorDict
 
 from robustgame import keys
 from robustgame.controllers import check_gradients
-from robustgame.controllers.dynamics import double_integrator
+from robustgame.controllers.benchmark_problems import (
+    PROBLEMS, arima_draw, arima_problem, lane_change_draw, lane_change_problem,
+)
 from robustgame.controllers.native import NativeMPC
 from robustgame.errors import InfeasibleProblemError, InvalidInputError
 from robustgame.registry import available, make
@@ -19,47 +21,7 @@ from robustgame.registry import available, make
 INF = float("inf")
 
 
-# -- problems and instances (bounds bind on most rows) -------------------------------------------
-def arima_kwargs(**extra: Any) -> dict[str, Any]:
-    return dict(A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=25, u_min=-0.5, u_max=0.5,
-                x_min=-1.5, x_max=1.5, **extra)
-
-
-def arima_draw(N: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Levels far enough from x0 that |u| ≤ 0.5 binds early and |x| ≤ 1.5 binds later."""
-    g = torch.Generator().manual_seed(seed)
-    d = torch.float64
-    x0 = (1.0 + 0.3 * torch.randn(N, 1, generator=g, dtype=d)).clamp(-1.4, 1.4)
-    level = 6 * torch.rand(N, 1, generator=g, dtype=d) - 3
-    rate = 0.3 + 1.2 * torch.rand(N, 1, generator=g, dtype=d)
-    t = torch.arange(1, 26, dtype=d)
-    ref = x0 + (level - x0) * (1 - torch.exp(-rate * t)) + 0.05 * torch.randn(N, 25, generator=g, dtype=d).cumsum(1)
-    return x0, ref.unsqueeze(-1)
-
-
-def lane_kwargs(**extra: Any) -> dict[str, Any]:
-    A, B = double_integrator(0.1)
-    return dict(A=A, B=B, Q=torch.eye(4), R=torch.eye(2), horizon=20, u_min=[-2.0, -1.0], u_max=[2.0, 1.0],
-                x_min=[-INF, -INF, 0.0, -1.0], x_max=[INF, INF, 30.0, 1.0], **extra)
-
-
-def lane_draw(N: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """A lane change (minimum-jerk lateral reference over 2 s) with a speed change."""
-    g = torch.Generator().manual_seed(seed)
-    d = torch.float64
-    v0 = 20 + 10 * torch.rand(N, 1, generator=g, dtype=d)
-    vref = v0 + 8 * torch.rand(N, 1, generator=g, dtype=d) - 4
-    lane = 3.5 * torch.sign(torch.randn(N, 1, generator=g, dtype=d))
-    x0 = torch.cat([torch.zeros(N, 1, dtype=d), 0.3 * torch.randn(N, 1, generator=g, dtype=d),
-                    v0.clamp(max=29.9), 0.2 * torch.randn(N, 1, generator=g, dtype=d)], 1)
-    s = torch.arange(1, 21, dtype=d) * 0.1 / 2.0
-    blend, dblend = 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / 2.0
-    t = torch.arange(1, 21, dtype=d) * 0.1
-    ref = torch.stack([vref * t, lane * blend, vref.expand(N, 20), lane * dblend], -1)
-    return x0, ref
-
-
-CASES = {"arima": (arima_kwargs, arima_draw), "lane_change": (lane_kwargs, lane_draw)}
+CASES = PROBLEMS  # the benchmark's instances: what it times is what these tests check
 
 
 # -- an independent oracle: cvxpy on the uncondensed problem --------------------------------------
@@ -221,7 +183,7 @@ def test_general_problem_with_output_map_exogenous_input_and_terminal_weight() -
 
 def test_parallel_bounds_that_coincide() -> None:
     """ARIMA with x0 = 1: x_1 = 1 − u_0 ≤ 1.5 is the same bound as u_0 ≥ −0.5; rows are merged."""
-    kw = arima_kwargs()
+    kw = arima_problem()
     ctrl = NativeMPC(**kw)
     assert ctrl.qp(torch.float64, torch.device("cpu")).num_merged == 1  # two-sided rows: x_1 into u_0
     x0 = torch.ones(20, 1, dtype=torch.float64)
@@ -245,8 +207,8 @@ def test_parallel_bounds_that_coincide() -> None:
 
 
 def test_unconstrained_matches_lq_tracking() -> None:
-    kw = {k: v for k, v in lane_kwargs().items() if k not in ("u_min", "u_max", "x_min", "x_max")}
-    x0, ref = lane_draw(16, seed=3)
+    kw = {k: v for k, v in lane_change_problem().items() if k not in ("u_min", "u_max", "x_min", "x_max")}
+    x0, ref = lane_change_draw(16, seed=3)
     _, u = NativeMPC(**kw).solve(x0, ref)
     _, u_lq = make("controller", "lq_tracking", **kw).solve(x0, ref)
     torch.testing.assert_close(u, u_lq, atol=1e-10, rtol=0)
@@ -293,8 +255,8 @@ def test_warm_start_gives_the_same_answer(name: str) -> None:
 
 
 def test_fallback_rows_still_exact() -> None:
-    kw = lane_kwargs()
-    x0, ref = lane_draw(60, seed=8)
+    kw = lane_change_problem()
+    x0, ref = lane_change_draw(60, seed=8)
     _, u_ref = NativeMPC(**kw).solve(x0, ref)
     ctrl = NativeMPC(**kw, admm_iters=0, max_active_set_iters=2, fallback_admm_iters=300)  # rows fall back
     _, u = ctrl.solve(x0, ref)
@@ -314,7 +276,7 @@ def test_check_gradients(name: str) -> None:
 
 def test_check_gradients_catches_the_unconstrained_gradient() -> None:
     """The check above can fail: the exact plan with the closed form's (wrong) gradient."""
-    kw = lane_kwargs()
+    kw = lane_change_problem()
     native = NativeMPC(**kw)
     lq = make("controller", "lq_tracking", **{k: v for k, v in kw.items() if k not in ("u_min", "u_max", "x_min", "x_max")})
 
@@ -323,7 +285,7 @@ def test_check_gradients_catches_the_unconstrained_gradient() -> None:
         x_lq, u_lq = lq.solve(x0, ref)
         return x.detach() + (x_lq - x_lq.detach()), u.detach() + (u_lq - u_lq.detach())
 
-    x0, ref = lane_draw(6, seed=9)
+    x0, ref = lane_change_draw(6, seed=9)
     result = check_gradients(straight_through, x0, ref, eps=1e-6, tol=1e-6)
     assert not result.passed
 
@@ -362,7 +324,7 @@ def test_hessian_vector_product_of_the_control_cost(name: str) -> None:
 
 def test_double_backward_of_the_solution_map_is_zero_on_a_fixed_active_set() -> None:
     """With the active set fixed the solution is affine in (x0, reference): ∂²u/∂x0² = 0."""
-    ctrl = NativeMPC(**arima_kwargs())
+    ctrl = NativeMPC(**arima_problem())
     x0, ref = arima_draw(6, seed=12)
     x0r = x0.clone().requires_grad_(True)
     _, u = ctrl.solve(x0r, ref)
@@ -397,7 +359,7 @@ def test_soft_state_bounds_match_cvxpy_and_the_hard_problem(name: str) -> None:
 
 
 def test_soft_state_bounds_accept_x0_outside_the_box() -> None:
-    kw = arima_kwargs()
+    kw = arima_problem()
     x0 = torch.tensor([[2.0], [-3.0], [0.5]], dtype=torch.float64)
     ref = torch.zeros(3, 25, 1, dtype=torch.float64)
     with pytest.raises(InvalidInputError, match="outside the state box"):
@@ -431,7 +393,7 @@ def test_cuda_matches_cpu(name: str) -> None:
 # -- contract details ---------------------------------------------------------------------------------
 def test_registered_and_tensordict_form() -> None:
     assert "mpc_native" in available("controller")
-    kw = arima_kwargs()
+    kw = arima_problem()
     x0, ref = arima_draw(5, seed=13)
     ctrl = make("controller", "mpc_native", **kw, in_keys=["start", "ref"], out_keys=["xs", "us"])
     out = ctrl(TensorDict({"start": x0, "ref": ref}, batch_size=[5]))
@@ -458,7 +420,7 @@ def test_infeasible_rows_are_named(when: str) -> None:
 
 
 def test_empty_batch_and_rows_without_active_bounds() -> None:
-    ctrl = NativeMPC(**arima_kwargs())
+    ctrl = NativeMPC(**arima_problem())
     x, u = ctrl.solve(torch.zeros(0, 1, dtype=torch.float64), torch.zeros(0, 25, 1, dtype=torch.float64))
     assert x.shape == (0, 26, 1) and u.shape == (0, 25, 1)
     # reference = x0 inside the box: nothing binds, the plan is u = 0 and du/dx0 is the closed form's
@@ -467,7 +429,7 @@ def test_empty_batch_and_rows_without_active_bounds() -> None:
     _, u = ctrl.solve(x0, ref)
     assert ctrl.last_stats.active_share == 0.0 and float(u.detach().abs().max()) < 1e-12
     (g,) = torch.autograd.grad(u.sum(), x0)
-    lq = {k: v for k, v in arima_kwargs().items() if k not in ("u_min", "u_max", "x_min", "x_max")}
+    lq = {k: v for k, v in arima_problem().items() if k not in ("u_min", "u_max", "x_min", "x_max")}
     x0b = x0.detach().clone().requires_grad_(True)
     (g_lq,) = torch.autograd.grad(make("controller", "lq_tracking", **lq).solve(x0b, ref)[1].sum(), x0b)
     torch.testing.assert_close(g, g_lq, atol=1e-12, rtol=0)
@@ -475,10 +437,10 @@ def test_empty_batch_and_rows_without_active_bounds() -> None:
 
 def test_bad_options() -> None:
     with pytest.raises(InvalidInputError, match="compute_dtype"):
-        NativeMPC(**arima_kwargs(), compute_dtype="half")
+        NativeMPC(**arima_problem(), compute_dtype="half")
     with pytest.raises(InvalidInputError, match="max_active_set_iters"):
-        NativeMPC(**arima_kwargs(), max_active_set_iters=0)
+        NativeMPC(**arima_problem(), max_active_set_iters=0)
     with pytest.raises(InvalidInputError, match="kkt_tol"):
-        NativeMPC(**arima_kwargs(), kkt_tol=-1.0)
+        NativeMPC(**arima_problem(), kkt_tol=-1.0)
     with pytest.raises(InvalidInputError, match="state_penalty"):
-        NativeMPC(**arima_kwargs(), soft_state_bounds=True, state_penalty=0.0)
+        NativeMPC(**arima_problem(), soft_state_bounds=True, state_penalty=0.0)
