@@ -52,7 +52,7 @@ from typing import Sequence
 
 import numpy as np
 
-from robustgame.datasets.base import DatasetInfo, ForecastDataset, split_seed
+from robustgame.datasets.base import DatasetInfo, ForecastDataset, check_size, split_seed
 from robustgame.errors import ConfigError
 from robustgame.registry import register
 
@@ -94,12 +94,6 @@ def _check_range(name: str, r, open_unit: bool = False) -> tuple[float, float]:
     return lo, hi
 
 
-def _check_size(name: str, v) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ConfigError(f"{name} must be a positive integer, got {v!r}.")
-    return int(v)
-
-
 @register("dataset", "arima")
 class ArimaDataset(ForecastDataset):
     """Synthetic ARMA(1,1)-with-constant series, one (μ, α, β) per series (module docstring).
@@ -126,11 +120,11 @@ class ArimaDataset(ForecastDataset):
                  beta_range: Sequence[float] = (0.0, 1.0), s0: float | str = 1.0, x0: float = 1.0,
                  real_series: Sequence[str] | None = None, real_stride: int = 5) -> None:
         super().__init__(seed=seed, dtype=dtype, cache_dir=cache_dir, cache=cache)
-        self.sizes = {"train": _check_size("n_train", n_train), "test": _check_size("n_test", n_test),
-                      "ood": _check_size("n_ood", n_ood),
-                      "extra": _check_size("n_extra", n_train if n_extra is None else n_extra)}
-        self.history_len = _check_size("history_len", history_len)
-        self.horizon = _check_size("horizon", horizon)
+        self.sizes = {"train": check_size("n_train", n_train), "test": check_size("n_test", n_test),
+                      "ood": check_size("n_ood", n_ood),
+                      "extra": check_size("n_extra", n_train if n_extra is None else n_extra)}
+        self.history_len = check_size("history_len", history_len)
+        self.horizon = check_size("horizon", horizon)
         for nm, v in (("sigma", sigma), ("sigma_ood", sigma_ood)):
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ConfigError(f"{nm} must be a positive number, got {v!r}.")
@@ -159,7 +153,7 @@ class ArimaDataset(ForecastDataset):
 
             for s in self.real_series:
                 _check_name(s)
-        self.real_stride = _check_size("real_stride", real_stride)
+        self.real_stride = check_size("real_stride", real_stride)
         self.split_names = ("train", "test", "ood", "extra") + (("real",) if self.real_series else ())
 
     @property

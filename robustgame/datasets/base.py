@@ -37,7 +37,7 @@ from tensordict import TensorDict
 from robustgame import keys
 from robustgame.errors import ConfigError, InvalidInputError, ShapeError
 
-__all__ = ["DatasetInfo", "Normalizer", "ForecastDataset", "split_seed", "resolve_dtype"]
+__all__ = ["DatasetInfo", "Normalizer", "ForecastDataset", "split_seed", "resolve_dtype", "check_size"]
 
 #: Standard deviations below this are replaced by 1, so a constant channel normalises to 0
 #: instead of dividing by zero (e.g. the ego's relative position at the last history step).
@@ -75,6 +75,13 @@ class DatasetInfo:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def check_size(name: str, v: Any) -> int:
+    """``v`` as an ``int`` if it is a positive (numpy) integer, else a :class:`ConfigError`."""
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+        raise ConfigError(f"{name} must be a positive integer, got {v!r}.")
+    return int(v)
 
 
 def resolve_dtype(dtype: str | torch.dtype) -> torch.dtype:

@@ -52,7 +52,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from robustgame.datasets.base import DatasetInfo, ForecastDataset, split_seed
+from robustgame.datasets.base import DatasetInfo, ForecastDataset, check_size, split_seed
 from robustgame.errors import ConfigError
 from robustgame.registry import register
 
@@ -153,10 +153,7 @@ class LaneChangeDataset(ForecastDataset):
                  progress: bool = True) -> None:
         super().__init__(seed=seed, dtype=dtype, cache_dir=cache_dir, cache=cache)
         sizes = {"train": n_train, "test": n_test, "ood": n_ood, "extra": n_train if n_extra is None else n_extra}
-        for k, v in sizes.items():
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"n_{k} must be a positive integer, got {v!r}.")
-        self.sizes = {k: int(v) for k, v in sizes.items()}
+        self.sizes = {k: check_size(f"n_{k}", v) for k, v in sizes.items()}
         if behaviour not in ("negotiate", "stock"):
             raise ConfigError(f"behaviour must be 'negotiate' or 'stock', got {behaviour!r}.")
         self.behaviour = behaviour
