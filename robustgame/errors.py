@@ -47,3 +47,16 @@ class ConfigError(RobustGameError, ValueError):
 
 class PluginLoadWarning(UserWarning):
     """A plugin entry point failed to load; the others still load."""
+
+
+class RunFolderError(RobustGameError, ValueError):
+    """A run's output folder cannot be used: it holds another run, files of its own, or is read-only."""
+
+
+class RunLockedError(RunFolderError):
+    """Another live process holds the run folder (its pid and host are in the message)."""
+
+
+class CorruptFileError(RobustGameError, ValueError):
+    """A file the runner reads back (checkpoint, ``results.json``) is empty, truncated or foreign;
+    the message starts with what it is and names the file: ``corrupt checkpoint: <path>: ...``."""

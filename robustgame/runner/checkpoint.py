@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from robustgame.atomic_io import atomic_path, atomic_write_json, atomic_write_text
+from robustgame.errors import CorruptFileError
 
 __all__ = [
     "atomic_path",
@@ -35,8 +36,28 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint` without executing code."""
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """Read a checkpoint written by :func:`save_checkpoint` without executing code.
+
+    Raises:
+        FileNotFoundError: there is no file at ``path``.
+        CorruptFileError: ``corrupt checkpoint: <path>: ...`` for an empty, truncated or
+            foreign file (or one that holds something other than a mapping).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}; start the run without --resume")
+    if path.stat().st_size == 0:
+        raise CorruptFileError(f"corrupt checkpoint: {path}: the file is empty; start the run again in a new --out")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, a foreign pickle, a tensor of an unknown class ...
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CorruptFileError(f"corrupt checkpoint: {path}: {type(exc).__name__}: {msg[:300]}; start the run "
+                               f"again in a new --out") from None
+    if not isinstance(state, dict):
+        raise CorruptFileError(f"corrupt checkpoint: {path}: it holds a {type(state).__name__}, not a runner "
+                               f"checkpoint; start the run again in a new --out")
+    return state
 
 
 def rng_state() -> dict[str, Any]:

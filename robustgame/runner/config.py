@@ -23,6 +23,7 @@ import copy
 import dataclasses
 import difflib
 import inspect
+import math
 import re
 import types
 import typing
@@ -55,6 +56,8 @@ __all__ = [
     "apply_overrides",
     "validate_components",
     "safe_load",
+    "read_config_file",
+    "dump_config",
 ]
 
 class _Loader(yaml.SafeLoader):
@@ -73,9 +76,61 @@ _Loader.add_implicit_resolver(
 )
 
 
+def _refuse_aliases(self, parent, index):
+    # an alias (*name) can expand a few KB into GBs (the "billion laughs"); configurations
+    # never need one, so refuse it before anything is composed
+    if self.check_event(yaml.AliasEvent):
+        mark = self.peek_event().start_mark
+        raise ConfigError(f"YAML aliases (*name) are not allowed in configuration files (line {mark.line + 1}, "
+                          f"column {mark.column + 1}); write the value out instead")
+    return yaml.composer.Composer.compose_node(self, parent, index)
+
+
+_Loader.compose_node = _refuse_aliases
+
+
 def safe_load(text: str) -> Any:
-    """Parse YAML without executing anything (safe loader), with YAML 1.2 floats."""
+    """Parse YAML without executing anything (safe loader), with YAML 1.2 floats; aliases
+    (``*name``) are refused with a :class:`ConfigError`."""
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def dump_config(data: Mapping[str, Any]) -> str:
+    """Plain configuration data as YAML that :func:`safe_load` reads back (no aliases)."""
+    return yaml.dump(dict(data), Dumper=_NoAliasDumper, sort_keys=False, allow_unicode=True)
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """A configuration file's contents as plain data (safe loader, no aliases, UTF-8).
+
+    Raises:
+        ConfigError: the file is missing, not UTF-8, not valid YAML, empty, or not a mapping.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"configuration file {str(p)!r} does not exist")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p} is not UTF-8 text (byte {exc.start}: {exc.object[exc.start:exc.start + 1]!r}); "
+                          f"save it as UTF-8") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read {p}: {exc.strerror or exc}") from None
+    try:
+        data = safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+    if data is None:
+        raise ConfigError(f"{p} is empty")
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{p} must hold a mapping of sections (dataset:, forecaster:, ...), got a "
+                          f"{type(data).__name__} ({str(data)[:60]!r})")
+    return dict(data)
 
 
 #: The training schemes of SPEC §4, in the paper's order.
@@ -359,7 +414,13 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an int beyond float's range
+            raise ConfigError(f"{where} must be a finite number, got {value!r}") from None
+        if not math.isfinite(value):  # NaN would pass every "≥ 0" check below and fail late
+            raise ConfigError(f"{where} must be a finite number, got {value!r}")
+        return value
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
@@ -397,7 +458,17 @@ def _dataclass_from(cls: type, data: Mapping[str, Any], where: str) -> Any:
     return cls(**kwargs)
 
 
+def _check_device(device: str) -> None:
+    import torch  # torch parses device strings; config files are read before anything else needs it
+
+    try:
+        torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise ConfigError(f"device {device!r} is not a torch device; use e.g. 'cpu', 'cuda' or 'cuda:0'") from None
+
+
 def _check_semantics(cfg: ExperimentConfig) -> None:
+    _check_device(cfg.device)
     for s in cfg.schemes.run:
         if s not in SCHEMES:
             close = difflib.get_close_matches(s, SCHEMES, n=1)
@@ -513,6 +584,9 @@ def parse_overrides(items: Sequence[str]) -> list[tuple[list[str], Any]]:
 def apply_overrides(data: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """A copy of ``data`` with ``key.sub=value`` overrides applied (validated later, with the
     rest of the file, so a misspelt key gets the same suggestion as in the file)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"a configuration must be a mapping of sections, got {type(data).__name__} "
+                          f"({str(data)[:60]!r})")
     out = copy.deepcopy(dict(data))
     for path, value in parse_overrides(overrides):
         node = out
@@ -542,14 +616,6 @@ def load_config(
     if (path is None) == (data is None):
         raise ValueError("give exactly one of path and data")
     if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"configuration file {str(p)!r} does not exist")
-        try:
-            data = safe_load(p.read_text())
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
-        if data is None:
-            raise ConfigError(f"{p} is empty")
+        data = read_config_file(path)
     merged = apply_overrides(data, overrides)
     return config_from_dict(merged, check_components=check_components)

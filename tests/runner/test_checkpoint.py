@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from robustgame.errors import CorruptFileError
 from robustgame.runner.checkpoint import (
     atomic_path, atomic_write_json, load_checkpoint, rng_state, save_checkpoint, set_rng_state,
 )
@@ -43,7 +44,7 @@ def test_checkpoints_load_with_weights_only_and_refuse_code(tmp_path):
             return (os.system, ("echo pwned",))
 
     torch.save({"x": Evil()}, tmp_path / "evil.pt")
-    with pytest.raises(Exception, match="(?i)weights_only|unsupported|global"):
+    with pytest.raises(CorruptFileError, match=f"corrupt checkpoint: {tmp_path / 'evil.pt'}: .*(?i:weights only)"):
         load_checkpoint(tmp_path / "evil.pt")
 
 

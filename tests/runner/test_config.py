@@ -100,7 +100,7 @@ def test_types_and_values_are_checked():
         load_config(CONFIGS / "arima_quick.yaml", ["game.iterations=many"])
     with pytest.raises(ConfigError, match="game.lambda_a must be ≥ 0"):
         load_config(CONFIGS / "arima_quick.yaml", ["game.lambda_a=-1"])
-    with pytest.raises(ConfigError, match="must include 'robust'"):
+    with pytest.raises(ConfigError, match="must include 'robust'|schemes.run has no 'robust'"):
         load_config(CONFIGS / "arima_quick.yaml", ["schemes.run=[original, random]"])
     with pytest.raises(ConfigError, match="set by the runner"):
         load_config(CONFIGS / "arima_quick.yaml", ["forecaster.horizon=3"])
