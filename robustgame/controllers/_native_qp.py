@@ -38,7 +38,6 @@ per row; soft rows are never merged with parallel rows (each is a penalty of its
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -79,6 +78,19 @@ class ActiveSet:
         sat = (self.upper_sat.clone(), self.lower_sat.clone()) if self.upper_sat is not None else (None, None)
         return ActiveSet(self.upper.clone(), self.lower.clone(), *sat)
 
+    @property
+    def any_held(self) -> Tensor:
+        """``[N]`` rows with an active or saturated bound."""
+        a = self.active if self.upper_sat is None else self.active | self.upper_sat | self.lower_sat
+        return a.any(1)
+
+    def expand_to(self, N: int, idx: Tensor) -> "ActiveSet":
+        """The active sets of a batch of ``N`` rows: these sets on rows ``idx``, empty elsewhere."""
+        def put(t: Tensor | None) -> Tensor | None:
+            return None if t is None else t.new_zeros(N, t.shape[1]).index_copy_(0, idx, t)
+
+        return ActiveSet(put(self.upper), put(self.lower), put(self.upper_sat), put(self.lower_sat))
+
 
 @dataclass
 class SolveStats:
@@ -89,7 +101,9 @@ class SolveStats:
     active_constraints: float = 0.0  # mean number of active bounds per row
     admm_iterations: int = 0
     pdas_iterations: int = 0
-    fallback_rows: int = 0  # rows that needed the long ADMM run
+    searched_rows: int = 0  # rows whose unconstrained plan broke a bound (the rest need no search)
+    retried_rows: int = 0  # rows that needed the long ADMM run
+    fallback_rows: int = 0  # rows re-solved by the PIQP fallback (mpc_qp)
     warm_started: bool = False
     max_kkt_residual: float = 0.0  # relative, see NativeQP.kkt_residuals
 
@@ -357,161 +371,3 @@ class NativeQP:
             sign_err = torch.maximum(sign_err, torch.where(aset.active, y.abs() - self.cap, 0.0))
         res = torch.maximum(prim.amax(1).clamp_min(0.0) / bscale, torch.maximum(sign_err.amax(1).clamp_min(0.0), stat) / gscale)
         return res, e_hi, e_lo
-
-    # -- ADMM (OSQP iteration) ------------------------------------------------------------------
-    def _admm_inverse(self, rho_scale: float) -> Tensor:
-        K = self._admm_cache.get(rho_scale)
-        if K is None:
-            rho = self.rho_base * rho_scale
-            M = self.H + (self.A.T * rho) @ self.A  # no σ-proximal term: H is positive definite
-            K = torch.cholesky_inverse(torch.linalg.cholesky(M))
-            self._admm_cache[rho_scale] = 0.5 * (K + K.T)
-        return K
-
-    def admm(
-        self, g: Tensor, lo: Tensor, hi: Tensor, iters: int, z: Tensor | None = None, y: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor, int]:
-        """``iters`` ADMM (OSQP) iterations from (z, y) (default: the unconstrained solution, y = 0).
-
-        σ = 0 (H ≻ 0) and no over-relaxation: the iterate only has to reveal the active set, and
-        this form needs seven tensor operations per iteration. The ρ scale is shared by the
-        batch and adapted every 25 iterations from the median ratio of primal to dual residuals
-        (OSQP's rule), so the linear system stays shared. Returns ``(z, y, iterations)``.
-        """
-        x = -(g @ self.Hinv) if z is None else z.clone()
-        y = torch.zeros_like(lo) if y is None else y.clone()
-        zc = (x @ self.A.T).clamp(lo, hi)
-        rho_scale = 1.0
-        done = 0
-        while done < iters:
-            K = self._admm_inverse(rho_scale)
-            rho = self.rho_base * rho_scale
-            inv_rho = 1.0 / rho
-            gK = -(g @ K)
-            AK = self.A @ K
-            for _ in range(min(25, iters - done)):
-                x = torch.addmm(gK, torch.addcmul(-y, rho, zc), AK)  # argmin of the augmented Lagrangian
-                zt = x @ self.A.T
-                v = torch.addcmul(zt, y, inv_rho)
-                zc = v.clamp(lo, hi)  # projection onto [lo, hi]
-                if self.has_soft:  # the prox of cap·dist(·, [lo, hi]): move towards the box by cap/ρ at most
-                    zc = v - (v - zc).clamp_(-self.cap * inv_rho, self.cap * inv_rho)
-                y = y.addcmul_(rho, zt - zc)
-                done += 1
-            if done >= iters:
-                break
-            # adapt ρ (batch-shared) from the residual balance, as OSQP does
-            Ax = x @ self.A.T
-            r_p = (Ax - zc).abs().amax(1) / (1e-30 + torch.maximum(Ax.abs().amax(1), zc.abs().amax(1)))
-            Aty = y @ self.A
-            Hx = x @ self.H
-            r_d = (Hx + g + Aty).abs().amax(1) / (
-                1e-30 + torch.maximum(torch.maximum(Hx.abs().amax(1), Aty.abs().amax(1)), g.abs().amax(1))
-            )
-            ratio = float(torch.sqrt(r_p / r_d.clamp_min(1e-30)).median())
-            if ratio > 5 or ratio < 0.2:
-                # quantise the scale so that the shared inverse is reused across calls
-                rho_scale = float(2.0 ** round(max(-20.0, min(20.0, math.log2(rho_scale * ratio)))))
-        return x, y, done
-
-    # -- the whole search ----------------------------------------------------------------------
-    def pdas_guess(self, z: Tensor, y: Tensor, lo: Tensor, hi: Tensor, c: Tensor | float = 1.0) -> ActiveSet:
-        """The active set ``{y + c(Az − hi) > 0}`` / ``{y + c(Az − lo) < 0}`` of a primal-dual point."""
-        Az = z @ self.A.T
-        upper = (y + c * (Az - hi) > 0) & torch.isfinite(hi)
-        lower = (y + c * (Az - lo) < 0) & torch.isfinite(lo) & ~upper
-        if not self.has_soft:
-            return ActiveSet(upper, lower)
-        near_cap = y.abs() >= (1 - 1e-3) * self.cap
-        usat, lsat = upper & near_cap & (Az > hi), lower & near_cap & (Az < lo)
-        return ActiveSet(upper & ~usat, lower & ~lsat, usat, lsat)
-
-    def pdas(
-        self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float
-    ) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int, Tensor]:
-        """Primal-dual active-set iterations on every row until each row's KKT residual ≤ tol.
-
-        Works on the shrinking subset of unconverged rows. Returns ``(z, y, active set,
-        converged [M] bool, residual [M], iterations, L)``, where ``L`` ``[M, k, k]`` holds each
-        converged row's Cholesky factor of its final active set (``blockdiag(L_𝒜, I)``; see
-        :meth:`final_factor`).
-        """
-        M = g.shape[0]
-        work = aset.clone()  # updated in place below
-        if self.has_soft and work.upper_sat is None:
-            work.upper_sat, work.lower_sat = torch.zeros_like(work.upper), torch.zeros_like(work.lower)
-        upper, lower, upper_sat, lower_sat = work.upper, work.lower, work.upper_sat, work.lower_sat
-        scales = self.scales(g, lo, hi)
-        todo = torch.arange(M, device=g.device)
-        z = y = res = Lbuf = None
-        it = 0
-        while todo.numel() and it < max_iters:
-            it += 1
-            full = todo.numel() == M  # the first pass: no copies
-            sub = work if full else work.rows(todo)
-            gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
-            sc = scales if full else (scales[0][todo], scales[1][todo])
-            zs, ys, (_, _, L), failed = self.solve_active(gs, ls, hs, sub)
-            r, e_hi, e_lo = self.kkt_residuals(gs, ls, hs, zs, ys, sub, sc)
-            r = torch.where(failed | torch.isnan(r), torch.full_like(r, float("inf")), r)
-            ok = r <= tol
-            if full:
-                z, y, res, Lbuf = zs, ys, r, L
-            else:
-                z[todo], y[todo], res[todo] = zs, ys, r
-                Lbuf = self._store_factor(Lbuf, todo[ok], L[ok])
-            # next active set: keep active rows with the right multiplier sign, add violated rows
-            act = sub.active
-            vtol = tol * sc[0][:, None]
-            nu = torch.where(act, sub.upper & (ys > 0), e_hi > vtol)
-            nl = torch.where(act, sub.lower & (ys < 0), e_lo > vtol) & ~nu
-            if self.has_soft:
-                # held soft rows whose multiplier passes the penalty saturate; saturated rows that
-                # are back within their bound are held at it again
-                us, ls_ = sub.upper_sat, sub.lower_sat
-                to_us, to_ls = sub.upper & (ys > self.cap), sub.lower & (ys < -self.cap)
-                back_u, back_l = us & (e_hi < -vtol), ls_ & (e_lo < -vtol)
-                nus = (us & ~back_u) | to_us
-                nls = (ls_ & ~back_l) | to_ls
-                nu = ((nu & ~us & ~ls_) | back_u) & ~nus
-                nl = ((nl & ~us & ~ls_) | back_l) & ~nls & ~nu
-            if bool(failed.any()):  # a singular system: restart those rows from the violated set
-                nu = torch.where(failed[:, None], (e_hi > 0) & ~act, nu)
-                nl = torch.where(failed[:, None], (e_lo > 0) & ~act & ~nu, nl)
-            keep = ~ok
-            idx = todo[keep]
-            upper[idx], lower[idx] = nu[keep], nl[keep]
-            if self.has_soft:
-                upper_sat[idx], lower_sat[idx] = nus[keep], nls[keep]
-            todo = idx
-        if z is None:  # max_iters == 0 or no rows
-            z, y = g.new_zeros(M, self.nz), g.new_zeros(M, self.p)
-            res = g.new_full((M,), float("inf"))
-            Lbuf = g.new_zeros(M, 0, 0)
-        return z, y, work, res <= tol, res, it, Lbuf
-
-    def _store_factor(self, Lbuf: Tensor, rows: Tensor, L: Tensor) -> Tensor:
-        """Write per-row factors ``L`` ``[r, k, k]`` into the buffer ``[M, K, K]`` (growing it if k > K)."""
-        if rows.numel() == 0:
-            return Lbuf
-        M, K, k = Lbuf.shape[0], Lbuf.shape[1], L.shape[1]
-        if k > K:
-            grown = torch.eye(k, dtype=self.dtype, device=L.device).expand(M, k, k).clone()
-            grown[:, :K, :K] = Lbuf
-            Lbuf, K = grown, k
-        block = torch.eye(K, dtype=self.dtype, device=L.device).expand(rows.numel(), K, K).clone()
-        block[:, :k, :k] = L
-        Lbuf[rows] = block
-        return Lbuf
-
-    def final_factor(self, aset: ActiveSet, Lbuf: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The factor ``(order, valid, L)`` of every row's final active set, from :meth:`pdas`.
-
-        Each row's factor is ``blockdiag(L_𝒜, I)``; cut to the batch's largest active set it stays
-        the factor of that row's padded block, so nothing is factored again.
-        """
-        order, valid = self.order(aset.active)
-        K = order.shape[1]
-        if Lbuf.shape[1] < K:  # not expected (every converged row stored its factor); refactor
-            return order, valid, self.factor(aset.active)[2]
-        return order, valid, Lbuf[:, :K, :K]

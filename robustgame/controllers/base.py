@@ -7,12 +7,26 @@ from typing import Sequence
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+import torch
 from torch import Tensor
 
 from robustgame import keys
 from robustgame.controllers.problem import MatrixLike, MPCProblem
 
-__all__ = ["ControllerBase"]
+__all__ = ["ControllerBase", "SolverFallbackWarning", "promote_inputs"]
+
+
+class SolverFallbackWarning(UserWarning):
+    """Some rows were re-solved by a fallback controller; the message counts them."""
+
+
+def promote_inputs(x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
+    """x0 and the reference with integer/bool tensors promoted to float64 (floats kept as they are)."""
+    if not x0.is_floating_point():
+        x0 = x0.to(torch.float64)
+    if not reference.is_floating_point():
+        reference = reference.to(torch.float64)
+    return x0, reference
 
 
 class ControllerBase(TensorDictModuleBase):
@@ -73,12 +87,17 @@ class ControllerBase(TensorDictModuleBase):
     def solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
         """Plan from x0 ``[N, n]`` on ``reference`` ``[N, F, q]``; returns ``(x [N, F+1, n], u [N, F, m])``.
 
+        Integer or boolean inputs are promoted to float64 (the problem's dtype), and so is the
+        result: an integer plan would truncate every control to zero. Otherwise the result has
+        x0's dtype.
+
         Raises:
             ShapeError: x0 or the reference do not match the problem.
-            InvalidInputError: NaN or inf in x0 or the reference, or (with hard state bounds)
-                x0 outside the state box; the message names the batch rows.
+            InvalidInputError: NaN or inf in x0 or the reference, complex inputs, or (with hard
+                state bounds) x0 outside the state box; the message names the batch rows.
         """
         self.problem.check_inputs(x0, reference)
+        x0, reference = promote_inputs(x0, reference)
         if not self.soft_state_bounds:
             self.problem.check_x0_in_box(x0)
         return self._solve(x0, reference)

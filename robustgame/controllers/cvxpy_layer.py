@@ -11,7 +11,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 
 from robustgame.controllers._kkt import is_infeasible, polish
-from robustgame.controllers.base import ControllerBase
+from robustgame.controllers.base import ControllerBase, SolverFallbackWarning
 from robustgame.controllers.problem import MatrixLike, _rows
 from robustgame.controllers.qp import DEFAULT_STATE_PENALTY, MPCQP
 from robustgame.errors import InfeasibleProblemError, SolverFailedError
@@ -43,10 +43,6 @@ def _solver_errors() -> tuple[type[BaseException], ...]:
     import diffcp
 
     return (diffcp.SolverError, ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError)
-
-
-class SolverFallbackWarning(UserWarning):
-    """Some rows were re-solved by the fallback controller; the message counts them."""
 
 
 def _psd_sqrt(M: np.ndarray) -> np.ndarray:
@@ -153,8 +149,11 @@ class MPCCvxpyLayers(ControllerBase):
         out_keys: Sequence[NestedKey] | None = None,
     ) -> None:
         super().__init__(A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E, in_keys=in_keys, out_keys=out_keys)
-        import cvxpy as cp
-        from cvxpylayers.torch import CvxpyLayer
+        from robustgame._optional import require
+
+        cp = require("cvxpy", "the mpc_cvxpylayers controller")
+        CvxpyLayer = require("cvxpylayers.torch", "the mpc_cvxpylayers controller").CvxpyLayer
+        require("diffcp", "the mpc_cvxpylayers controller")
 
         self.soft_state_bounds = bool(soft_state_bounds)
         self.fallback = bool(fallback)

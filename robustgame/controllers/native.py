@@ -5,15 +5,17 @@ See :class:`NativeMPC`; the solver itself is in :mod:`robustgame.controllers._na
 
 from __future__ import annotations
 
-from dataclasses import asdict
-from typing import Sequence
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
 
 import torch
 from tensordict.utils import NestedKey
 from torch import Tensor
 
 from robustgame.controllers._native_qp import ActiveSet, NativeQP, SolveStats
-from robustgame.controllers.base import ControllerBase
+from robustgame.controllers._native_search import admm, final_factor, pdas, pdas_guess, store_factor
+from robustgame.controllers.base import ControllerBase, SolverFallbackWarning
 from robustgame.controllers.problem import MatrixLike, _rows
 from robustgame.controllers.qp import DEFAULT_STATE_PENALTY
 from robustgame.errors import InfeasibleProblemError, InvalidInputError, SolverFailedError
@@ -22,6 +24,22 @@ from robustgame.registry import register
 __all__ = ["NativeMPC"]
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32, "input": None}
+
+
+@dataclass
+class _Found:
+    """What the search found: the plan ``z`` ``[N, nz]`` (no grad) and, for the rows ``rows`` ``[M]``
+    that needed a search, their active sets and factor (``None``: factor again); ``straight``
+    ``[M]`` marks rows whose value came from the PIQP fallback, ``qp_rows`` the batch rows whose
+    gradient must come from ``mpc_qp``."""
+
+    z: Tensor
+    rows: Tensor
+    aset: ActiveSet
+    factor: tuple[Tensor, Tensor, Tensor] | None
+    stats: SolveStats
+    straight: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.bool))
+    qp_rows: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.long))
 
 
 @register("controller", "mpc_native")
@@ -152,6 +170,7 @@ class NativeMPC(ControllerBase):
         self.kkt_tol = kkt_tol
         self._qps: dict[tuple[torch.dtype, torch.device], NativeQP] = {}
         self._warm: ActiveSet | None = None
+        self._fallback_qp: Any = None
         self.last_stats = SolveStats()
 
     # -- cached shared data ---------------------------------------------------------------------
@@ -180,72 +199,150 @@ class NativeMPC(ControllerBase):
         N = x0.shape[0]
         x0c = x0.to(cdt)
         ref = reference.to(cdt).flatten(1)
-        g = qp.linear_term(x0c, ref)
-        lo, hi = qp.bounds(x0c, ref)
         with torch.no_grad():
-            aset, z, factor, stats = self._search(qp, x0c.detach(), ref.detach(), g.detach(), lo.detach(), hi.detach())
-        self.last_stats = stats
-        if torch.is_grad_enabled() and (g.requires_grad or lo.requires_grad or hi.requires_grad):
-            # the same linear system, now on the autograd tape, with the factor found by the search
-            z, _, _, _ = qp.solve_active(g, lo, hi, aset, factor)
+            found = self._search(qp, x0c.detach(), ref.detach())
+        self.last_stats = found.stats
+        z = found.z
+        if torch.is_grad_enabled() and (x0c.requires_grad or ref.requires_grad):
+            # the same linear systems, now on the autograd tape: the unconstrained solution for every
+            # row, and the active set's KKT solve (with the search's factor) for the searched rows
+            g = qp.linear_term(x0c, ref)
+            z = -(g @ qp.Hinv)
+            idx = found.rows
+            if idx.numel():
+                lo, hi = qp.bounds(x0c[idx], ref[idx])
+                za, _, _, _ = qp.solve_active(g[idx], lo, hi, found.aset, found.factor)
+                if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
+                    za = torch.where(found.straight[:, None], za + (found.z[idx] - za).detach(), za)
+                z = z.index_copy(0, idx, za)
+            if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
+                r = found.qp_rows
+                _, u_fb = self._fallback().solve_rows(x0c[r], reference.to(cdt)[r], row_ids=r.tolist())
+                z = z.index_copy(0, r, u_fb.reshape(r.numel(), -1).to(cdt))
         x = qp.states(x0c, ref, z)
         return x.to(out_dtype), z.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
 
-    def _search(
-        self, qp: NativeQP, x0: Tensor, ref: Tensor, g: Tensor, lo: Tensor, hi: Tensor
-    ) -> tuple[ActiveSet, Tensor, tuple[Tensor, Tensor, Tensor], SolveStats]:
-        N = g.shape[0]
+    def _search(self, qp: NativeQP, x0: Tensor, ref: Tensor) -> _Found:
+        N = x0.shape[0]
         tol = self._tol(qp.dtype)
         stats = SolveStats(rows=N)
+        g = qp.linear_term(x0, ref)
+        lo, hi = qp.bounds(x0, ref)
         self._check_trivially_infeasible(qp, x0, ref, lo, hi, tol)
+        z = -(g @ qp.Hinv)  # the unconstrained plan: optimal wherever it meets every bound
+        none = torch.zeros(0, dtype=torch.long, device=g.device)
+        empty = ActiveSet(lo.new_zeros(0, qp.p, dtype=torch.bool), lo.new_zeros(0, qp.p, dtype=torch.bool))
         if qp.p == 0 or N == 0:
-            none = ActiveSet(lo.new_zeros(N, qp.p, dtype=torch.bool), lo.new_zeros(N, qp.p, dtype=torch.bool))
-            empty = torch.zeros(N, 0, dtype=torch.long, device=g.device)
-            return none, -(g @ qp.Hinv), (empty, empty.bool(), g.new_zeros(N, 0, 0)), stats
-
+            return _Found(z, none, empty, None, stats)
+        Az = z @ qp.A.T
+        vtol = tol * qp.scales(g, lo, hi)[0][:, None]
+        todo = ((Az - hi > vtol) | (lo - Az > vtol)).any(1).nonzero().flatten()
         warm = self._warm
-        if self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == g.device:
-            aset0 = warm
-            stats.warm_started = True
+        usable = self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == g.device
+        stats.warm_started = bool(usable)
+        stats.searched_rows = int(todo.numel())
+        if not todo.numel():
+            if self.warm_start:
+                self._warm = empty.expand_to(N, none)
+            return _Found(z, none, empty, None, stats)
+
+        gt, lt, ht = g[todo], lo[todo], hi[todo]
+        if usable:
+            aset0 = warm.rows(todo)
         else:
-            zs, ys, it = qp.admm(g, lo, hi, self.admm_iters)
+            zs, ys, it = admm(qp, gt, lt, ht, self.admm_iters)
             stats.admm_iterations += it
-            aset0 = qp.pdas_guess(zs, ys, lo, hi, qp.rho_base)
-        z, y, aset, conv, res, it, Lbuf = qp.pdas(g, lo, hi, aset0, self.max_active_set_iters, tol)
+            aset0 = pdas_guess(qp, zs, ys, lt, ht, qp.rho_base)
+        zt, _, aset, conv, res, it, Lbuf = pdas(qp, gt, lt, ht, aset0, self.max_active_set_iters, tol)
         stats.pdas_iterations += it
 
-        bad = (~conv).nonzero().flatten()
+        bad = (~conv).nonzero().flatten()  # positions in todo
+        straight = torch.zeros(todo.numel(), dtype=torch.bool, device=g.device)
+        qp_rows = none
         if bad.numel():
-            stats.fallback_rows = int(bad.numel())
+            stats.retried_rows = int(bad.numel())
             zs, ys = None, None
             # a stale warm start first gets the ordinary cold start on its failing rows
             stages = (self.fallback_admm_iters, 10 * self.fallback_admm_iters)
-            if stats.warm_started:
+            if usable:
                 stages = (self.admm_iters,) + stages
             for iters in stages:
-                gb, lb, hb = g[bad], lo[bad], hi[bad]
-                zs, ys, it = qp.admm(gb, lb, hb, iters, zs, ys)
+                gb, lb, hb = gt[bad], lt[bad], ht[bad]
+                zs, ys, it = admm(qp, gb, lb, hb, iters, zs, ys)
                 stats.admm_iterations += it
-                guess = qp.pdas_guess(zs, ys, lb, hb, qp.rho_base)
-                zb, yb, ab, cb, rb, it, Lb = qp.pdas(gb, lb, hb, guess, self.max_active_set_iters, tol)
+                guess = pdas_guess(qp, zs, ys, lb, hb, qp.rho_base)
+                zb, _, ab, cb, rb, it, Lb = pdas(qp, gb, lb, hb, guess, self.max_active_set_iters, tol)
                 stats.pdas_iterations += it
-                Lbuf = qp._store_factor(Lbuf, bad[cb], Lb[cb])
-                z[bad], res[bad] = zb, rb
+                Lbuf = store_factor(qp, Lbuf, bad[cb], Lb[cb])
+                zt[bad], res[bad] = zb, rb
                 aset.set_rows(bad, ab)
                 zs, ys = zs[~cb], ys[~cb]
                 bad = bad[~cb]
                 if not bad.numel():
                     break
             if bad.numel():
-                self._raise_failure(qp, bad, zs, lo[bad], hi[bad], res[bad], tol)
-
+                qp_rows = self._fall_back(qp, x0, ref, todo, bad, zt, aset, straight, lt, ht)
+                stats.fallback_rows = int(bad.numel())
+                res[bad] = 0.0  # certified by the fallback's own polish
+        z = z.index_copy(0, todo, zt)
+        stats.active_share = float(aset.any_held.sum()) / N
         act = aset.active if aset.upper_sat is None else aset.active | aset.upper_sat | aset.lower_sat
-        stats.active_share = float(act.any(1).double().mean()) if N else 0.0
-        stats.active_constraints = float(act.sum(1).double().mean()) if N else 0.0
-        stats.max_kkt_residual = float(res.max()) if N else 0.0
+        stats.active_constraints = float(act.sum()) / N
+        stats.max_kkt_residual = float(res.max())
         if self.warm_start:
-            self._warm = aset.clone()
-        return aset, z, qp.final_factor(aset, Lbuf), stats
+            self._warm = aset.expand_to(N, todo)
+        exact = not bool(straight.any()) and not qp_rows.numel()
+        return _Found(z, todo, aset, final_factor(qp, aset, Lbuf) if exact else None, stats, straight, qp_rows)
+
+    def _fallback(self) -> Any:
+        """The PIQP controller (``mpc_qp``) on the same problem, built on first use."""
+        if self._fallback_qp is None:
+            from robustgame.controllers.qp import MPCQP
+
+            self._fallback_qp = MPCQP(**self.problem.kwargs(), soft_state_bounds=self.soft_state_bounds,
+                                      state_penalty=self.state_penalty)
+        return self._fallback_qp
+
+    def _fall_back(
+        self, qp: NativeQP, x0: Tensor, ref: Tensor, todo: Tensor, bad: Tensor, zt: Tensor, aset: ActiveSet,
+        straight: Tensor, lo: Tensor, hi: Tensor,
+    ) -> Tensor:
+        """Re-solve the rows ``todo[bad]`` with PIQP (their z goes into ``zt``, their active set into
+        ``aset``); returns the batch rows whose gradient must come from ``mpc_qp`` itself.
+
+        The exact gradient of the fallback's solution is that of its active set, the bounds it
+        holds tight. Where the native KKT solve on that set reproduces the fallback's plan, that
+        solve gives the (twice differentiable) gradient; elsewhere ``mpc_qp``'s KKT backward does.
+        Raises the fallback's named error if it fails too (infeasible rows, solver failure).
+        """
+        rows = todo[bad]
+        F, q = self.problem.horizon, self.problem.q
+        try:
+            _, u_fb = self._fallback().solve_rows(
+                x0[rows].to(torch.float64), ref[rows].to(torch.float64).reshape(-1, F, q), row_ids=rows.tolist())
+        except (InfeasibleProblemError, SolverFailedError) as exc:
+            raise type(exc)(f"mpc_native (rows re-solved by its PIQP fallback): {exc}") from exc
+        warnings.warn(
+            f"mpc_native: {rows.numel()} of {x0.shape[0]} row(s) missed kkt_tol={self._tol(qp.dtype):g} and were "
+            f"re-solved by its PIQP fallback (mpc_qp); stats_dict()['fallback_rows'] counts them",
+            SolverFallbackWarning, stacklevel=5,
+        )
+        zb = u_fb.reshape(rows.numel(), -1).to(qp.dtype)
+        zt[bad] = zb
+        lb, hb = lo[bad], hi[bad]
+        Az = zb @ qp.A.T
+        tight = 1e-7 * qp.scales(zb, lb, hb)[0][:, None]
+        upper = ((hb - Az).abs() <= tight) & torch.isfinite(hb)
+        lower = ((Az - lb).abs() <= tight) & torch.isfinite(lb) & ~upper
+        sat = (torch.zeros_like(upper), torch.zeros_like(upper)) if aset.upper_sat is not None else (None, None)
+        guess = ActiveSet(upper, lower, *sat)
+        ok = torch.zeros(rows.numel(), dtype=torch.bool, device=zb.device)
+        if not qp.has_soft:
+            zn, _, _, failed = qp.solve_active(qp.linear_term(x0[rows], ref[rows]), lb, hb, guess)
+            ok = ~failed & ((zn - zb).abs().amax(1) <= 1e-6 * (1 + zb.abs().amax(1)))
+        aset.set_rows(bad, guess)
+        straight[bad] = ok
+        return rows[~ok]
 
     def _check_trivially_infeasible(self, qp: NativeQP, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, tol: float) -> None:
         """Rows where two parallel bounds, or a bound no control can move, contradict each other."""
@@ -261,23 +358,6 @@ class NativeMPC(ControllerBase):
                 f"bound contradicts what the control bounds can reach (or a bound no control can move is "
                 f"violated). Relax x_min/x_max or u_min/u_max, or check x0 and the reference of those rows"
             )
-
-    def _raise_failure(self, qp: NativeQP, bad: Tensor, z: Tensor, lo: Tensor, hi: Tensor, res: Tensor, tol: float) -> None:
-        Az = z @ qp.A.T
-        viol = torch.where(qp.soft_rows, 0.0, torch.maximum(Az - hi, lo - Az)).clamp_min(0).amax(1)  # hard rows
-        scale = 1 + torch.maximum(lo.abs().nan_to_num(0, 0, 0), hi.abs().nan_to_num(0, 0, 0)).amax(1)
-        infeasible = viol > 1e-4 * scale
-        if bool(infeasible.any()):
-            raise InfeasibleProblemError(
-                f"mpc_native: the bounds cannot all be met for batch row(s) {_rows(bad[infeasible])} "
-                f"(ADMM's constraint violation stays at up to {float(viol.max()):.3g}). Relax x_min/x_max "
-                f"or u_min/u_max, or check x0 and the reference of those rows"
-            )
-        raise SolverFailedError(
-            f"mpc_native: the KKT conditions could not be met to kkt_tol={tol:g} for batch row(s) "
-            f"{_rows(bad)} (worst relative residual {float(res.max()):.3g}). Try a larger "
-            f"fallback_admm_iters or max_active_set_iters, compute_dtype='float64', or a looser kkt_tol"
-        )
 
     def stats_dict(self) -> dict:
         """``last_stats`` as a plain dict."""

@@ -33,7 +33,10 @@ from torch import Tensor
 
 from robustgame.errors import InvalidInputError, ShapeError
 
-__all__ = ["MPCProblem", "as_matrix"]
+__all__ = ["MPCProblem", "FIELDS", "as_matrix"]
+
+#: the problem's fields, in the order of :meth:`MPCProblem.create` (and of every controller)
+FIELDS = ("A", "B", "Q", "R", "horizon", "u_min", "u_max", "x_min", "x_max", "Qf", "C", "E")
 
 MatrixLike = Tensor | Sequence[Any] | float | int
 
@@ -147,6 +150,16 @@ class MPCProblem:
             "x_max": _bound(x_max, n, float("inf"), "x_max"),
         }
         for lo, hi in (("u_min", "u_max"), ("x_min", "x_max")):
+            # a lower bound of +inf (or an upper bound of −inf) leaves no feasible point at all;
+            # it is not "no bound" (that is −inf / +inf, or None)
+            for name, t, sign in ((lo, bounds[lo], "+inf"), (hi, bounds[hi], "-inf")):
+                empty = (t == (float("inf") if sign == "+inf" else -float("inf"))).nonzero().flatten().tolist()
+                if empty:
+                    raise InvalidInputError(
+                        f"{name} is {sign} for channel(s) {empty}: no value satisfies that bound, so the problem "
+                        f"has no feasible point; for a channel without a bound pass {'-inf' if sign == '+inf' else '+inf'}"
+                        f" (or leave {name} out)"
+                    )
             bad = (bounds[lo] > bounds[hi]).nonzero().flatten().tolist()
             if bad:
                 raise InvalidInputError(
@@ -182,6 +195,10 @@ class MPCProblem:
     def has_bounds(self) -> bool:
         return self.has_control_bounds or self.has_state_bounds
 
+    def kwargs(self) -> dict[str, Any]:
+        """The fields as keyword arguments of :meth:`create` (and of every controller)."""
+        return {k: getattr(self, k) for k in FIELDS}
+
     def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> "MPCProblem":
         """A copy with every tensor moved to ``dtype``/``device``."""
         fields = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -193,6 +210,11 @@ class MPCProblem:
     # -- checks -----------------------------------------------------------------------
     def check_inputs(self, x0: Tensor, reference: Tensor, reference_name: str = "reference") -> None:
         """Raise a clear error for wrong shapes or non-finite values in x0 or the reference."""
+        for t, name in ((x0, "x0"), (reference, reference_name)):
+            if not isinstance(t, Tensor):
+                raise InvalidInputError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+            if t.is_complex():
+                raise InvalidInputError(f"{name} is complex ({t.dtype}); pass a real floating-point tensor")
         if x0.ndim != 2 or x0.shape[1] != self.n:
             raise ShapeError(f"x0 must be [N, n] = [N, {self.n}], got {list(x0.shape)}")
         F, q = self.horizon, self.q

@@ -260,7 +260,7 @@ def test_fallback_rows_still_exact() -> None:
     _, u_ref = NativeMPC(**kw).solve(x0, ref)
     ctrl = NativeMPC(**kw, admm_iters=0, max_active_set_iters=2, fallback_admm_iters=300)  # rows fall back
     _, u = ctrl.solve(x0, ref)
-    assert ctrl.last_stats.fallback_rows > 0
+    assert ctrl.last_stats.retried_rows > 0 and ctrl.last_stats.fallback_rows == 0
     torch.testing.assert_close(u, u_ref, atol=1e-9, rtol=0)
 
 
