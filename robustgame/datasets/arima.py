@@ -51,6 +51,8 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+import torch
+from tensordict import TensorDict
 
 from robustgame.datasets.base import DatasetInfo, ForecastDataset, check_size, split_seed
 from robustgame.errors import ConfigError
@@ -162,13 +164,15 @@ class ArimaDataset(ForecastDataset):
                            state_dim=1, adversary_channels=None, channel_names=["s"], dt=None,
                            future_channel_names=["s"], ego_channels=[0])
 
-    def _draw(self, split: str, n: int, sigma: float) -> dict[str, np.ndarray]:
+    def _draw(self, split: str, n: int, sigma: float, extra: int = 0) -> dict[str, np.ndarray]:
         rng = np.random.default_rng(split_seed(self.seed, "arima", split))
         mu = rng.uniform(*self.mu_range, size=n)
         alpha = rng.uniform(*self.alpha_range, size=n)
         beta = rng.uniform(*self.beta_range, size=n)
         steps = self.history_len + self.horizon - 1
         w = sigma * rng.standard_normal((n, steps))
+        if extra:  # drawn after the split's own innovations, so the split is a prefix of the long series
+            w = np.concatenate([w, sigma * rng.standard_normal((n, extra))], axis=1)
         s0 = mu / (1.0 - alpha) if self.s0 == "stationary" else float(self.s0)
         s = arma11_recursion(mu, alpha, beta, w, s0)
         return {"history": s[:, : self.history_len, None], "future": s[:, self.history_len:, None],
@@ -180,6 +184,25 @@ class ArimaDataset(ForecastDataset):
             return self._real()
         sigma = self.sigma_ood if split == "ood" else self.sigma
         return self._draw(split, self.sizes[split], sigma)
+
+    def long_split(self, split: str, steps: int) -> TensorDict:
+        """Split ``split``'s series continued K = ``steps`` values, for closed-loop episodes.
+
+        Returns a TensorDict ``[N]`` with ``"series"`` ``[N, H + F + K, 1]`` and ``"x0"``
+        ``[N, 1]``. The same generator draws them: the first H + F values of row i are exactly
+        row i of ``split(split)`` (history then future), then the recursion runs on with fresh
+        innovations of the split's σ. ``"real"`` has no continuation (its windows end where the
+        real series does).
+        """
+        self._check_split(split)
+        if split == "real":
+            raise ConfigError("the 'real' split has no long series (its windows are cut from finite real series); "
+                              f"use one of {[s for s in self.split_names if s != 'real']}.")
+        d = self._draw(split, self.sizes[split], self.sigma_ood if split == "ood" else self.sigma,
+                       extra=check_size("steps", steps))
+        series = np.concatenate([d["history"], d["future"]], axis=1)
+        return TensorDict({"series": torch.as_tensor(series).to(self.dtype),
+                           "x0": torch.as_tensor(d["x0"]).to(self.dtype)}, batch_size=[series.shape[0]])
 
     def _real(self) -> dict[str, np.ndarray]:
         from robustgame.datasets.statsmodels_series import series_windows

@@ -1,0 +1,136 @@
+"""The closed-loop policy: (adversary →) forecaster → controller → first control.
+
+:func:`mpc_policy` chains the library's TensorDict modules into one
+:class:`~tensordict.nn.TensorDictSequential` that reads an environment's observation and writes
+its ``"action"``, so ``env.rollout(K, policy)`` runs the receding-horizon loop: at every step
+the (perturbed) history is forecast, the MPC plans on the forecast from the current state,
+and only the first control is applied.
+
+Each component keeps its own keys: :class:`Wired` feeds it a TensorDict holding just its
+``in_keys`` (filled from the chain's keys) and copies its ``out_keys`` back, so a forecaster
+reading ``"history"`` can be fed the adversary's ``"history_adv"`` without renaming anything.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.utils import NestedKey
+from torch import Tensor
+
+from robustgame import keys
+from robustgame.errors import InvalidInputError
+
+__all__ = ["mpc_policy", "Wired", "TrueFuture", "FirstControl"]
+
+
+def _module_dtype(module) -> torch.dtype | None:
+    """The floating dtype of a module's parameters or buffers (``None``: it has none, or is not a module)."""
+    if not isinstance(module, torch.nn.Module):
+        return None
+    for t in list(module.parameters()) + list(module.buffers()):
+        if t.is_floating_point():
+            return t.dtype
+    return None
+
+
+def _check_td_module(module) -> None:
+    if not (hasattr(module, "in_keys") and hasattr(module, "out_keys")):
+        raise InvalidInputError(f"{type(module).__name__} is not a TensorDict module (it has no in_keys/out_keys); "
+                                f"wrap it in tensordict.nn.TensorDictModule(fn, in_keys=..., out_keys=...)")
+
+
+class Wired(TensorDictModuleBase):
+    """Run a TensorDict module on chain keys of our choosing.
+
+    Args:
+        module: a TensorDict module with ``in_keys`` and ``out_keys``.
+        inputs: module in-key -> chain key to read it from (keys not named are read as is).
+        outputs: module out-key -> chain key to write it to (keys not named are written as is).
+
+    Floating inputs are cast to the module's dtype (a float32 forecaster in a float64
+    environment) and its floating outputs back to the dtype of the first input.
+    """
+
+    def __init__(self, module, inputs: Mapping[NestedKey, NestedKey] | None = None,
+                 outputs: Mapping[NestedKey, NestedKey] | None = None) -> None:
+        super().__init__()
+        _check_td_module(module)
+        self.module = module
+        inputs, outputs = dict(inputs or {}), dict(outputs or {})
+        self._mod_in, self._mod_out = list(module.in_keys), list(module.out_keys)
+        self.in_keys = [inputs.get(k, k) for k in self._mod_in]
+        self.out_keys = [outputs.get(k, k) for k in self._mod_out]
+        self._dtype = _module_dtype(module)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        values = [tensordict.get(k) for k in self.in_keys]
+        out_dtype = values[0].dtype if values and values[0].is_floating_point() else None
+        if self._dtype is not None:
+            values = [v.to(self._dtype) if v.is_floating_point() else v for v in values]
+        sub = TensorDict(dict(zip(self._mod_in, values)), batch_size=tensordict.batch_size,
+                         device=tensordict.device)
+        res = self.module(sub)
+        for mk, k in zip(self._mod_out, self.out_keys):
+            v = res.get(mk)
+            tensordict.set(k, v.to(out_dtype) if out_dtype is not None and v.is_floating_point() else v)
+        return tensordict
+
+
+class TrueFuture(TensorDictModuleBase):
+    """The perfect forecaster: ``forecast = future`` (the truth the environment exposes)."""
+
+    def __init__(self, in_key: NestedKey = keys.FUTURE, out_key: NestedKey = keys.FORECAST) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = [in_key], [out_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_keys[0], tensordict.get(self.in_keys[0]).clone())
+        return tensordict
+
+
+class FirstControl(torch.nn.Module):
+    """``u [N, F, m] -> u[:, 0] [N, m]``: receding horizon applies the plan's first control."""
+
+    def forward(self, u: Tensor) -> Tensor:
+        return u[:, 0]
+
+
+def mpc_policy(forecaster, controller, adversary=None, *, history_key: NestedKey = keys.HISTORY,
+               state_key: NestedKey = keys.X0, action_key: NestedKey = "action") -> TensorDictSequential:
+    """(adversary →) forecaster → controller → first control, as a ``TensorDictSequential``.
+
+    Args:
+        forecaster: reads a history ``[N, H, p]``, writes a forecast ``[N, F, q]`` (any TensorDict
+            module; :class:`TrueFuture` for the perfect one).
+        controller: a controller (reads ``[x0, reference]``, writes ``[states, controls]``).
+        adversary: optional; reads the observed history and writes a perturbed one
+            (``"history_adv"``), which the forecaster then reads: the attack acts at every step.
+            Any further in-keys it has (e.g. ``"future"``, ``"x0"`` for an attack that needs the
+            truth) are read from the observation as named.
+        history_key, state_key, action_key: the environment's keys.
+
+    The chain writes ``"history_adv"`` (with an adversary), ``"forecast"``, ``("plan", "x")``
+    ``[N, F+1, n]``, ``("plan", "u")`` ``[N, F, m]`` and the action ``[N, m]``.
+    """
+    parts: list[TensorDictModuleBase] = []
+    seen = history_key
+    if adversary is not None:
+        if not hasattr(adversary, "in_keys"):
+            adversary = TensorDictModule(adversary, in_keys=[keys.HISTORY], out_keys=[keys.HISTORY_ADV])
+        parts.append(Wired(adversary, {adversary.in_keys[0]: history_key}, {adversary.out_keys[0]: keys.HISTORY_ADV}))
+        seen = keys.HISTORY_ADV
+    for m in (forecaster, controller):
+        _check_td_module(m)
+    if isinstance(forecaster, TrueFuture):
+        parts.append(forecaster)
+    else:
+        parts.append(Wired(forecaster, {forecaster.in_keys[0]: seen}, {forecaster.out_keys[0]: keys.FORECAST}))
+    c_in, c_out = controller.in_keys, controller.out_keys
+    parts.append(Wired(controller, {c_in[0]: state_key, c_in[1]: keys.FORECAST},
+                       {c_out[0]: keys.PLAN_X, c_out[1]: keys.PLAN_U}))
+    parts.append(TensorDictModule(FirstControl(), in_keys=[keys.PLAN_U], out_keys=[action_key]))
+    return TensorDictSequential(*parts)
