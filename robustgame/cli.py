@@ -2,28 +2,62 @@
 
 ::
 
-    robustgame run CONFIG [key.sub=value ...] --out DIR      run an experiment
+    robustgame run CONFIG --out DIR [key.sub=value ...]       run an experiment (overrides anywhere)
     robustgame run --out DIR --resume                         continue an interrupted run
     robustgame run --resume DIR                               (the same)
     robustgame run --out DIR --resume game.iterations=300     resume with a changed game length
-    robustgame list [KIND]                                    registered components, per kind
+    robustgame config CONFIG [key.sub=value ...]              every key: its value and its default
+    robustgame list [KIND]                                    registered components and shipped configs
     robustgame show DIR                                       print a finished run's table
-    robustgame demo                                           configs/arima_quick.yaml -> runs/arima_quick
+    robustgame demo                                           arima_quick -> runs/arima_quick
     robustgame sweep CONFIG --seeds 0-4 --grid K=V1,V2 --out DIR  seeds x grid as Ray tasks (resumable)
+    robustgame export RUN --scheme robust -o model.pt         one trained forecaster as a self-describing file
 
-Exit status: 0 on success, 2 for a configuration error (with a suggestion where one applies),
-130 when interrupted (a checkpoint is saved; resume with ``--resume``).
+CONFIG is a YAML file, or the name of a configuration shipped inside the package
+(``robustgame list`` shows them: ``arima_quick``, ``arima``, ``lane_change``), so the commands
+work after ``pip install`` outside a checkout.
+
+Exit status: 0 on success; 2 for an error in the input (configuration, files, folders, a
+missing optional package), with one message and no traceback (``ROBUSTGAME_DEBUG=1`` shows
+it); 130 when interrupted (a checkpoint is saved; resume with ``--resume``).
+
+This module imports nothing heavy at the top: ``robustgame --help`` never loads torch.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["main", "shipped_configs", "resolve_config"]
 
-_REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+#: the configurations shipped inside the package (top-level ``configs/`` links here in a checkout)
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+DEMO_CONFIG = "arima_quick"
+_OTHER_OUTPUTS = "table.md, costs.png, trajectories.png, training.png, run.log"  # beside results.json
+
+
+class _UsageError(Exception):
+    """A mistake on the command line that argparse cannot see (exit status 2)."""
+
+
+def shipped_configs() -> dict[str, Path]:
+    """Name (file stem) -> path of every configuration shipped inside the package."""
+    return {p.stem: p for p in sorted(CONFIG_DIR.glob("*.yaml"))}
+
+
+def resolve_config(item: str) -> str:
+    """``item`` if it is an existing file, else the shipped configuration of that name
+    (``arima_quick`` or ``arima_quick.yaml``); unchanged otherwise (the loader names the error)."""
+    if Path(item).is_file():
+        return item
+    shipped = shipped_configs()
+    stem = Path(item).stem if Path(item).suffix in (".yaml", ".yml") else Path(item).name
+    if stem in shipped and (Path(item).parent == Path(".") or Path(item).parent.name == "configs"):
+        return str(shipped[stem])
+    return item
 
 
 def _split_config(items: list[str]) -> tuple[str | None, list[str]]:
@@ -32,15 +66,25 @@ def _split_config(items: list[str]) -> tuple[str | None, list[str]]:
     for item in items:
         if config is None and "=" not in item:
             config = item
+        elif "=" not in item:
+            raise _UsageError(f"{item!r} is neither an override (key.sub=value) nor the configuration, which "
+                              f"was already given as {config!r}")
         else:
             overrides.append(item)
-    return config, overrides
+    return (resolve_config(config) if config is not None else None), overrides
 
 
+def _progress(args: argparse.Namespace) -> bool:
+    if getattr(args, "no_progress", False):
+        from robustgame._progress import set_progress
+
+        set_progress(False)  # the datasets' and every other bar, not only the runner's
+        return False
+    return True
+
+
+# -- commands -----------------------------------------------------------------------------
 def _cmd_run(args: argparse.Namespace) -> int:
-    from robustgame.runner.experiment import run_experiment
-    from robustgame.runner.report import format_table
-
     items = list(args.items)
     if isinstance(args.resume, str) and "=" in args.resume:  # `--resume key=value`: an override, not a DIR
         items.append(args.resume)
@@ -50,19 +94,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
     resume = args.resume is not None
     if isinstance(args.resume, str):
         if out is not None and Path(out) != Path(args.resume):
-            print(f"error: --resume {args.resume} and --out {out} name different directories", file=sys.stderr)
-            return 2
+            raise _UsageError(f"--resume {args.resume} and --out {out} name different directories")
         out = args.resume
     if out is None:
-        print("error: give the output directory with --out DIR", file=sys.stderr)
-        return 2
+        raise _UsageError("give the output directory with --out DIR")
     if config is None and not resume:
-        print("error: give a configuration file (e.g. configs/arima_quick.yaml), or --resume an existing run",
-              file=sys.stderr)
-        return 2
-    results = run_experiment(config, out, overrides=overrides, resume=resume, progress=not args.no_progress)
+        raise _UsageError("give a configuration (a YAML file, or a shipped name such as arima_quick; see "
+                          "robustgame list), or --resume an existing run")
+    progress = _progress(args)
+    from robustgame.runner.experiment import run_experiment
+    from robustgame.runner.report import format_table
+
+    results = run_experiment(config, out, overrides=overrides, resume=resume, progress=progress)
     print(format_table(results), end="")
-    print(f"\nwrote {Path(out) / 'results.json'}, table.md, costs.png, trajectories.png, training.png, run.log")
+    print(f"\nwrote {Path(out) / 'results.json'}, {_OTHER_OUTPUTS}")
+    return 0
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    from robustgame.runner.config_view import describe_config
+
+    config, overrides = _split_config(list(args.items))
+    if config is None:
+        raise _UsageError("give a configuration (a YAML file, or a shipped name such as arima_quick)")
+    print(describe_config(config, overrides, only_changed=args.changed), end="")
     return 0
 
 
@@ -73,8 +128,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for kind in kinds:
         names = available(kind)
         print(f"{kind}: {', '.join(names) if names else '(none registered)'}")
-    if not args.kind and _REPO_CONFIGS.is_dir():
-        print(f"configs: {', '.join(sorted(p.name for p in _REPO_CONFIGS.glob('*.yaml')))}")
+    if not args.kind:
+        print(f"configs: {', '.join(shipped_configs()) or '(none shipped)'}  (in {CONFIG_DIR})")
     return 0
 
 
@@ -86,15 +141,19 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    cfg = shipped_configs().get(DEMO_CONFIG)
+    if cfg is None:
+        raise _UsageError(f"the package ships no {DEMO_CONFIG}.yaml in {CONFIG_DIR}: the installation is "
+                          f"incomplete; reinstall robustgame")
+    progress = _progress(args)
     from robustgame.runner.experiment import CHECKPOINT, run_experiment
     from robustgame.runner.report import format_table
 
-    cfg = _REPO_CONFIGS / "arima_quick.yaml"
     out = Path(args.out)
     resume = (out / CHECKPOINT).is_file()
-    results = run_experiment(None if resume else cfg, out, resume=resume, progress=not args.no_progress)
+    results = run_experiment(None if resume else cfg, out, resume=resume, progress=progress)
     print(format_table(results), end="")
-    print(f"\nwrote {out / 'results.json'}, table.md, costs.png, trajectories.png, training.png, run.log")
+    print(f"\nwrote {out / 'results.json'}, {_OTHER_OUTPUTS}")
     return 0
 
 
@@ -105,9 +164,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     config, overrides = _split_config(args.items)
     if config is None:
         if args.grid or args.seeds or overrides or args.set:
-            print("error: --seeds, --grid and overrides need a configuration file; without one, the sweep in "
-                  "--out continues as it was started", file=sys.stderr)
-            return 2
+            raise _UsageError("--seeds, --grid and overrides need a configuration file; without one, the sweep "
+                              "in --out continues as it was started")
         plan = load_plan(args.out)
     else:
         plan = plan_sweep(config, args.seeds or "0-4", args.grid, args.out, overrides + list(args.set))
@@ -121,30 +179,53 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0 if summary["n_failed"] == 0 and summary["n_missing"] == 0 else 1
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    import robustgame.runner as runner
+
+    export = getattr(runner, "export_forecaster", None)
+    if export is None:
+        raise _UsageError("this version of robustgame cannot export forecasters yet "
+                          "(robustgame.runner.export_forecaster is missing)")
+    path = export(args.run, args.scheme, args.output)
+    print(f"wrote {path or args.output}")
+    return 0
+
+
+# -- the parser ---------------------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="robustgame", description="Robust forecasting games: run and inspect experiments.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = argparse.ArgumentParser(
+        prog="robustgame", description="Robust forecasting games: run and inspect experiments.",
+        epilog="Overrides (key.sub=value) may go anywhere after the command. CONFIG is a YAML file or a "
+               "shipped name (robustgame list). Exit status 2: an input error; 130: interrupted.")
+    p.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     r = sub.add_parser("run", help="run an experiment from a configuration file")
     r.add_argument("items", nargs="*", metavar="CONFIG [key.sub=value ...]",
-                   help="a YAML configuration file, then overrides such as game.iterations=100")
+                   help="a YAML configuration file (or shipped name), then overrides such as game.iterations=100")
     r.add_argument("--out", help="output directory (results.json, table.md, figures, log, checkpoints)")
     r.add_argument("--resume", nargs="?", const=True, default=None, metavar="DIR",
                    help="continue the interrupted run in --out (or in DIR)")
-    r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument("--no-progress", action="store_true", help="no progress bars (the datasets' too)")
     r.set_defaults(func=_cmd_run)
 
-    ls = sub.add_parser("list", help="list registered components")
-    ls.add_argument("kind", nargs="?", help="only this kind (dataset, forecaster, adversary, controller, solver)")
+    c = sub.add_parser("config", help="print every key of a configuration with its value and default")
+    c.add_argument("items", nargs="*", metavar="CONFIG [key.sub=value ...]",
+                   help="a YAML configuration file (or shipped name), then overrides")
+    c.add_argument("--changed", action="store_true", help="only the keys whose value differs from the default")
+    c.set_defaults(func=_cmd_config)
+
+    ls = sub.add_parser("list", help="list registered components and the shipped configurations")
+    ls.add_argument("kind", nargs="?", help="only this kind (dataset, forecaster, adversary, controller, solver, ...)")
     ls.set_defaults(func=_cmd_list)
 
     sh = sub.add_parser("show", help="print the table of a finished run")
     sh.add_argument("dir", help="the --out directory of a run")
     sh.set_defaults(func=_cmd_show)
 
-    d = sub.add_parser("demo", help="run configs/arima_quick.yaml into runs/arima_quick")
-    d.add_argument("--out", default="runs/arima_quick")
-    d.add_argument("--no-progress", action="store_true")
+    d = sub.add_parser("demo", help=f"run the shipped {DEMO_CONFIG} configuration into runs/{DEMO_CONFIG}")
+    d.add_argument("--out", default=f"runs/{DEMO_CONFIG}")
+    d.add_argument("--no-progress", action="store_true", help="no progress bars (the datasets' too)")
     d.set_defaults(func=_cmd_demo)
 
     sw = sub.add_parser("sweep", help="run a configuration over seeds x a grid of values, as Ray tasks (needs ray)")
@@ -166,26 +247,83 @@ def _parser() -> argparse.ArgumentParser:
                     help="workers do not share --out's file system: runs write on the worker and send files back")
     sw.add_argument("--alpha", type=float, default=0.05, help="significance level of the summary (default 0.05)")
     sw.set_defaults(func=_cmd_sweep)
+
+    ex = sub.add_parser("export", help="save one trained forecaster of a run as a self-describing file")
+    ex.add_argument("run", metavar="RUN", help="the --out directory of a finished run")
+    ex.add_argument("--scheme", default="robust", help="which scheme's forecaster (default robust)")
+    ex.add_argument("-o", "--output", required=True, metavar="FILE", help="where to write it (e.g. model.pt)")
+    ex.set_defaults(func=_cmd_export)
     return p
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """Parse, letting ``key=value`` overrides stand anywhere (argparse alone takes positionals
+    only before the first option of a subcommand)."""
+    parser = _parser()
+    args, extra = parser.parse_known_args(argv)
+    if args.version:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            print(f"robustgame {version('robustgame')}")
+        except PackageNotFoundError:
+            print("robustgame (not installed)")
+        raise SystemExit(0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        parser.exit(2, "\nerror: give a command (run, config, list, show, demo, sweep, export)\n")
+    unknown = [e for e in extra if e.startswith("-") or not hasattr(args, "items")]
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    if extra:
+        args.items = list(args.items) + extra
+    return args
+
+
+def _user_error(exc: BaseException) -> str | None:
+    """The message for an error in the user's input (exit 2), or ``None`` for a bug (traceback)."""
+    from robustgame.errors import RobustGameError
+
+    if isinstance(exc, _UsageError):
+        return str(exc)
+    if isinstance(exc, RobustGameError):
+        return str(exc)
+    if isinstance(exc, OSError):
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        return f"{exc.strerror or exc}{where}" if exc.strerror else str(exc)
+    if isinstance(exc, UnicodeDecodeError):
+        return f"a file is not valid UTF-8 text ({exc.reason} at byte {exc.start})"
+    if isinstance(exc, MemoryError):
+        return "out of memory: the configuration asks for more than this machine has (check the dataset sizes)"
+    if type(exc).__module__.startswith("yaml"):
+        return f"not valid YAML: {exc}"
+    import json
+
+    if isinstance(exc, json.JSONDecodeError):
+        return f"not valid JSON: {exc}"
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``robustgame`` script; returns the exit status."""
-    from robustgame.errors import ConfigError, UnknownComponentError
-    from robustgame.runner.experiment import RunInterrupted
-
-    args = _parser().parse_args(argv)
+    args = _parse(argv)
     try:
         return args.func(args)
-    except (ConfigError, UnknownComponentError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # the runner's RunInterrupted (a subclass) says where its checkpoint is
+        print(f"\n{exc}" if str(exc) else "\ninterrupted; the last checkpoint on disk is kept (resume with --resume)",
+              file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - sorted into input errors (exit 2) and bugs (re-raised)
+        msg = _user_error(exc)
+        if msg is None or os.environ.get("ROBUSTGAME_DEBUG"):
+            raise
+        print(f"error: {msg}", file=sys.stderr)
         return 2
-    except RunInterrupted as exc:
-        print(f"\n{exc}", file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:
-        print("\ninterrupted; the last checkpoint on disk is kept (resume with --resume)", file=sys.stderr)
-        return 130
+    finally:
+        if getattr(args, "no_progress", False):  # main() called in-process (tests, notebooks): undo the switch
+            from robustgame._progress import set_progress
+
+            set_progress(None)
 
 
 if __name__ == "__main__":

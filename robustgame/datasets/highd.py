@@ -84,7 +84,9 @@ def find_recordings(root: str | Path) -> tuple[Path, list[int]]:
 
 
 def _read_csv(path: Path, required: Sequence[str]):
-    import pandas as pd
+    from robustgame._optional import require
+
+    pd = require("pandas", "the highd dataset")
 
     if not path.exists():
         raise InvalidInputError(f"highD file {str(path)!r} is missing; every recording needs NN_tracks.csv, "
@@ -226,7 +228,9 @@ class HighDDataset(ForecastDataset):
         self.split_names = ("train", "test", "ood", "extra")
         self._all: dict[str, dict[str, np.ndarray]] | None = None
         # check every file's columns now (header only), so a wrong folder fails at make()
-        import pandas as pd
+        from robustgame._optional import require
+
+        pd = require("pandas", "the highd dataset")
 
         for r in self.recordings:
             for suffix, cols in (("tracks", TRACKS_COLUMNS), ("tracksMeta", META_COLUMNS),

@@ -136,7 +136,8 @@ class LaneChangeDataset(ForecastDataset):
         workers: processes used for simulation (1; trials are independent, so 2 cores give
             close to 2x).
         max_trials: give up on a split after this many trials (default 5·n + 100).
-        progress: show a tqdm progress bar while simulating.
+        progress: show a tqdm progress bar while simulating (also off where progress is off
+            globally: :func:`robustgame.runner.progress.set_progress`).
     """
 
     name = "lane_change"
@@ -271,8 +272,10 @@ class LaneChangeDataset(ForecastDataset):
                       "vy_absmax": float(np.abs(win[..., 3]).max())}
 
     def _generate(self, split: str) -> dict[str, np.ndarray]:
-        from tqdm.auto import tqdm
+        from robustgame._optional import require
+        from robustgame._progress import progress_bar
 
+        require("highway_env", "the lane_change dataset")
         from robustgame.datasets import _highway_sim as sim
 
         n = self.sizes[split]
@@ -293,7 +296,9 @@ class LaneChangeDataset(ForecastDataset):
             # highway-env code, never torch, so torch's thread pools in the parent do no harm.
             method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
             pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context(method))
-        bar = tqdm(total=n, desc=f"lane_change {split}", unit="window", disable=not self.progress)
+        # off with progress=False here, or everywhere with the CLI's --no-progress (set_progress(False))
+        bar = progress_bar(total=n, desc=f"lane_change {split}", unit="window", disable=not self.progress,
+                           leave=True)
         try:
             while len(samples) < n:
                 if trial >= max_trials:

@@ -1,0 +1,106 @@
+# ARIMA experiment at the paper's sizes (SPEC §4, paper §IV-B).
+#
+#   robustgame run configs/arima.yaml --out runs/arima
+#
+# Every component is named as registered (robustgame list); every key can be overridden on the
+# command line, e.g. `game.iterations=100 forecaster.hidden_size=32`.
+name: arima
+seed: 0
+device: cpu
+dtype: float32
+
+dataset:
+  name: arima
+  # s_{t+1} = mu + alpha s_t + beta w_{t-1} + w_t, mu, alpha, beta ~ U(ranges) per series, s_0 = 1,
+  # H = F = 25 (T = 50); sigma 0.01 (train/test/extra), 0.05 (OoD). alpha < 0.9 keeps the levels
+  # mu/(1 - alpha) within [0, 10] (the lab's earlier alpha ~ U(0, 1) spreads them by orders of magnitude).
+  n_train: 4000
+  n_test: 1000
+  n_ood: 1000
+  n_extra: 4000          # fresh training-distribution draws for the Data Added scheme
+  sigma: 0.01
+  sigma_ood: 0.05
+  alpha_range: [0.0, 0.9]
+  # the "real" split: windows of the real series bundled with statsmodels, rescaled to training levels
+
+forecaster:
+  name: mlp              # the paper's: Linear -> ReLU -> Linear on the flattened history
+  hidden_size: 64
+  num_layers: 2
+
+adversary:
+  name: mlp              # the paper's; its last layer starts at zero (no perturbation at first)
+  hidden_size: 64
+  num_layers: 2
+  # Bound on each perturbed value, |delta| < bound * std of the training histories (a scaled tanh;
+  # the paper has no bound). Our addition, because with lambda_f = lambda_a and H = F the adversary's
+  # best response is unbounded against any forecaster whose forecast moves one-for-one with the
+  # history's level: without it the game diverged on arima_quick (J swinging between -18 and +28,
+  # gradient norms ~100 after 150 iterations, Synthetic Adversarial costs 160-190 for every scheme;
+  # docs/reproduction.md). 0.05 std = 0.053 in series units, about one OoD innovation (sigma 0.05):
+  # the adversary may move each history step by about as much as the OoD noise does.
+  bound: 0.05
+
+controller:
+  # Reading of the paper's "A = C = Q = R = 1, B = -1" (SPEC §1): the forecast is the reference the
+  # state tracks and does NOT enter the dynamics (E = 0, C = 1):
+  #     x_{t+1} = x_t - u_t,   cost sum_t (x_t - r_t)^2 + u_t^2,   x_0 = 1.
+  # Why not the lab's earlier x_{t+1} = x_t - u_t + s_{t+1} (E = 1)? There the optimal plan nearly
+  # cancels the exogenous input whatever the forecast says (u_t ~ x_t), so the regret barely depends
+  # on the forecast and the game has little to play for; with E = 0 every forecast error changes the
+  # plan, which is what "the forecaster provides the MPC controller with a forecast to track" (§IV) says.
+  name: mpc_native
+  A: [[1.0]]
+  B: [[-1.0]]
+  Q: [[1.0]]
+  R: [[1.0]]
+  # Box constraints (paper §IV: "u_min <= u_t <= u_max, x_min <= x_t <= x_max"; values are ours):
+  # |u| <= 1 binds while the state climbs from x_0 = 1 to the series' level (up to ~9); the state box
+  # [-2, 12] contains every series of every split, so it only guards against wild forecasts.
+  u_min: [-1.0]
+  u_max: [1.0]
+  x_min: [-2.0]
+  x_max: [12.0]
+
+solver:
+  name: alternating_adam # the paper's: a forecaster Adam step, then an adversary Adam step
+  lr_min: 1.0e-3
+  lr_max: 1.0e-3
+
+game:
+  lambda_f: 2.0
+  lambda_a: 2.0
+  iterations: 500        # the paper reports an LNE after about 500 iterations
+  batch_size: null       # full batch, as in the paper
+  tol: null              # always play all iterations (gradient norms are logged and checked after)
+  scale_by_std: true     # norms of J in units of the training data's std
+
+pretrain:                # MSE on the original training set; every scheme starts here
+  epochs: 100
+  lr: 1.0e-3
+  batch_size: 256
+
+finetune:                # MSE fine-tuning of the baselines on their own training sets
+  epochs: 50
+  lr: 1.0e-3
+  batch_size: 256
+
+schemes:
+  run: [original, data_added, random, robust]
+  n_added: null          # = n_train: Data Added, Random and Robust each add 4000 examples
+  noise_std: 1.0         # Random: unit-variance noise on the normalised histories (SPEC §4)
+  noise_channels: all
+
+evaluation:
+  conditions: [original, ood, adversarial, real]
+  include_perturbation_penalty: false
+  ci: t
+  alternative: two-sided
+  n_trajectories: 3
+
+equilibrium:
+  enabled: true
+  n_samples: 1000
+
+checkpoint:
+  every_s: 180
