@@ -126,11 +126,16 @@ class NativeQP:
         umin, umax = problem.u_min.repeat(self.F), problem.u_max.repeat(self.F)
         eye = torch.eye(nz, dtype=f64)
         keep_u = torch.isfinite(umin) | torch.isfinite(umax)
-        rows.append(eye[keep_u])
+        if cq.K is None:  # z = U: the control rows are unit vectors
+            rows.append(eye[keep_u])
+            ox.append(torch.zeros(int(keep_u.sum()), self.n, dtype=f64))
+            orr.append(torch.zeros(int(keep_u.sum()), Fq, dtype=f64))
+        else:  # pre-stabilised: U = Mu z + Ux x0 + Ur Rf
+            rows.append(cq.Mu[keep_u])
+            ox.append(cq.Ux[keep_u])
+            orr.append(cq.Ur[keep_u])
         lo.append(umin[keep_u])
         hi.append(umax[keep_u])
-        ox.append(torch.zeros(int(keep_u.sum()), self.n, dtype=f64))
-        orr.append(torch.zeros(int(keep_u.sum()), Fq, dtype=f64))
         xmin, xmax = problem.x_min.repeat(self.F), problem.x_max.repeat(self.F)
         keep_x = torch.isfinite(xmin) | torch.isfinite(xmax)
         rows.append(cq.Gamma[keep_x])
@@ -210,6 +215,9 @@ class NativeQP:
         A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
         self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
+        self.stabilised = cq.K is not None  # z = V of u = Kx + v (see _condensed), not U
+        if self.stabilised:
+            self.Mu, self.Ux, self.Ur = (t.to(dtype=dtype, device=device) for t in (cq.Mu, cq.Ux, cq.Ur))
         # ADMM: ρ per row from the scale of D (constant rows are well balanced at ρ·D_ii ≈ 1)
         self.rho_base = 1.0 / self.D.diagonal().clamp_min(1e-12) if self.p else torch.zeros(0, dtype=f64)
 
@@ -249,6 +257,17 @@ class NativeQP:
             return x0.new_zeros(x0.shape[0])
         v = x0 @ self.const_ox.T + ref @ self.const_or.T
         return torch.maximum((v - self.const_hi).clamp_min(0), (self.const_lo - v).clamp_min(0)).amax(1)
+
+    def controls(self, x0: Tensor, ref: Tensor, z: Tensor) -> Tensor:
+        """Stacked controls ``[N, F·m]`` of the decision vector z (z itself unless pre-stabilised)."""
+        return z if not self.stabilised else z @ self.Mu.T + x0 @ self.Ux.T + ref @ self.Ur.T
+
+    def decision(self, x0: Tensor, ref: Tensor, U: Tensor) -> Tensor:
+        """The decision vector of stacked controls U ``[N, F·m]`` (inverse of :meth:`controls`)."""
+        if not self.stabilised:
+            return U
+        rhs = U - x0 @ self.Ux.T - ref @ self.Ur.T
+        return torch.linalg.solve_triangular(self.Mu, rhs.T, upper=False).T
 
     def states(self, x0: Tensor, ref: Tensor, z: Tensor) -> Tensor:
         """Planned states ``[N, F+1, n]`` from x0, the flat reference and z."""

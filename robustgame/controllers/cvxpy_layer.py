@@ -255,6 +255,9 @@ class MPCCvxpyLayers(ControllerBase):
         ref_ = reference.to(torch.float64)
         ref_flat = ref_.flatten(1)
         z, failed, state = self._layer_rows(x0_, ref_)
+        cq, nU = self.reference_qp.qp, self.reference_qp.qp.num_vars
+        if cq.K is not None:  # the layer's controls as the condensed problem's decision vector
+            z = torch.cat([cq.decision(x0_, ref_flat, z[:, :nU]), z[:, nU:]], 1)
         c, h = (t.detach().numpy() for t in self.reference_qp.qp_data(x0_, ref_flat))
         zn = z.detach().numpy()
         z_exact = np.array(zn)
@@ -289,13 +292,13 @@ class MPCCvxpyLayers(ControllerBase):
             x_fb, u_fb = self.reference_qp.solve_rows(x0_[idx], ref_[idx], row_ids=bad)
             z = z.index_copy(0, idx, torch.zeros(bad.size, z.shape[1], dtype=z.dtype))
             z_exact[bad] = 0.0
-        nU = self.reference_qp.qp.num_vars
         # forward value: the exact active-set point; gradient: cvxpylayers' (straight through)
         U = z[:, :nU] + (torch.from_numpy(z_exact[:, :nU]) - z[:, :nU]).detach()
         if bad.size:
-            U = U.index_copy(0, idx, u_fb.reshape(bad.size, nU))
+            U = U.index_copy(0, idx, cq.decision(x0_[idx], ref_flat[idx], u_fb.reshape(bad.size, nU)))
         raw = np.abs(zn[:, :nU] - z_exact[:, :nU]).max(1, initial=0.0)
         raw[bad] = np.nan
         self.last_info = {"fallback": torch.as_tensor(failed), "raw_error": torch.from_numpy(raw)}
-        x = self.reference_qp.qp.states(x0_, ref_flat, U)
+        x = cq.states(x0_, ref_flat, U)
+        U = cq.controls(x0_, ref_flat, U)
         return x.to(dtype), U.reshape(N, p.horizon, p.m).to(dtype)

@@ -66,6 +66,7 @@ class LQTracking(ControllerBase):
             )
         self.qp = CondensedQP.build(p)
         L = torch.linalg.cholesky(self.qp.H)  # the one factorisation the whole batch shares
+        # gains of the decision vector (the controls, unless the predictions are pre-stabilised)
         self.register_buffer("K_x0", -torch.cholesky_solve(self.qp.Gx, L), persistent=False)
         self.register_buffer("K_ref", -torch.cholesky_solve(self.qp.Gr, L), persistent=False)
 
@@ -74,6 +75,7 @@ class LQTracking(ControllerBase):
         dtype = x0.dtype
         x0_ = x0.to(torch.float64)
         ref = reference.to(torch.float64).flatten(1)
-        U = x0_ @ self.K_x0.T + ref @ self.K_ref.T
-        x = self.qp.states(x0_, ref, U)
+        z = x0_ @ self.K_x0.T + ref @ self.K_ref.T
+        x = self.qp.states(x0_, ref, z)
+        U = self.qp.controls(x0_, ref, z)
         return x.to(dtype), U.reshape(-1, p.horizon, p.m).to(dtype)

@@ -218,9 +218,10 @@ class NativeMPC(ControllerBase):
             if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
                 r = found.qp_rows
                 _, u_fb = self._fallback().solve_rows(x0c[r], reference.to(cdt)[r], row_ids=r.tolist())
-                z = z.index_copy(0, r, u_fb.reshape(r.numel(), -1).to(cdt))
+                z = z.index_copy(0, r, qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt)))
         x = qp.states(x0c, ref, z)
-        return x.to(out_dtype), z.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
+        u = qp.controls(x0c, ref, z)
+        return x.to(out_dtype), u.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
 
     def _search(self, qp: NativeQP, x0: Tensor, ref: Tensor) -> _Found:
         N = x0.shape[0]
@@ -327,7 +328,7 @@ class NativeMPC(ControllerBase):
             f"re-solved by its PIQP fallback (mpc_qp); stats_dict()['fallback_rows'] counts them",
             SolverFallbackWarning, stacklevel=5,
         )
-        zb = u_fb.reshape(rows.numel(), -1).to(qp.dtype)
+        zb = qp.decision(x0[rows], ref[rows], u_fb.reshape(rows.numel(), -1).to(qp.dtype))
         zt[bad] = zb
         lb, hb = lo[bad], hi[bad]
         Az = zb @ qp.A.T

@@ -142,7 +142,7 @@ class MPCQP(ControllerBase):
         """The rows' ``(c [N, nz], h [N, p])`` in float64, differentiable in x0 and the reference."""
         cqp, N = self.qp, x0.shape[0]
         c = cqp.linear_term(x0, ref_flat)
-        h_u = cqp.h_u.expand(N, -1)
+        h_u = cqp.control_rhs(x0, ref_flat)
         h_x = cqp.state_rhs(x0, ref_flat)
         if self.num_slacks:
             # the condensed objective is half the MPC cost, so the penalty enters halved too
@@ -178,8 +178,8 @@ class MPCQP(ControllerBase):
                 raise err(f"mpc_qp: {what} for batch row(s) {_rows(bad)}{hint}")
         z = QPFunction.apply(c, h, sols)
         nU = self.qp.num_vars
-        U = z[:, :nU]
-        x = self.qp.states(x0_, ref, U)
+        U = self.qp.controls(x0_, ref, z[:, :nU])
+        x = self.qp.states(x0_, ref, z[:, :nU])
         self.last_info = {
             "num_active": torch.tensor([int((s.active < self._num_bound_rows).sum()) for s in sols]),
             "polished": torch.tensor([s.polished for s in sols]),
