@@ -60,3 +60,7 @@ class RunLockedError(RunFolderError):
 class CorruptFileError(RobustGameError, ValueError):
     """A file the runner reads back (checkpoint, ``results.json``) is empty, truncated or foreign;
     the message starts with what it is and names the file: ``corrupt checkpoint: <path>: ...``."""
+
+
+class TooFewSamplesWarning(UserWarning):
+    """Confidence intervals or p-values were computed from too few samples to mean much."""

@@ -32,6 +32,7 @@ import difflib
 import fnmatch
 import importlib
 import inspect
+import logging
 import os
 import pkgutil
 import threading
@@ -61,6 +62,7 @@ _BUILTIN_PACKAGES = {
 }
 
 T = TypeVar("T")
+log = logging.getLogger("robustgame.registry")
 
 
 @dataclass(frozen=True)
@@ -143,6 +145,10 @@ class Registry:
                         f"Choose another name, or pass override=True to replace it on purpose."
                     )
                 origin = source or getattr(factory, "__module__", "") or ""
+                if name in table:  # override=True: replacing someone's component is never silent
+                    old = table[name]
+                    log.warning("%s %r from %s replaces the one from %s (override=True)", kind, name,
+                                origin or repr(factory), old.source or repr(old.factory))
                 table[name] = ComponentSpec(kind, name, factory, dict(defaults or {}), origin)
             return factory
 
@@ -234,7 +240,7 @@ class Registry:
                 obj = ep.load()
                 if callable(obj) and not inspect.ismodule(obj):
                     obj(self)
-            except Exception as exc:  # a broken plugin must not break the library
+            except (Exception, SystemExit) as exc:  # a broken plugin, even one calling sys.exit, is skipped
                 self.failed_plugins[ep.name] = f"{type(exc).__name__}: {exc}"
                 warnings.warn(
                     f"robustgame plugin {ep.name!r} ({ep.value}) failed to load and was skipped: "

@@ -14,8 +14,10 @@ Safety:
   renamed over the target with :func:`os.replace` (atomic on POSIX and Windows), so an
   interrupted generation leaves either no file or the old one, never a truncated one;
 * reads use ``np.load(allow_pickle=False)``: a cache file can hold arrays only, never code;
-* a file that fails to load, or whose stored parameters differ from the requested ones,
-  is treated as missing (with a warning) and regenerated.
+* a file that fails to load, whose stored parameters differ from the requested ones, or
+  whose arrays do not match the SHA-256 stored beside them (an edited, added or removed
+  array, or a file of an older format without one), is treated as missing (with a warning)
+  and regenerated.
 
 The directory is ``cache_dir`` if given, else ``$ROBUSTGAME_CACHE``, else
 ``~/.cache/robustgame``.
@@ -34,9 +36,20 @@ import numpy as np
 
 from robustgame.atomic_io import atomic_path, atomic_write_text
 
-__all__ = ["DiskCache", "default_cache_dir", "params_key", "atomic_savez", "atomic_write_text"]
+__all__ = ["DiskCache", "default_cache_dir", "params_key", "content_hash", "atomic_savez", "atomic_write_text"]
 
 _PARAMS_ENTRY = "__params__"
+_HASH_ENTRY = "__sha256__"
+
+
+def content_hash(arrays: Mapping[str, np.ndarray]) -> str:
+    """SHA-256 of every array's name, dtype, shape and bytes, in name order."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(json.dumps([k, a.dtype.str, list(a.shape)]).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def default_cache_dir() -> Path:
@@ -67,6 +80,15 @@ def atomic_savez(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
         np.savez(fh, **arrays)
 
 
+def _savez_checked(path: Path, arrays: Mapping[str, np.ndarray], full: Mapping[str, Any]) -> None:
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
+    for k in (_PARAMS_ENTRY, _HASH_ENTRY):
+        if k in arrays:
+            raise ValueError(f"{k!r} is a reserved name in cache files")
+    atomic_savez(path, {**arrays, _PARAMS_ENTRY: np.asarray(_canonical(full)),
+                        _HASH_ENTRY: np.asarray(content_hash(arrays))})
+
+
 class DiskCache:
     """Generated splits on disk, one ``.npz`` per (dataset, split, parameters)."""
 
@@ -89,8 +111,14 @@ class DiskCache:
                           RuntimeWarning, stacklevel=3)
             return None
         stored = arrays.pop(_PARAMS_ENTRY, None)
+        digest = arrays.pop(_HASH_ENTRY, None)
         if stored is None or str(stored) != expected:
             warnings.warn(f"cache file {path} was written for other parameters; regenerating.", RuntimeWarning,
+                          stacklevel=3)
+            return None
+        if digest is None or str(digest) != content_hash(arrays):
+            warnings.warn(f"cache file {path} does not match its stored content hash (its arrays were changed, "
+                          f"added or removed, or it predates content hashes); regenerating.", RuntimeWarning,
                           stacklevel=3)
             return None
         return arrays
@@ -98,7 +126,7 @@ class DiskCache:
     def _write(self, path: Path, params: Mapping[str, Any], split: str, dataset: str,
                arrays: Mapping[str, np.ndarray]) -> None:
         full = {"dataset": dataset, "split": split, **params}
-        atomic_savez(path, {**arrays, _PARAMS_ENTRY: np.asarray(_canonical(full))})
+        _savez_checked(path, arrays, full)
         atomic_write_text(path.with_suffix(".json"), json.dumps(full, sort_keys=True, indent=1) + "\n")
 
     def load(self, dataset: str, split: str, params: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
@@ -116,6 +144,5 @@ class DiskCache:
 
     def save_normalizer(self, dataset: str, params: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Path:
         path = self.path(dataset, "train", params, ".normalizer.npz")
-        full = {"dataset": dataset, "split": "train", **params}
-        atomic_savez(path, {**arrays, _PARAMS_ENTRY: np.asarray(_canonical(full))})
+        _savez_checked(path, arrays, {"dataset": dataset, "split": "train", **params})
         return path

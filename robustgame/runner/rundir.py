@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
-from robustgame.errors import CorruptFileError, RunFolderError, RunLockedError
+from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, RunLockedError
 from robustgame.runner import checkpoint
 from robustgame.runner.config import dump_config, read_config_file
 
@@ -124,6 +124,44 @@ class RunDir:
                 if not isinstance(entry, dict) or not {"mean", "ci95", "per_sample"} <= set(entry):
                     return False
         return True
+
+    def resumable(self, config: Mapping[str, Any] | None = None) -> bool:
+        """A checkpoint and a readable ``config.yaml`` (equal to ``config``, as plain JSON data,
+        when given).
+
+        Raises:
+            RunFolderError: the folder holds an unfinished run of another configuration.
+        """
+        if not (self.checkpoint_path.is_file() and self.config_path.is_file()):
+            return False
+        if config is None:
+            return True
+        try:
+            saved = json.loads(json.dumps(self.read_config()))
+        except ConfigError:
+            return False  # nothing trustworthy to continue: the run starts again
+        if saved != config:
+            raise RunFolderError(f"{self.path} holds an unfinished run of another configuration; use another --out, "
+                                 f"or delete the folder to start that run again")
+        return True
+
+    def state(self, config: Mapping[str, Any] | None = None) -> str:
+        """``"finished"`` (see :meth:`is_finished`), ``"failed"`` (an ``error.txt``: the last
+        attempt failed, whether or not it left a checkpoint), ``"resumable"`` (see
+        :meth:`resumable`) or ``"new"``.
+
+        Raises:
+            RunFolderError: the folder holds a run of another configuration than ``config``.
+        """
+        if self.is_finished():
+            if config is not None and self.read_results()["config"] != config:
+                raise RunFolderError(f"{self.path} holds a finished run of another configuration; a sweep restarted "
+                                     f"in the same DIR must use the same configuration and overrides (or use "
+                                     f"another --out)")
+            return "finished"
+        if (self.path / self.ERROR).is_file():
+            return "failed"
+        return "resumable" if self.resumable(config) else "new"
 
     def _foreign(self) -> list[str]:
         """Entries of the folder other than our lock file."""

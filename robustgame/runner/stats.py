@@ -8,14 +8,34 @@ straight into ``results.json``.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Sequence
 
 import numpy as np
 from scipy import stats as _st
 
-from robustgame.errors import InvalidInputError, ShapeError
+from robustgame.errors import InvalidInputError, ShapeError, TooFewSamplesWarning
 
-__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "improvement_pct", "summarize"]
+__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "improvement_pct", "summarize",
+           "MIN_SAMPLES", "TooFewSamplesWarning"]
+
+#: Below this many samples (or pairs) the statistics warn: it is the smallest n at which the
+#: exact two-sided Wilcoxon test can reach p < 0.05 (its floor is 2/2ⁿ), and with n = 1 an
+#: interval has zero width and the test has nothing to rank.
+MIN_SAMPLES = 6
+
+
+def _warn_few(n: int, what: str) -> None:
+    if n >= MIN_SAMPLES:
+        return
+    if what == "interval":
+        msg = (f"a confidence interval from {n} sample{'s' if n != 1 else ''}: fewer than {MIN_SAMPLES} say little "
+               f"(with 1 the interval has zero width, which reads as certainty)")
+    else:
+        msg = (f"a Wilcoxon p-value from {n} pair{'s' if n != 1 else ''}: with n pairs the exact two-sided p cannot "
+               f"go below 2/2^n = {min(1.0, 2 * 0.5 ** n):.3g} (with 1 pair it is 1), so it cannot show a difference")
+    warnings.warn(msg + "; use more test examples (e.g. a larger n_test) or seeds", TooFewSamplesWarning,
+                  stacklevel=3)
 
 
 def _as_array(x: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
@@ -61,6 +81,7 @@ def mean_ci(
 ) -> tuple[float, tuple[float, float]]:
     """``(mean, (lo, hi))`` with the interval of ``method`` (``"t"`` or ``"bootstrap"``)."""
     a = _as_array(x, "x")
+    _warn_few(a.size, "interval")
     if method == "t":
         ci = t_interval(a, level)
     elif method == "bootstrap":
@@ -83,6 +104,7 @@ def wilcoxon_p(
     b = _as_array(baseline, "baseline")
     if r.shape != b.shape:
         raise ShapeError(f"a paired test needs equal lengths, got {r.size} and {b.size} per-sample costs")
+    _warn_few(r.size, "p")
     d = r - b
     if not np.any(d != 0):
         return 1.0

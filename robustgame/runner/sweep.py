@@ -39,9 +39,12 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import yaml
 
-from robustgame.errors import ConfigError
-from robustgame.runner.checkpoint import atomic_path, atomic_write_text
-from robustgame.runner.config import ExperimentConfig, apply_overrides, config_from_dict
+from robustgame.atomic_io import atomic_path, atomic_write_text
+from robustgame.errors import ConfigError, RobustGameError, RunLockedError
+from robustgame.runner import sweep_summary
+from robustgame.runner.config import (ExperimentConfig, apply_overrides, config_from_dict, dump_config,
+                                      read_config_file, safe_load)
+from robustgame.runner.rundir import RunDir
 
 __all__ = [
     "SweepRun",
@@ -60,8 +63,7 @@ __all__ = [
 log = logging.getLogger("robustgame.sweep")
 
 #: The file a failed run leaves in its folder: the exception and its traceback.
-ERROR_FILE = "error.txt"
-_CHECKPOINT = "checkpoints/latest.pt"
+ERROR_FILE = RunDir.ERROR
 _PLAN_FILE = "sweep.yaml"
 
 
@@ -107,8 +109,9 @@ def _split_top_level(raw: str) -> list[str]:
 def parse_grid(items: Sequence[str] | Mapping[str, Sequence[Any]]) -> dict[str, list[Any]]:
     """``["game.lambda_f=1,2,5", "controller.u_min=[-1],[-2]"]`` -> ``{key: [values]}``.
 
-    Values are parsed with ``yaml.safe_load`` like the runner's overrides; commas inside
-    brackets belong to the value. A mapping is checked and returned as lists.
+    Values are parsed by the runner's own YAML reader (:func:`~robustgame.runner.config.safe_load`,
+    so ``1e-3`` is a number, as in a configuration file); commas inside brackets belong to the
+    value. A mapping is checked and returned as lists.
     """
     if isinstance(items, Mapping):
         grid = {str(k): list(v) if isinstance(v, (list, tuple)) else [v] for k, v in items.items()}
@@ -126,7 +129,7 @@ def parse_grid(items: Sequence[str] | Mapping[str, Sequence[Any]]) -> dict[str, 
                 if not part.strip():
                     raise ConfigError(f"--grid item {item!r} has an empty value; write {key}=v1,v2,...")
                 try:
-                    values.append(yaml.safe_load(part))
+                    values.append(safe_load(part))
                 except yaml.YAMLError as exc:
                     raise ConfigError(f"--grid item {item!r}: {part!r} is not valid YAML ({exc})") from None
             grid[key] = values
@@ -227,6 +230,13 @@ def _plain(cfg: ExperimentConfig) -> dict[str, Any]:
     return json.loads(json.dumps(cfg.to_dict()))
 
 
+def _as_override(value: Any) -> str:
+    """A grid value as the text of an override that reads back equal (``.inf`` for infinity,
+    which JSON cannot write)."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=1 << 30)
+    return text.removesuffix("\n...\n").strip()
+
+
 def plan_sweep(
     config: str | Path | Mapping[str, Any],
     seeds: str | Iterable[int],
@@ -259,17 +269,8 @@ def plan_sweep(
             raise ConfigError(f"{key} is both swept (--grid) and overridden ({item}); keep one")
     if isinstance(config, Mapping):
         data, config_path = dict(config), None
-    else:
-        p = Path(config)
-        if not p.is_file():
-            raise ConfigError(f"configuration file {str(p)!r} does not exist")
-        try:
-            data = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{p} does not hold a mapping of sections")
-        config_path = str(p)
+    else:  # the reader `robustgame run` uses (YAML 1.2 floats, no aliases, named errors)
+        data, config_path = read_config_file(config), str(config)
     base = apply_overrides(data, overrides)
     out = Path(out).absolute()  # workers need not share this process's working directory
     keys = list(grid_d)
@@ -283,7 +284,7 @@ def plan_sweep(
             name = f"{name}__{names[name]}"
         else:
             names[name] = 0
-        point_data = apply_overrides(base, [f"{k}={json.dumps(v)}" for k, v in values.items()])
+        point_data = apply_overrides(base, [f"{k}={_as_override(v)}" for k, v in values.items()])
         for seed in seed_list:
             d = dict(point_data)
             d["seed"] = seed
@@ -303,11 +304,8 @@ def load_plan(out: str | Path) -> SweepPlan:
     if not path.is_file():
         raise ConfigError(f"{path} does not exist: is {out} the --out directory of a sweep? "
                           f"(to start one, give a configuration file, --seeds and --grid)")
-    try:
-        saved = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
-    if not isinstance(saved, Mapping) or not isinstance(saved.get("base"), Mapping):
+    saved = read_config_file(path)
+    if not isinstance(saved.get("base"), Mapping):
         raise ConfigError(f"{path} does not hold a sweep's plan (no 'base' configuration); start it again "
                           f"with its configuration file")
     plan = plan_sweep(saved["base"], saved["seeds"], saved["grid"], out)
@@ -316,71 +314,31 @@ def load_plan(out: str | Path) -> SweepPlan:
 
 
 # -- the state of one run on disk ------------------------------------------------------------
-def _complete_results(results: Any) -> bool:
-    if not isinstance(results, dict):
-        return False
-    from robustgame.runner.report import RESULT_KEYS
-
-    if any(k not in results for k in RESULT_KEYS):
-        return False
-    cfg = results["config"]
-    schemes = cfg.get("schemes", {}).get("run", [])
-    conds = cfg.get("evaluation", {}).get("conditions", [])
-    for s in schemes:
-        for c in conds:
-            entry = results["schemes"].get(s, {}).get(c)
-            if not isinstance(entry, dict) or not {"mean", "ci95", "per_sample"} <= set(entry):
-                return False
-    return True
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def run_state(out_dir: str | Path, config: Mapping[str, Any] | None = None) -> str:
-    """What a run folder holds: ``"finished"``, ``"resumable"`` (a checkpoint of the same
-    configuration), ``"failed"`` (an ``error.txt`` and nothing to resume) or ``"new"``.
+    """What a run folder holds: ``"finished"``, ``"failed"``, ``"resumable"`` or ``"new"``
+    (see :meth:`RunDir.state <robustgame.runner.rundir.RunDir.state>`).
 
     Raises:
-        ConfigError: the folder holds a run of another configuration (a different sweep in
+        RunFolderError: the folder holds a run of another configuration (a different sweep in
             the same ``DIR``): choose another ``--out``, or delete the folder.
     """
-    out = Path(out_dir)
-    res_path = out / "results.json"
-    if res_path.is_file():
-        results = _read_json(res_path)
-        if _complete_results(results):
-            if config is not None and results["config"] != config:
-                raise ConfigError(f"{out} holds a finished run of another configuration; a sweep restarted in "
-                                  f"the same DIR must use the same configuration and overrides (or use another --out)")
-            return "finished"
-    saved = out / "config.yaml"
-    if (out / _CHECKPOINT).is_file() and saved.is_file():
-        try:
-            saved_cfg = yaml.safe_load(saved.read_text())
-        except (OSError, yaml.YAMLError):
-            saved_cfg = None
-        if config is None or json.loads(json.dumps(saved_cfg)) == config:
-            return "resumable"
-        raise ConfigError(f"{out} holds an unfinished run of another configuration; use another --out, or delete "
-                          f"the folder to start that run again")
-    return "failed" if (out / ERROR_FILE).is_file() else "new"
+    return RunDir(out_dir).state(config)
 
 
 def is_finished(out_dir: str | Path, config: Mapping[str, Any] | None = None) -> bool:
     """Whether ``out_dir`` holds a complete ``results.json`` (of ``config``, if given)."""
     try:
         return run_state(out_dir, config) == "finished"
-    except ConfigError:
+    except RobustGameError:
         return False
 
 
 def _clear(out: Path) -> None:
-    """Remove what an unusable earlier attempt left (a failure, a half-started run)."""
+    """Remove what an unusable earlier attempt left (a failure, a half-started run); never the
+    folder of a run that a live process holds."""
+    holder = RunDir(out).holder()
+    if holder is not None:
+        raise RunLockedError(f"{out} is in use by {holder}; is another sweep running in the same DIR?")
     if out.is_dir():
         shutil.rmtree(out)
 
@@ -419,13 +377,14 @@ def execute_run(config: Mapping[str, Any], out_dir: str, resume: bool, threads: 
             target = tmp / "run"
         cfg = config_from_dict(config)
         if not send_files:
-            state = run_state(target, config)
-            if state == "finished":
+            rd = RunDir(target)
+            if rd.state(config) == "finished":
                 out["status"] = "finished"
                 return out
-            resume = state == "resumable"
+            resume = rd.resumable(config)  # a failed attempt's checkpoint is continued too
             if not resume:
                 _clear(target)
+            (target / ERROR_FILE).unlink(missing_ok=True)  # this attempt writes its own
         try:
             run_experiment(None if resume else cfg, target, resume=resume, progress=False)
             out["status"] = "finished"
@@ -501,8 +460,6 @@ def run_sweep(
     Returns:
         the summary (also written to ``summary.json``, ``summary.md`` and ``sensitivity.png``).
     """
-    from robustgame.runner import sweep_summary
-
     say = echo or (lambda _msg: None)
     if cpus_per_task <= 0:
         raise ConfigError(f"cpus_per_task must be positive, got {cpus_per_task}")
@@ -510,16 +467,21 @@ def run_sweep(
         raise ConfigError(f"max_concurrent must be at least 1, got {max_concurrent}")
     t_start = time.perf_counter()
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    plan.out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(plan.out / _PLAN_FILE, yaml.safe_dump(plan.to_dict(), sort_keys=False))
+    with RunDir(plan.out).claim():  # one sweep at a time in a DIR
+        return _run_sweep(plan, address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say,
+                          t_start, started)
 
+
+def _run_sweep(plan, address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say, t_start, started):
+    atomic_write_text(plan.out / _PLAN_FILE, dump_config(plan.to_dict()))
     todo: list[tuple[SweepRun, bool]] = []
     n_done = 0
     for run in plan.runs:
-        state = run_state(run.out_dir, run.config)
+        rd = RunDir(run.out_dir)
+        state = rd.state(run.config)
         if state == "finished":
             n_done += 1
-        elif state == "resumable" and not send_files:
+        elif state in ("resumable", "failed") and not send_files and rd.resumable(run.config):
             todo.append((run, True))
         else:
             _clear(run.out_dir)
@@ -536,11 +498,11 @@ def run_sweep(
             raise ConfigError('sweeps run on Ray, which is not installed: pip install "ray>=2.9" '
                               '(or the extra, pip install "robustgame[sweep]")') from None
 
-        started = _init_ray(address, num_cpus)
+        ray_started = _init_ray(address, num_cpus)  # not `started`: that is the call's start time
         try:
             outcomes = _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say)
         finally:
-            if started:
+            if ray_started:
                 ray.shutdown()
 
     wall = time.perf_counter() - t_start
@@ -562,6 +524,13 @@ def run_sweep(
     say(f"sweep {plan.out}: {summary['n_finished']}/{summary['n_runs']} runs finished, {summary['n_failed']} failed; "
         f"{wall:.0f} s. Wrote summary.json, summary.md" + (", sensitivity.png" if summary.get("figure") else ""))
     return summary
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say) -> dict[str, dict[str, Any]]:

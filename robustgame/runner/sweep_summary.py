@@ -25,9 +25,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.runner import stats
-from robustgame.runner.checkpoint import atomic_write_json, atomic_write_text
 from robustgame.runner.config import BASELINES
+from robustgame.runner.rundir import RunDir
 
 __all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
 
@@ -42,16 +43,15 @@ def min_attainable_p(n: int, alternative: str = "two-sided") -> float:
 
 
 def _load_run(run) -> tuple[str, Any]:
-    from robustgame.runner.sweep import ERROR_FILE, run_state
-
+    rd = RunDir(run.out_dir)
     try:
-        state = run_state(run.out_dir, run.config)
+        state = rd.state(run.config)
     except Exception as exc:  # another sweep's run in this folder: reported, not summarised
         return "failed", f"{type(exc).__name__}: {exc}"
     if state == "finished":
-        return "finished", json.loads((run.out_dir / "results.json").read_text())
+        return "finished", rd.read_results()
     if state == "failed":
-        text = (run.out_dir / ERROR_FILE).read_text().strip()
+        text = (rd / rd.ERROR).read_text(errors="replace").strip()
         return "failed", text.splitlines()[0] if text else "failed (no message)"
     return "missing", None
 
