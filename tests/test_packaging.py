@@ -140,3 +140,20 @@ def test_the_core_runs_without_the_extras():
     out = subprocess.run([sys.executable, "-c", CORE_WITHOUT_EXTRAS], capture_output=True, text=True, timeout=180,
                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stdout + out.stderr
+
+
+def test_environment_records_versions_and_the_commit():
+    import json
+    from importlib import metadata
+
+    import torch
+
+    from robustgame.runner.environment import environment_info
+
+    env = json.loads(json.dumps(environment_info()))  # plain JSON data
+    assert env["packages"]["torch"] == torch.__version__
+    assert env["packages"]["robustgame"] == metadata.version("robustgame")
+    assert env["packages"]["numpy"] == metadata.version("numpy")
+    if (ROOT / ".git").exists():
+        sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+        assert env["git"]["commit"] == sha.strip()
