@@ -1,6 +1,6 @@
 """The component registry: components are made by *name*, never by import path.
 
-Five kinds of component exist (:data:`KINDS`). A class or factory joins the registry with
+Six kinds of component exist (:data:`KINDS`). A class or factory joins the registry with
 the :func:`register` decorator; :func:`make` builds one from keyword arguments (as read
 from a configuration file); :func:`available` lists the names.
 
@@ -51,7 +51,7 @@ from robustgame.errors import (
 __all__ = ["KINDS", "ENTRY_POINT_GROUP", "ComponentSpec", "Registry", "register", "make", "available", "spec"]
 
 #: The kinds of component, each with its package of built-in implementations.
-KINDS: tuple[str, ...] = ("dataset", "forecaster", "adversary", "controller", "solver")
+KINDS: tuple[str, ...] = ("dataset", "forecaster", "adversary", "controller", "solver", "prior")
 ENTRY_POINT_GROUP = "robustgame.plugins"
 _BUILTIN_PACKAGES = {
     "dataset": "robustgame.datasets",
@@ -59,6 +59,7 @@ _BUILTIN_PACKAGES = {
     "adversary": "robustgame.adversaries",
     "controller": "robustgame.controllers",
     "solver": "robustgame.solvers",
+    "prior": "robustgame.priors",
 }
 
 T = TypeVar("T")
@@ -268,7 +269,7 @@ def register(
     """Register a class or factory as the component ``name`` of ``kind``.
 
     Args:
-        kind: ``"dataset"``, ``"forecaster"``, ``"adversary"``, ``"controller"`` or ``"solver"``.
+        kind: ``"dataset"``, ``"forecaster"``, ``"adversary"``, ``"controller"``, ``"solver"`` or ``"prior"``.
         name: the name configurations use.
         defaults: keyword arguments used unless :func:`make` is given others.
         override: replace an existing registration instead of raising.

@@ -1,0 +1,69 @@
+"""Priors that extrapolate each channel on its own: the last value, and a least-squares line."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from robustgame.errors import ConfigError
+from robustgame.priors.base import PriorBase
+from robustgame.registry import register
+
+__all__ = ["Persistence", "LinearTrend", "line_fit_weights"]
+
+
+@register("prior", "persistence")
+class Persistence(PriorBase):
+    """Every future step is the last observed value: ``prior[:, t, j] = history[:, -1, src[j]]``.
+
+    ``src`` maps each future channel to the history channel it continues
+    (:meth:`PriorBase.source_channels`: the dataset's ``ego_channels``, or the identity when p = q).
+    """
+
+    def __init__(self, history_len: int, in_channels: int, horizon: int, out_channels: int, *,
+                 dataset_info: Any = None) -> None:
+        super().__init__(history_len, in_channels, horizon, out_channels, dataset_info=dataset_info)
+        self.src = self.source_channels()
+
+    def _prior(self, history: Tensor) -> Tensor:
+        return history[:, -1:, self.src].expand(-1, self.horizon, -1)
+
+
+def line_fit_weights(window: int, horizon: int, dtype: torch.dtype = torch.float64) -> Tensor:
+    """``W [F, k]``: the least-squares line through k equally spaced values, evaluated 1..F steps
+    after the last one, is ``W @ values``."""
+    tau = torch.arange(window, dtype=torch.float64) - (window - 1) / 2  # centred: better conditioned
+    X = torch.stack([torch.ones_like(tau), tau], 1)  # [k, 2]
+    ahead = (window - 1) / 2 + torch.arange(1, horizon + 1, dtype=torch.float64)
+    Xf = torch.stack([torch.ones_like(ahead), ahead], 1)  # [F, 2]
+    return (Xf @ torch.linalg.solve(X.T @ X, X.T)).to(dtype)
+
+
+@register("prior", "linear_trend")
+class LinearTrend(PriorBase):
+    """A least-squares line through each channel's last ``window`` values, extrapolated F steps.
+
+    Args:
+        window: k ≥ 2 steps fitted (default 5; at most H).
+        (others: see :class:`PriorBase`; channels map as for ``persistence``)
+    """
+
+    def __init__(self, history_len: int, in_channels: int, horizon: int, out_channels: int, window: int = 5, *,
+                 dataset_info: Any = None) -> None:
+        super().__init__(history_len, in_channels, horizon, out_channels, dataset_info=dataset_info)
+        if isinstance(window, bool) or not isinstance(window, int) or not 2 <= window <= history_len:
+            raise ConfigError(f"linear_trend window must be an integer in [2, history_len = {history_len}] "
+                              f"(two points make a line), got {window!r}")
+        self.window = window
+        self.src = self.source_channels()
+        # float64 until the module is cast; derived from (window, horizon), so not in the state_dict
+        self.register_buffer("weights", line_fit_weights(window, horizon), persistent=False)
+
+    def _prior(self, history: Tensor) -> Tensor:
+        recent = history[:, -self.window:, self.src]  # [N, k, q]
+        return torch.einsum("fk,nkq->nfq", self.weights.to(history.dtype), recent)
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, window={self.window}"
