@@ -88,3 +88,72 @@ def test_improvement_and_summary():
     assert s["mean"] == 2.0 and s["per_sample"] == [1.0, 2.0, 3.0] and s["ci95"][0] < 2.0 < s["ci95"][1]
     with pytest.raises(InvalidInputError, match="non-finite"):
         stats.summarize([1.0, float("nan")])
+
+
+# -- against scipy, and in a finished run --------------------------------------------------------
+def _scipy_bootstrap(x, n_resamples, seed, level=0.95):
+    import inspect
+
+    from scipy.stats import bootstrap
+
+    seeded = "rng" if "rng" in inspect.signature(bootstrap).parameters else "random_state"
+    res = bootstrap((np.asarray(x),), np.mean, n_resamples=n_resamples, confidence_level=level,
+                    method="percentile", vectorized=True, **{seeded: np.random.default_rng(seed)})
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+@pytest.mark.parametrize("n", [2, 7, 150])
+def test_t_interval_is_scipys(n):
+    from scipy.stats import sem, t
+
+    x = np.random.default_rng(n).gamma(2.0, size=n)
+    for level in (0.9, 0.95):
+        want = t.interval(level, n - 1, loc=x.mean(), scale=sem(x))
+        assert stats.t_interval(x, level) == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize(("n", "resamples"), [(37, 1000), (400, 6000)])  # 400 x 6000 is drawn in chunks
+def test_bootstrap_interval_is_scipys_percentile_bootstrap(n, resamples):
+    x = np.random.default_rng(n).lognormal(size=n)
+    got = stats.bootstrap_interval(x, n_resamples=resamples, seed=11)
+    assert got == pytest.approx(_scipy_bootstrap(x, resamples, 11), rel=1e-12, abs=1e-12)
+    assert got != pytest.approx(_scipy_bootstrap(x, resamples, 12), rel=1e-9)  # the seed matters
+
+
+@pytest.fixture(scope="module")
+def one_sided(tmp_path_factory, tiny):
+    """A tiny run with a one-sided test and bootstrap intervals."""
+    from robustgame.runner import run_experiment
+
+    cfg = tiny("schemes.run=[original, random, robust]", "evaluation.conditions=[original, ood]",
+               "evaluation.alternative=less", "evaluation.ci=bootstrap", "evaluation.bootstrap_samples=2000",
+               "equilibrium.enabled=false")
+    return run_experiment(cfg, tmp_path_factory.mktemp("one_sided") / "run", progress=False)
+
+
+def test_a_run_reports_scipys_bootstrap_intervals(one_sided):
+    seed, n = one_sided["config"]["seed"], one_sided["config"]["evaluation"]["bootstrap_samples"]
+    for scheme, conds in one_sided["schemes"].items():
+        for cond, entry in conds.items():
+            want = _scipy_bootstrap(entry["per_sample"], n, seed)
+            assert entry["ci95"] == pytest.approx(want, rel=1e-12, abs=1e-12), (scheme, cond)
+
+
+def test_a_one_sided_run_tests_whether_robusts_costs_are_lower(one_sided):
+    """``alternative: less`` means robust < baseline: Wilcoxon on (robust, baseline), in that order."""
+    from scipy.stats import wilcoxon
+
+    s = one_sided["schemes"]
+    for base, row in one_sided["wilcoxon_p"].items():
+        for cond, p in row.items():
+            r, b = np.asarray(s["robust"][cond]["per_sample"]), np.asarray(s[base][cond]["per_sample"])
+            right = wilcoxon(r, b, alternative="less").pvalue
+            swapped = wilcoxon(b, r, alternative="less").pvalue
+            assert abs(right - swapped) > 1e-3, "this run cannot tell the argument order apart"
+            assert p == pytest.approx(right, rel=1e-9), f"robust vs {base} on {cond}: p = {p}, want {right}"
+            # and with the direction of the effect: p < 1/2 exactly when the signed-rank sum of the
+            # positive differences r − b lies below its null mean n(n + 1)/4 (robust mostly lower)
+            d = (r - b)[r != b]
+            w_plus = (np.argsort(np.argsort(np.abs(d))) + 1)[d > 0].sum()
+            assert w_plus != len(d) * (len(d) + 1) / 4
+            assert (p < 0.5) == (w_plus < len(d) * (len(d) + 1) / 4)
