@@ -47,6 +47,7 @@ motion of x given ``frameRate``), and files without a single usable pair raise
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -83,7 +84,13 @@ def find_recordings(root: str | Path) -> tuple[Path, list[int]]:
     raise InvalidInputError(f"no highD recordings (files named NN_tracks.csv) in {str(root)!r} or its data/ folder.")
 
 
-def _read_csv(path: Path, required: Sequence[str]):
+#: Columns that must hold numbers (text there is an error, not a silent conversion).
+_NUMERIC = {"tracks": [c for c in TRACKS_COLUMNS], "tracksMeta": ["id", "drivingDirection", "numLaneChanges"],
+            "recordingMeta": ["frameRate"]}
+
+
+def _parse_csv(path: Path, **kwargs):
+    """``pandas.read_csv`` with named errors for empty, binary and malformed files."""
     from robustgame._optional import require
 
     pd = require("pandas", "the highd dataset")
@@ -91,14 +98,55 @@ def _read_csv(path: Path, required: Sequence[str]):
     if not path.exists():
         raise InvalidInputError(f"highD file {str(path)!r} is missing; every recording needs NN_tracks.csv, "
                                 f"NN_tracksMeta.csv and NN_recordingMeta.csv.")
-    df = pd.read_csv(path)
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if not head.strip():
+        raise InvalidInputError(f"highD file {path.name} is empty; it needs a header row and data rows.")
+    if b"\x00" in head:
+        raise InvalidInputError(f"highD file {path.name} is binary, not a CSV text file; is it a highD recording?")
+    try:
+        return pd.read_csv(path, **kwargs)
+    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InvalidInputError(f"highD file {path.name} is not a readable CSV file ({type(exc).__name__}: "
+                                f"{str(exc).splitlines()[0][:200]}); is it a highD recording?") from None
+
+
+def _read_csv(path: Path, required: Sequence[str], numeric: Sequence[str] = ()):
+    df = _parse_csv(path)
     missing = [c for c in required if c not in df.columns]
     if missing:
         raise InvalidInputError(f"{path.name} lacks the column(s) {missing} that the highD loader needs "
                                 f"(required: {list(required)}); is it a highD-format file?")
     if len(df) == 0:
         raise InvalidInputError(f"{path.name} has no rows.")
+    import pandas as pd
+
+    for c in numeric:
+        if pd.api.types.is_numeric_dtype(df[c]):
+            continue
+        as_num = pd.to_numeric(df[c], errors="coerce")
+        bad = df[c].notna() & as_num.isna()
+        if bad.any():
+            row = int(np.flatnonzero(bad.to_numpy())[0])
+            raise InvalidInputError(f"{path.name}: column {c!r} must hold numbers, but line {row + 2} has "
+                                    f"{df[c].iloc[row]!r} ({int(bad.sum())} non-numeric in all).")
+        df[c] = as_num
     return df
+
+
+def _check_duplicate_frames(tracks, path: Path):
+    """Drop exact copies of a row; refuse two different rows for one vehicle and frame."""
+    key = ["id", "frame"]
+    if not tracks.duplicated(key).any():
+        return tracks
+    tracks = tracks.drop_duplicates(subset=TRACKS_COLUMNS)
+    clash = tracks.duplicated(key, keep=False)
+    if clash.any():
+        first = tracks[clash].sort_values(key).iloc[0]
+        raise InvalidInputError(f"{path.name}: vehicle {int(first['id'])} has {int(clash.sum())} rows that disagree "
+                                f"for the same frame (first: frame {int(first['frame'])}); one row per vehicle and "
+                                f"frame is expected.")
+    return tracks
 
 
 def _markings(value: Any, path: Path, column: str) -> np.ndarray:
@@ -127,8 +175,9 @@ class _Track:
         else:
             raise InvalidInputError(f"drivingDirection must be 1 or 2, got {direction!r}.")
         self.states += 0.0  # no -0.0
-        self.lanes = g["laneId"].to_numpy(np.int64)
-        self.neighbours = g[NEIGHBOUR_COLUMNS].to_numpy(np.int64)
+        # floats, so a NaN (a gap in the file) is seen and counted rather than cast to garbage
+        self.lanes = g["laneId"].to_numpy(float)
+        self.neighbours = g[NEIGHBOUR_COLUMNS].to_numpy(float)
         self.x = xc
         self.yc_image = yc
         self.direction = direction
@@ -141,13 +190,13 @@ class _Track:
 def _check_units(tracks, fps: float, path: Path) -> None:
     """Velocities must be m/s and agree with the motion of x at ``frameRate``."""
     v = np.abs(tracks["xVelocity"].to_numpy(float))
-    med_v = float(np.median(v))
+    med_v = float(np.nanmedian(v))
     g = tracks.sort_values(["id", "frame"])
     same = (g["id"].to_numpy()[1:] == g["id"].to_numpy()[:-1]) & (np.diff(g["frame"].to_numpy()) == 1)
     dx = np.abs(np.diff(g["x"].to_numpy(float)))[same] * fps
     moving = dx > 1.0
     if moving.sum() >= 10:
-        ratio = float(np.median(np.abs(g["xVelocity"].to_numpy(float)[1:][same][moving])) / np.median(dx[moving]))
+        ratio = float(np.nanmedian(np.abs(g["xVelocity"].to_numpy(float)[1:][same][moving])) / np.median(dx[moving]))
         if 0.85 * _KMH < ratio < 1.15 * _KMH:
             raise InvalidInputError(
                 f"{path.name}: xVelocity is {ratio:.2f}x the speed at which x moves (frameRate {fps:g} Hz): the "
@@ -228,10 +277,6 @@ class HighDDataset(ForecastDataset):
         self.split_names = ("train", "test", "ood", "extra")
         self._all: dict[str, dict[str, np.ndarray]] | None = None
         # check every file's columns now (header only), so a wrong folder fails at make()
-        from robustgame._optional import require
-
-        pd = require("pandas", "the highd dataset")
-
         for r in self.recordings:
             for suffix, cols in (("tracks", TRACKS_COLUMNS), ("tracksMeta", META_COLUMNS),
                                  ("recordingMeta", RECORDING_COLUMNS)):
@@ -239,7 +284,7 @@ class HighDDataset(ForecastDataset):
                 if not p.exists():
                     raise InvalidInputError(f"highD file {str(p)!r} is missing; every recording needs NN_tracks.csv, "
                                             f"NN_tracksMeta.csv and NN_recordingMeta.csv.")
-                header = list(pd.read_csv(p, nrows=0).columns)
+                header = list(_parse_csv(p, nrows=0).columns)
                 missing = [c for c in cols if c not in header]
                 if missing:
                     raise InvalidInputError(f"{p.name} lacks the column(s) {missing} that the highD loader needs "
@@ -254,10 +299,14 @@ class HighDDataset(ForecastDataset):
     # -- reading --------------------------------------------------------------------------------
     def _recording_windows(self, rec: int, counts: dict[str, int]) -> list[dict[str, Any]]:
         d = self.data_dir
-        tracks = _read_csv(d / f"{rec:02d}_tracks.csv", TRACKS_COLUMNS)
-        meta = _read_csv(d / f"{rec:02d}_tracksMeta.csv", META_COLUMNS).set_index("id")
+        tracks_path = d / f"{rec:02d}_tracks.csv"
+        tracks = _read_csv(tracks_path, TRACKS_COLUMNS, _NUMERIC["tracks"])
+        if tracks[["id", "frame"]].isna().any().any():
+            raise InvalidInputError(f"{tracks_path.name}: some rows have no id or frame; every row needs both.")
+        tracks = _check_duplicate_frames(tracks, tracks_path)
+        meta = _read_csv(d / f"{rec:02d}_tracksMeta.csv", META_COLUMNS, _NUMERIC["tracksMeta"]).set_index("id")
         rmeta_path = d / f"{rec:02d}_recordingMeta.csv"
-        rmeta = _read_csv(rmeta_path, RECORDING_COLUMNS).iloc[0]
+        rmeta = _read_csv(rmeta_path, RECORDING_COLUMNS, _NUMERIC["recordingMeta"]).iloc[0]
         fps = float(rmeta["frameRate"])
         if not (np.isfinite(fps) and fps > 0):
             raise InvalidInputError(f"{rmeta_path.name}: frameRate must be positive, got {rmeta['frameRate']!r}.")
@@ -277,8 +326,12 @@ class HighDDataset(ForecastDataset):
             m = meta.loc[ego_id]
             if int(m["numLaneChanges"]) < 1 or str(m["class"]).lower() not in self.classes:
                 continue
-            for k in np.flatnonzero(np.diff(ego.lanes) != 0):
+            known = np.isfinite(ego.lanes)
+            for k in np.flatnonzero((np.diff(ego.lanes) != 0) & known[1:] & known[:-1]):
                 counts["lane_changes"] += 1
+                if not np.isfinite(ego.neighbours[k]).all():
+                    counts["nan"] += 1
+                    continue
                 f_lc, f_before = int(ego.frames[k + 1]), int(ego.frames[k])
                 old, new = ego.lanes[k], ego.lanes[k + 1]
                 best, best_d = None, np.inf
@@ -316,6 +369,9 @@ class HighDDataset(ForecastDataset):
                     counts["too_short"] += 1
                     continue
                 win = S[:, start:start + H + F]
+                if not np.isfinite(win).all():
+                    counts["nan"] += 1  # a NaN position or velocity of either car inside the window
+                    continue
                 if np.abs(win[..., 2:]).max() <= self.v_max:
                     label = "in"
                 elif win[..., 2].min() > self.v_max:
@@ -333,6 +389,9 @@ class HighDDataset(ForecastDataset):
                 else:  # markings missing or the car outside them: use its own position
                     centre = float(win[0, 0, 1])
                 hist, fut, x0 = cut_window(S, start, H, F, lane_centre=centre, relative_x=self.relative_x)
+                if not (np.isfinite(hist).all() and np.isfinite(fut).all() and np.isfinite(x0).all()):
+                    counts["nan"] += 1  # a NaN position at the window's start (the lane centre)
+                    continue
                 out.append({"history": hist, "future": fut, "x0": x0, "label": label, "recording": rec,
                             "ego": ego_id, "other": best, "frame": f_lc, "ego_cross": c - start - H,
                             "t0": float(t[start])})
@@ -341,7 +400,7 @@ class HighDDataset(ForecastDataset):
     def _load(self) -> dict[str, dict[str, np.ndarray]]:
         if self._all is not None:
             return self._all
-        counts = {"lane_changes": 0, "no_partner": 0, "too_short": 0, "mixed_speed": 0}
+        counts = {"lane_changes": 0, "no_partner": 0, "too_short": 0, "mixed_speed": 0, "nan": 0}
         windows = []
         for rec in self.recordings:
             windows += self._recording_windows(rec, counts)
@@ -354,7 +413,13 @@ class HighDDataset(ForecastDataset):
                 f"({why}), "
                 f"{counts['too_short']} with under {(self.history_len + self.horizon) * self.dt:g} s of joint track "
                 f"around the change, {counts['mixed_speed']} neither all <= {self.v_max:g} m/s nor all > "
-                f"{self.v_max:g} m/s." + (" Try require_swap=False." if self.require_swap else ""))
+                f"{self.v_max:g} m/s, {counts['nan']} with NaN in the tracks."
+                + (" Try require_swap=False." if self.require_swap else ""))
+        if counts["nan"]:
+            warnings.warn(f"highD: dropped {counts['nan']} of {counts['lane_changes']} lane changes in "
+                          f"{str(self.data_dir)!r} because the tracks file has NaN there (a position or velocity of "
+                          f"either car inside the window, or a neighbour id at the change); {len(windows)} windows "
+                          f"remain.", RuntimeWarning, stacklevel=3)
         windows.sort(key=lambda w: (w["recording"], w["ego"], w["frame"]))
         ind = [w for w in windows if w["label"] == "in"]
         perm = np.random.default_rng(split_seed(self.seed, "highd", "assign")).permutation(len(ind))

@@ -131,3 +131,87 @@ def test_bad_arguments(tmp_path):
         make("dataset", "highd", root=tmp_path, fractions=(0.5, 0.5, 0.5))
     with pytest.raises(InvalidInputError, match=r"recordings \[7\] not found"):
         make("dataset", "highd", root=tmp_path, recordings=[7])
+
+
+# -- bad files: named errors, and counted warnings for what is dropped (issue 16) -------------------
+def _two_swaps(root):
+    write_recording(root, 1, swap())
+    write_recording(root, 2, swap(v_ego=30, v_other=31, gap=-6.0, t_ego=4.0, t_other=2.8, d_ego=2.4))
+    return root
+
+
+def _edit_tracks(root, fn, rec=1):
+    p = root / f"{rec:02d}_tracks.csv"
+    pd.DataFrame(fn(pd.read_csv(p))).to_csv(p, index=False)
+
+
+def _n_train(root):
+    return int(make("dataset", "highd", root=root, fractions=(1.0, 0.0, 0.0)).split("train").batch_size[0])
+
+
+def _set_nan(columns):
+    def fn(t):
+        t[columns] = t[columns].astype(float)
+        t.loc[(t.id == 1) & (t.frame == 100), columns] = np.nan  # inside the ego's first window
+        return t
+    return fn
+
+
+@pytest.mark.parametrize("columns", [["x"], ["yVelocity"], ["leftFollowingId", "rightPrecedingId", "precedingId",
+                                                              "followingId", "leftPrecedingId", "leftAlongsideId",
+                                                              "rightAlongsideId", "rightFollowingId"]])
+def test_windows_with_nan_are_dropped_with_a_warning_that_counts_them(tmp_path, columns):
+    root = _two_swaps(tmp_path)
+    assert _n_train(root) == 4
+    if "x" not in columns and "yVelocity" not in columns:
+        def fn(t):  # a neighbour id missing at every frame of car 1: its lane change has no known partner
+            t[columns] = t[columns].astype(float)
+            t.loc[t.id == 1, columns] = np.nan
+            return t
+    else:
+        fn = _set_nan(columns)
+    _edit_tracks(root, fn)
+    with pytest.warns(RuntimeWarning, match=r"dropped 1 of 4 lane changes .*NaN.*3 windows remain"):
+        assert _n_train(root) == 3
+
+
+def test_conflicting_duplicate_frames_are_refused_and_exact_copies_dropped(tmp_path):
+    root = _two_swaps(tmp_path)
+    _edit_tracks(root, lambda t: pd.concat([t, t[(t.id == 2) & (t.frame == 50)]]))
+    assert _n_train(root) == 4  # an exact copy of a row changes nothing
+
+    def clash(t):
+        r = t[(t.id == 2) & (t.frame == 50)].copy()
+        r["x"] += 3.0
+        return pd.concat([t, r])
+
+    _edit_tracks(root, clash)
+    with pytest.raises(InvalidInputError, match="vehicle 2 has 2 rows that disagree for the same frame.*frame 50"):
+        _n_train(root)
+
+
+@pytest.mark.parametrize("suffix", ["tracks", "tracksMeta", "recordingMeta"])
+@pytest.mark.parametrize("content, match", [(b"", "is empty"), (b"\n  \n", "is empty"),
+                                            (bytes(range(256)) * 8, "is binary"),
+                                            (b"HEADER\n\xff\xfe\xfa\xe9,1\n", "is not a readable CSV file")])
+def test_empty_binary_and_undecodable_files_get_named_errors(tmp_path, suffix, content, match):
+    root = _two_swaps(tmp_path)
+    p = root / f"01_{suffix}.csv"
+    p.write_bytes(content.replace(b"HEADER", p.read_bytes().splitlines()[0]))
+    with pytest.raises(InvalidInputError, match=f"01_{suffix}.csv {match}"):
+        _n_train(root)
+
+
+@pytest.mark.parametrize("suffix, column, line", [("tracks", "x", 7), ("tracks", "laneId", 7),
+                                                  ("tracksMeta", "drivingDirection", 2),
+                                                  ("recordingMeta", "frameRate", 2)])
+def test_text_in_a_numeric_column_is_named(tmp_path, suffix, column, line):
+    root = _two_swaps(tmp_path)
+    p = root / f"01_{suffix}.csv"
+    t = pd.read_csv(p)
+    t[column] = t[column].astype(object)
+    t.loc[line - 2, column] = "abc"
+    t.to_csv(p, index=False)
+    with pytest.raises(InvalidInputError, match=f"01_{suffix}.csv: column '{column}' must hold numbers, but line "
+                                                f"{line} has 'abc'"):
+        _n_train(root)
