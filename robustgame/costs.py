@@ -17,13 +17,14 @@ from typing import Sequence
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor
 
 from robustgame import keys
+from robustgame._validation import read_input
 from robustgame.controllers.base import ControllerBase
 from robustgame.controllers.problem import MPCProblem
-from robustgame.errors import ShapeError
+from robustgame.errors import InvalidInputError, ShapeError
 
 __all__ = ["control_cost", "GameCost"]
 
@@ -45,15 +46,50 @@ def _weighted_sq_norm(diff: Tensor, scale: Tensor | None) -> Tensor:
     return diff.pow(2).flatten(1).sum(dim=1)
 
 
+def _with(tensordict: TensorDictBase, key: NestedKey, value: Tensor) -> TensorDictBase:
+    """A shallow copy of ``tensordict`` with ``key`` set to ``value``; the input is not modified
+    (for a nested key the sub-TensorDicts on its path are copied too, as they would be shared)."""
+    out = tensordict.clone(recurse=False)
+    key = unravel_key(key)
+    if isinstance(key, tuple):
+        parent: TensorDictBase = out
+        for part in key[:-1]:
+            child = parent.get(part, None)
+            if child is None:
+                break
+            child = child.clone(recurse=False)
+            parent.set(part, child)
+            parent = child
+    out.set(key, value)
+    return out
+
+
 class GameCost(TensorDictModuleBase):
     """The game cost 𝒥 as a TensorDict loss module; each term is written under its own key.
 
     Args:
-        forecaster: a TensorDict module that reads the history key and writes the forecast
-            key. In the game it is run on a shallow copy of the input whose history entry holds
-            the *perturbed* history, so one forecaster serves clean and attacked inputs.
-        adversary: a TensorDict module that reads the history and writes the perturbed history,
-            or ``None`` (no attack: s_H^adv = s_H, as in evaluation on clean data).
+        forecaster: a TensorDict module that writes the forecast under ``out_keys[0]``. It is
+            run on a shallow copy of the input in which the key it reads its history from holds
+            the *perturbed* history: its adversary's out-key (``"history_adv"``) if it reads that,
+            else the loss's history key (``"history"``), else its only in-key. So one forecaster
+            serves clean and attacked inputs, and a forecaster made with
+            ``in_keys=["history_adv"]`` gives the same forecast here as in
+            ``TensorDictSequential(adversary, forecaster)``.
+        adversary: what produces s_H^adv:
+
+            * ``None``: no attack, s_H^adv = s_H (evaluation on clean data);
+            * a TensorDict module (a network adversary such as ``"mlp"``): s_H^adv is its output
+              ``out_keys[0]``, differentiable in its parameters;
+            * a per-sample adversary (``adversary.per_sample`` is True, such as ``"pgd"``):
+              ``adversary.maximize(cost_fn, input)`` with ``cost_fn`` this loss's own per-sample
+              total 𝒥_i, the result then held fixed (detached): by Danskin's theorem the
+              forecaster's gradient of max_δ 𝒥 is its gradient at the maximiser δ*;
+            * ``"precomputed"`` (:attr:`PRECOMPUTED`): s_H^adv is read from the input's
+              ``history_adv`` entry (a test set perturbed once, scored for every forecaster).
+
+            Whatever the adversary, rows whose optional ``adv_mask`` ``[N]`` (bool) entry is False
+            are left clean (s_H^adv = s_H exactly, no penalty); a per-sample adversary is run
+            on the other rows only.
         controller: a :class:`~robustgame.controllers.base.ControllerBase`.
         lambda_f, lambda_a: the weights λf and λa.
         history_scale, future_scale: optional per-channel scales ``[p]`` and ``[q]``: the two
@@ -64,16 +100,20 @@ class GameCost(TensorDictModuleBase):
     scalar) holding ``history_adv`` and ``forecast`` and (``[N]`` unless noted): ``("game", "control_forecast_plan")`` J^C(û),
     ``("game", "control_true_plan")`` J^C(u), ``("game", "regret")`` their difference,
     ``("game", "forecast_penalty")`` λf‖s_F − ŝ_F‖², ``("game", "perturbation_penalty")``
-    −λa‖s_H − s_H^adv‖² (signed as in 𝒥), ``("game", "total")``, and ``("loss", "game")`` [] the
-    batch mean. If the input already holds ``("game", "control_true_plan")`` it is reused: the
+    −λa‖s_H − s_H^adv‖² (signed as in 𝒥), ``("game", "total")``, and the batch mean [] twice:
+    ``("loss", "game")`` and ``"loss_game"`` (the top-level ``loss_*`` entry that torchrl-style
+    code sums). If the input already holds ``("game", "control_true_plan")`` it is reused: the
     truth's plan does not depend on either player, so a training loop may compute it once.
 
     Example::
 
         >>> loss = GameCost(forecaster, adversary, controller, lambda_f=2.0, lambda_a=2.0)
         >>> out = loss(batch)
-        >>> out["loss", "game"].backward()
+        >>> out["loss_game"].backward()
     """
+
+    #: the ``adversary`` argument that reads s_H^adv from the input's ``history_adv`` entry
+    PRECOMPUTED = "precomputed"
 
     @dataclass
     class _AcceptedKeys:
@@ -81,17 +121,19 @@ class GameCost(TensorDictModuleBase):
 
         Attributes:
             history, future, x0: dataset entries.
-            history_adv: the adversary's output.
+            history_adv: the perturbed history (written; read in ``"precomputed"`` mode).
+            adv_mask: optional rows ``[N]`` (bool) the adversary may perturb.
             forecast: the forecaster's output.
             forecast_plan_cost, true_plan_cost, regret, forecast_penalty,
             perturbation_penalty, total: per-sample terms.
-            loss: the scalar 𝒥.
+            loss: the scalar 𝒥; loss_flat: the same at the top level (``"loss_game"``).
         """
 
         history: NestedKey = keys.HISTORY
         future: NestedKey = keys.FUTURE
         x0: NestedKey = keys.X0
         history_adv: NestedKey = keys.HISTORY_ADV
+        adv_mask: NestedKey = keys.ADV_MASK
         forecast: NestedKey = keys.FORECAST
         forecast_plan_cost: NestedKey = keys.COST_FORECAST_PLAN
         true_plan_cost: NestedKey = keys.COST_TRUE_PLAN
@@ -100,11 +142,12 @@ class GameCost(TensorDictModuleBase):
         perturbation_penalty: NestedKey = keys.PERTURBATION_PENALTY
         total: NestedKey = keys.GAME_COST
         loss: NestedKey = keys.LOSS_GAME
+        loss_flat: NestedKey = keys.LOSS_GAME_FLAT
 
     def __init__(
         self,
         forecaster: TensorDictModuleBase,
-        adversary: TensorDictModuleBase | None,
+        adversary: TensorDictModuleBase | str | None,
         controller: ControllerBase,
         lambda_f: float,
         lambda_a: float,
@@ -115,6 +158,11 @@ class GameCost(TensorDictModuleBase):
         super().__init__()
         if lambda_f < 0 or lambda_a < 0:
             raise ValueError(f"lambda_f and lambda_a must be ≥ 0, got {lambda_f} and {lambda_a}")
+        if isinstance(adversary, str) and adversary != self.PRECOMPUTED:
+            raise InvalidInputError(f"adversary must be a module, None or {self.PRECOMPUTED!r}, got {adversary!r}")
+        if getattr(adversary, "per_sample", False) is True and not callable(getattr(adversary, "maximize", None)):
+            raise InvalidInputError(f"{type(adversary).__name__} declares per_sample = True but has no "
+                                    f"maximize(cost_fn, tensordict) method")
         self.forecaster = forecaster
         self.adversary = adversary
         self.controller = controller
@@ -124,6 +172,17 @@ class GameCost(TensorDictModuleBase):
         self.future_scale = None if future_scale is None else torch.as_tensor(future_scale, dtype=torch.float64)
         self._keys = self._AcceptedKeys()
         self._refresh_keys()
+
+    # -- the adversary's kind ------------------------------------------------------------
+    @property
+    def precomputed(self) -> bool:
+        """True in ``"precomputed"`` mode."""
+        return isinstance(self.adversary, str)
+
+    @property
+    def per_sample(self) -> bool:
+        """True if the adversary maximises 𝒥 per sample (its ``per_sample`` flag)."""
+        return not self.precomputed and getattr(self.adversary, "per_sample", False) is True
 
     # -- keys -------------------------------------------------------------------------
     @property
@@ -141,57 +200,137 @@ class GameCost(TensorDictModuleBase):
             setattr(self._keys, name, getattr(defaults, name) if value is None else value)
         self._refresh_keys()
 
+    def forecaster_history_key(self) -> NestedKey:
+        """The key of the forecaster's input that is fed s_H^adv (see the class doc)."""
+        reads = [unravel_key(key) for key in self.forecaster.in_keys]
+        candidates = [self._keys.history_adv, self._keys.history]
+        if self.adversary is not None and not self.precomputed:
+            candidates.insert(0, self.adversary.out_keys[0])
+        for key in candidates:
+            if unravel_key(key) in reads:
+                return unravel_key(key)
+        if len(reads) == 1:
+            return reads[0]
+        raise InvalidInputError(
+            f"GameCost cannot tell which of the forecaster's in_keys {list(self.forecaster.in_keys)} is its history: "
+            f"none is {[unravel_key(c) for c in candidates]}; rename with GameCost.set_keys(history=...)")
+
     def _refresh_keys(self) -> None:
         k = self._keys
-        self.in_keys = [k.history, k.future, k.x0]
+        fed = self.forecaster_history_key()
+        ins = [k.history, k.future, k.x0]
+        if self.precomputed:
+            ins.append(k.history_adv)
+        elif self.adversary is not None:
+            ins.extend(self.adversary.in_keys)
+        ins.extend(key for key in self.forecaster.in_keys if unravel_key(key) != fed)
+        unique: list[NestedKey] = []
+        for key in ins:
+            if unravel_key(key) not in [unravel_key(u) for u in unique]:
+                unique.append(key)
+        self.in_keys = unique
         self.out_keys = [k.history_adv, k.forecast, k.forecast_plan_cost, k.true_plan_cost, k.regret,
-                         k.forecast_penalty, k.perturbation_penalty, k.total, k.loss]
+                         k.forecast_penalty, k.perturbation_penalty, k.total, k.loss, k.loss_flat]
 
     # -- the cost ---------------------------------------------------------------------
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        k = self._keys
-        history = tensordict.get(k.history)
-        future = tensordict.get(k.future)
-        x0 = tensordict.get(k.x0)
+    def terms(self, tensordict: TensorDictBase, history_adv: Tensor, cost_true: Tensor | None = None
+              ) -> dict[str, Tensor]:
+        """The per-sample terms ``[N]`` of 𝒥 (and the forecast) at a given ``history_adv [N, H, p]``.
 
-        if self.adversary is None:
-            history_adv = history
-        else:
-            history_adv = self.adversary(tensordict.clone(recurse=False)).get(self.adversary.out_keys[0])
-            if history_adv.shape != history.shape:
-                raise ShapeError(
-                    f"the adversary must return the history's shape {list(history.shape)}, "
-                    f"got {list(history_adv.shape)}"
-                )
-        attacked = tensordict.clone(recurse=False).set(k.history, history_adv)
-        forecast = self.forecaster(attacked).get(self.forecaster.out_keys[0])
+        Keys of the result are the field names of :class:`_AcceptedKeys` (``"total"``,
+        ``"regret"``, ...). ``cost_true`` is J^C(u) if already known.
+        """
+        k = self._keys
+        history, future, x0 = (read_input(tensordict, key, self) for key in (k.history, k.future, k.x0))
+        if history_adv.shape != history.shape:
+            raise ShapeError(f"the perturbed history must have the history's shape {list(history.shape)}, "
+                             f"got {list(history_adv.shape)}")
+        forecast = self.forecaster(_with(tensordict, self.forecaster_history_key(), history_adv)).get(
+            self.forecaster.out_keys[0])
         if forecast.shape != future.shape:
             raise ShapeError(
                 f"the forecaster must return the future's shape {list(future.shape)} [N, F, q], "
                 f"got {list(forecast.shape)}"
             )
-
         _, u_hat = self.controller.solve(x0, forecast)
         cost_hat = self.controller.control_cost(u_hat, x0, future)
-        cost_true = tensordict.get(k.true_plan_cost, None)
+        if cost_true is None:
+            cost_true = tensordict.get(k.true_plan_cost, None)
         if cost_true is None:
             with torch.no_grad():  # the truth's plan depends on neither player
                 _, u_true = self.controller.solve(x0, future)
                 cost_true = self.controller.control_cost(u_true, x0, future)
-
         regret = cost_hat - cost_true
         forecast_pen = self.lambda_f * _weighted_sq_norm(future - forecast, self.future_scale)
         perturb_pen = -self.lambda_a * _weighted_sq_norm(history - history_adv, self.history_scale)
-        total = regret + forecast_pen + perturb_pen
+        return {"history_adv": history_adv, "forecast": forecast, "forecast_plan_cost": cost_hat,
+                "true_plan_cost": cost_true, "regret": regret, "forecast_penalty": forecast_pen,
+                "perturbation_penalty": perturb_pen, "total": regret + forecast_pen + perturb_pen}
 
+    def _adv_rows(self, tensordict: TensorDictBase, n: int) -> Tensor | None:
+        mask = tensordict.get(self._keys.adv_mask, None)
+        if mask is None:
+            return None
+        if mask.dtype != torch.bool or tuple(mask.shape) != (n,):
+            raise ShapeError(f"{self._keys.adv_mask!r} must be a bool tensor [N] = [{n}], got {mask.dtype} "
+                             f"{list(mask.shape)}")
+        return mask
+
+    def perturbed_history(self, tensordict: TensorDictBase, cost_true: Tensor | None = None) -> Tensor:
+        """s_H^adv ``[N, H, p]`` as the adversary makes it (see the class doc; detached for a
+        per-sample adversary)."""
+        k = self._keys
+        history = read_input(tensordict, k.history, self)
+        rows = self._adv_rows(tensordict, history.shape[0])
+        if self.adversary is None:
+            return history
+        if self.precomputed:
+            adv = tensordict.get(k.history_adv, None)
+            if adv is None:
+                raise KeyError(f"GameCost(adversary={self.PRECOMPUTED!r}) reads the perturbed history from "
+                               f"{k.history_adv!r}, which the input lacks; set it, or pass adversary=None for "
+                               f"the clean cost")
+        elif self.per_sample:
+            return self._best_response(tensordict, history, rows, cost_true)
+        else:
+            adv = self.adversary(tensordict.clone(recurse=False)).get(self.adversary.out_keys[0])
+        if adv.shape != history.shape:
+            raise ShapeError(f"the adversary must return the history's shape {list(history.shape)}, "
+                             f"got {list(adv.shape)}")
+        return adv if rows is None else torch.where(rows.reshape(-1, 1, 1), adv, history)
+
+    def _best_response(self, tensordict: TensorDictBase, history: Tensor, rows: Tensor | None,
+                       cost_true: Tensor | None) -> Tensor:
+        if cost_true is None:
+            cost_true = tensordict.get(self._keys.true_plan_cost, None)
+        idx = None if rows is None or bool(rows.all()) else rows.nonzero().flatten()
+        if idx is not None and idx.numel() == 0:
+            return history
+        sub = tensordict if idx is None else tensordict[idx]
+        sub_true = cost_true if cost_true is None or idx is None else cost_true[idx]
+
+        def cost_fn(history_adv: Tensor) -> Tensor:
+            return self.terms(sub, history_adv, sub_true)["total"]
+
+        best = self.adversary.maximize(cost_fn, sub).detach()
+        if best.shape != sub.get(self._keys.history).shape:
+            raise ShapeError(f"{type(self.adversary).__name__}.maximize must return the history's shape "
+                             f"{list(sub.get(self._keys.history).shape)}, got {list(best.shape)}")
+        return best if idx is None else history.index_copy(0, idx, best.to(history))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self._keys
+        cost_true = tensordict.get(k.true_plan_cost, None)
+        if cost_true is None and self.per_sample:  # computed once, not once per ascent step
+            with torch.no_grad():
+                x0, future = read_input(tensordict, k.x0, self), read_input(tensordict, k.future, self)
+                _, u_true = self.controller.solve(x0, future)
+                cost_true = self.controller.control_cost(u_true, x0, future)
+        terms = self.terms(tensordict, self.perturbed_history(tensordict, cost_true), cost_true)
         out = TensorDict(batch_size=[], device=tensordict.device)
-        out.set(k.history_adv, history_adv)
-        out.set(k.forecast, forecast)
-        out.set(k.forecast_plan_cost, cost_hat)
-        out.set(k.true_plan_cost, cost_true)
-        out.set(k.regret, regret)
-        out.set(k.forecast_penalty, forecast_pen)
-        out.set(k.perturbation_penalty, perturb_pen)
-        out.set(k.total, total)
-        out.set(k.loss, total.mean())
+        for name, value in terms.items():
+            out.set(getattr(k, name), value)
+        loss = terms["total"].mean()
+        out.set(k.loss, loss)
+        out.set(k.loss_flat, loss)
         return out

@@ -22,6 +22,10 @@ key                        shape            meaning (written by)
 ``("plan", "u")``          [N, F, m]        planned controls u_0..u_{F-1} (controller)
 ``("game", <term>)``       [N]              per-sample terms of the game cost (GameCost)
 ``("loss", "game")``       []               the scalar game cost 𝒥, batch mean (GameCost)
+``loss_game``              []               the same scalar at the top level, where torchrl-style
+                                            code that sums the ``loss_*`` entries finds it
+``adv_mask``               [N] bool         optional: rows the adversary may perturb (the others
+                                            stay clean, δ = 0 exactly); absent: every row
 =========================  ===============  ==================================================
 
 Components keep these as defaults and let a user rename them (``in_keys``/``out_keys``
@@ -56,6 +60,10 @@ GAME_COST = (GAME, "total")
 
 LOSS = "loss"
 LOSS_GAME = (LOSS, "game")
+#: the scalar 𝒥 again, at the top level (torchrl sums the entries named ``loss_*``)
+LOSS_GAME_FLAT = "loss_game"
+#: optional per-row flag ``[N]`` (bool): True where the adversary may perturb the history
+ADV_MASK = "adv_mask"
 
 __all__ = [
     "HISTORY",
@@ -75,4 +83,6 @@ __all__ = [
     "GAME_COST",
     "LOSS",
     "LOSS_GAME",
+    "LOSS_GAME_FLAT",
+    "ADV_MASK",
 ]

@@ -206,3 +206,124 @@ def test_forecaster_with_the_wrong_shape_is_named() -> None:
     td = _batch()
     with pytest.raises(ValueError, match=r"forecaster must return the future's shape \[6, 4, 2\]"):
         GameCost(_Const(torch.zeros(6, 3, 2)), None, _controller(), 1.0, 1.0)(td)
+
+
+# -- key routing, the top-level loss, precomputed and per-sample adversaries (issues 12, 15) --
+def _models(in_keys=None, H=3, F=4):
+    from robustgame import make
+
+    torch.manual_seed(0)
+    fore = make("forecaster", "mlp", history_len=H, in_channels=2, horizon=F, out_channels=2, hidden_size=8,
+                in_keys=in_keys)
+    adv = make("adversary", "mlp", history_len=H, in_channels=2, hidden_size=8, channel_mask=[1], bound=0.5)
+    with torch.no_grad():
+        for p in list(fore.parameters()) + list(adv.parameters()):
+            p.normal_(0, 0.5)
+    return fore, adv
+
+
+def _unchained(forecast, td, ctrl, history_adv, lf, la):
+    """𝒥's terms from the definitions, without GameCost."""
+    _, u_hat = ctrl.solve(td["x0"], forecast)
+    _, u_true = ctrl.solve(td["x0"], td["future"])
+    regret = control_cost(ctrl, u_hat, td["x0"], td["future"]) - control_cost(ctrl, u_true, td["x0"], td["future"])
+    return (regret + lf * (td["future"] - forecast).pow(2).sum(dim=(1, 2))
+            - la * (td["history"] - history_adv).pow(2).sum(dim=(1, 2)))
+
+
+def test_a_forecaster_reading_history_adv_composes_in_a_sequence_and_in_the_game() -> None:
+    from tensordict.nn import TensorDictSequential
+
+    fore, adv = _models(in_keys=[keys.HISTORY_ADV])
+    td, ctrl = _batch(), _controller()
+    chained = TensorDictSequential(adv, fore)(td.clone())
+    game = GameCost(fore, adv, ctrl, 2.0, 3.0)
+    out = game(td.clone())
+    torch.testing.assert_close(out[keys.FORECAST], chained[keys.FORECAST], rtol=0, atol=0)
+    torch.testing.assert_close(out[keys.HISTORY_ADV], chained[keys.HISTORY_ADV], rtol=0, atol=0)
+    expected = _unchained(chained[keys.FORECAST], td, ctrl, chained[keys.HISTORY_ADV], 2.0, 3.0)
+    torch.testing.assert_close(out[keys.GAME_COST], expected)
+    assert (out[keys.HISTORY_ADV] != td["history"]).any()  # the attack did something
+    assert set(game.in_keys) == {keys.HISTORY, keys.FUTURE, keys.X0}
+    # the same forecaster on clean data: fed the clean history under the key it reads
+    clean = GameCost(fore, None, ctrl, 2.0, 3.0)(td.clone())
+    torch.testing.assert_close(clean[keys.FORECAST], fore(history_adv=td["history"]), rtol=0, atol=0)
+    # and a forecaster reading "history" still sees the perturbed history in the game
+    fore_h, _ = _models()
+    fore_h.load_state_dict(fore.state_dict())
+    torch.testing.assert_close(GameCost(fore_h, adv, ctrl, 2.0, 3.0)(td.clone())[keys.FORECAST],
+                               chained[keys.FORECAST], rtol=0, atol=0)
+
+
+def test_the_scalar_loss_is_also_a_top_level_loss_entry() -> None:
+    fore, adv = _models()
+    out = GameCost(fore, adv, _controller(), 1.0, 1.0)(_batch())
+    assert keys.LOSS_GAME_FLAT == "loss_game"
+    torch.testing.assert_close(out["loss_game"], out[keys.LOSS_GAME], rtol=0, atol=0)
+    torch.testing.assert_close(out["loss_game"], out[keys.GAME_COST].mean(), rtol=0, atol=0)
+    # what torchrl-style code does: sum the top-level loss_* entries
+    total = sum(v for k, v in out.items() if isinstance(k, str) and k.startswith("loss_"))
+    torch.testing.assert_close(total, out[keys.LOSS_GAME])
+
+
+def test_precomputed_mode_reads_history_adv_and_names_its_absence() -> None:
+    fore, adv = _models()
+    td, ctrl = _batch(), _controller()
+    live = GameCost(fore, adv, ctrl, 1.0, 2.0)(td.clone())
+    perturbed = td.clone().set(keys.HISTORY_ADV, live[keys.HISTORY_ADV].detach())
+    fixed = GameCost(fore, GameCost.PRECOMPUTED, ctrl, 1.0, 2.0)
+    assert keys.HISTORY_ADV in fixed.in_keys
+    torch.testing.assert_close(fixed(perturbed)[keys.GAME_COST], live[keys.GAME_COST], rtol=0, atol=0)
+    with pytest.raises(KeyError, match="reads the perturbed history from 'history_adv'"):
+        fixed(td.clone())
+    with pytest.raises(ValueError, match="adversary must be a module, None or 'precomputed'"):
+        GameCost(fore, "fixed", ctrl, 1.0, 2.0)
+
+
+def test_rows_outside_adv_mask_stay_clean_for_every_kind_of_adversary() -> None:
+    from robustgame import make
+
+    fore, adv = _models()
+    td, ctrl = _batch(), _controller()
+    mask = torch.tensor([True, False, True, False, False, True])
+    td.set(keys.ADV_MASK, mask)
+    pgd = make("adversary", "pgd", history_len=3, in_channels=2, bound=0.5).to(torch.float64)
+    for a in (adv, pgd):
+        out = GameCost(fore, a, ctrl, 1.0, 2.0)(td.clone())
+        h_adv = out[keys.HISTORY_ADV]
+        assert torch.equal(h_adv[~mask], td["history"][~mask])
+        assert (h_adv[mask] != td["history"][mask]).any()
+        assert (out[keys.PERTURBATION_PENALTY][~mask] == 0).all()
+
+
+def test_a_per_sample_adversary_is_solved_then_held_fixed_danskin() -> None:
+    """𝒥 with pgd = 𝒥 at the maximiser of the loss's own per-sample total; the forecaster's
+    gradient is that of 𝒥 at δ* fixed; the attack does not lower any sample's cost."""
+    from robustgame import make
+
+    fore, _ = _models()
+    fore = fore.double()
+    td, ctrl = _batch(), _controller()
+    pgd_args = dict(history_len=3, in_channels=2, bound=0.5, steps=10, seed=4)
+    game = GameCost(fore, make("adversary", "pgd", **pgd_args).double(), ctrl, 1.0, 2.0)
+    out = game(td.clone())
+    # independently: maximise the per-sample total with a twin attacker (same seed), then fix δ*
+    twin = make("adversary", "pgd", **pgd_args).double()
+    plain = GameCost(fore, GameCost.PRECOMPUTED, ctrl, 1.0, 2.0)
+
+    def cost_fn(h_adv):
+        return plain(td.clone().set(keys.HISTORY_ADV, h_adv))[keys.GAME_COST]
+
+    best = twin.maximize(cost_fn, td)
+    torch.testing.assert_close(out[keys.HISTORY_ADV], best, rtol=0, atol=0)
+    assert not out[keys.HISTORY_ADV].requires_grad
+    at_best = plain(td.clone().set(keys.HISTORY_ADV, best))
+    torch.testing.assert_close(out[keys.GAME_COST], at_best[keys.GAME_COST])
+    params = list(fore.parameters())
+    g_game = torch.autograd.grad(out[keys.LOSS_GAME], params)
+    g_fixed = torch.autograd.grad(at_best[keys.LOSS_GAME], params)
+    for a, b in zip(g_game, g_fixed):
+        torch.testing.assert_close(a, b)
+    clean = GameCost(fore, None, ctrl, 1.0, 2.0)(td.clone())
+    assert (out[keys.GAME_COST] >= clean[keys.GAME_COST] - 1e-12).all()
+    assert (out[keys.GAME_COST] > clean[keys.GAME_COST]).any()

@@ -54,6 +54,11 @@ class AdversaryBase(TensorDictModuleBase):
     ``(normalised history [N, H, p]) -> z [N, H, k]``.
     """
 
+    #: False: a learned map applied by ``forward``. True (see
+    #: :class:`~robustgame.adversaries.per_sample.PerSampleAdversary`): the adversary solves the
+    #: inner maximisation per sample through ``maximize(cost_fn, tensordict)``, and GameCost calls that.
+    per_sample: bool = False
+
     def __init__(
         self,
         history_len: int,

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from robustgame.errors import InvalidInputError
 from robustgame.registry import register
-from robustgame.solvers.base import Closure, Direction, GameSolverBase, ParamsLike
+from robustgame.solvers.base import Closure, Direction, GameSolverBase, ParamsLike, check_max_steps
 
 __all__ = ["AlternatingAdam"]
 
@@ -31,15 +30,15 @@ class AlternatingAdam(GameSolverBase):
     Logged per step: ``game_cost`` (𝒥 before the step), ``game_cost_after_min`` (𝒥 after the
     minimiser's step, at which the maximiser's gradient is taken), ``grad_norm_min``,
     ``grad_norm_max`` (the gradients each player's first update used, before clipping).
+    Without max parameters (a per-sample adversary answers inside the closure) a step is one
+    Adam step of the minimiser; ``grad_norm_max`` is 0 and 𝒥 is not evaluated again.
     """
 
     def __init__(self, min_params: ParamsLike, max_params: ParamsLike, lr_min: float = 1e-3, lr_max: float = 1e-3,
                  *, betas: Sequence[float] = (0.9, 0.999), eps: float = 1e-8, max_steps: int = 1,
                  max_grad_norm: float | None = None) -> None:
         super().__init__(min_params, max_params, lr_min, lr_max, max_grad_norm=max_grad_norm)
-        if not isinstance(max_steps, int) or max_steps < 1:
-            raise InvalidInputError(f"max_steps must be a positive integer, got {max_steps!r}")
-        self.max_steps = max_steps
+        self.max_steps = check_max_steps(max_steps)
         self.dir_min = Direction("adam", lr_min, betas=betas, eps=eps)
         self.dir_max = Direction("adam", lr_max, betas=betas, eps=eps)
         self.state.set("min", self.dir_min.init(self.min_params))
@@ -51,6 +50,10 @@ class AlternatingAdam(GameSolverBase):
         g_min, norm_min = self._clip(g_min)
         self._apply(self.min_params, self.dir_min(g_min, self.state.get("min")))
         log = {"game_cost": loss.item(), "grad_norm_min": norm_min}
+        if not self.has_max_player:
+            log["grad_norm_max"] = 0.0
+            self._count_step()
+            return log
         for k in range(self.max_steps):
             loss = self._evaluate(closure)
             (g_max,) = self._grads(loss, [self.max_params])

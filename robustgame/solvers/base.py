@@ -40,6 +40,7 @@ __all__ = [
     "td_from_leaves",
     "td_leaves",
     "Direction",
+    "check_max_steps",
 ]
 
 Closure = Callable[[], Tensor]
@@ -67,13 +68,16 @@ def td_zeros_like(td: TensorDictBase) -> TensorDict:
 
 
 def td_dot(a: TensorDictBase, b: TensorDictBase) -> Tensor:
-    """Σ over all leaves of ⟨a, b⟩ (a 0-dim tensor)."""
+    """Σ over all leaves of ⟨a, b⟩ (a 0-dim tensor; 0 for two empty sets, as for a player
+    without parameters)."""
     total = None
     for x, y in zip(td_leaves(a), td_leaves(b), strict=True):
         term = (x * y).sum()
         total = term if total is None else total + term
     if total is None:
-        raise InvalidInputError("td_dot of empty TensorDicts")
+        if td_leaves(b):
+            raise InvalidInputError("td_dot of an empty and a non-empty TensorDict")
+        return torch.zeros((), dtype=torch.float64)
     return total
 
 
@@ -82,14 +86,14 @@ def td_norm(a: TensorDictBase) -> Tensor:
     return td_dot(a, a).sqrt()
 
 
-def as_param_set(params: ParamsLike, name: str) -> TensorDict:
+def as_param_set(params: ParamsLike, name: str, allow_empty: bool = False) -> TensorDict:
     """Turn a list of tensors, a TensorDict or a module into a TensorDict of trainable leaves.
 
     The result shares storage with the given tensors (in-place updates move the model).
 
     Raises:
-        InvalidInputError: nothing trainable, a tensor that is not a floating-point leaf
-            requiring grad, or a tensor given twice.
+        InvalidInputError: nothing trainable (unless ``allow_empty``), a tensor that is not a
+            floating-point leaf requiring grad, or a tensor given twice.
     """
     if isinstance(params, nn.Module):
         params = TensorDict.from_module(params)
@@ -114,7 +118,7 @@ def as_param_set(params: ParamsLike, name: str) -> TensorDict:
                 raise InvalidInputError(f"{name}[{i}] is a {type(t).__name__}, expected a tensor")
             out.set(str(i), t)
     leaves = td_leaves(out)
-    if not leaves:
+    if not leaves and not allow_empty:
         raise InvalidInputError(f"{name} holds no tensor that requires grad; pass the parameters to optimise")
     for key, t in zip(out.keys(include_nested=True, leaves_only=True), leaves):
         if not t.is_floating_point():
@@ -179,6 +183,13 @@ class Direction:
         return (m / denom) * (-step_size)
 
 
+def check_max_steps(max_steps: int) -> int:
+    """``max_steps`` (maximiser steps per minimiser step) or a named error."""
+    if not isinstance(max_steps, int) or isinstance(max_steps, bool) or max_steps < 1:
+        raise InvalidInputError(f"max_steps must be a positive integer, got {max_steps!r}")
+    return max_steps
+
+
 def _check_nonneg(name: str, value: float) -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
         raise InvalidInputError(f"{name} must be a finite number ≥ 0, got {value!r}")
@@ -190,7 +201,9 @@ class GameSolverBase:
 
     Args:
         min_params: the parameters that minimise 𝒥 (list of tensors, TensorDict or module).
-        max_params: the parameters that maximise 𝒥.
+        max_params: the parameters that maximise 𝒥. May be empty: with a per-sample adversary
+            (``"pgd"``, which holds no parameters and answers inside the closure) the solver
+            then steps the minimiser only, and logs ``grad_norm_max`` as 0.
         lr_min, lr_max: the two players' step sizes (≥ 0; 0 freezes a player).
         max_grad_norm: if given, each player's gradient is rescaled to at most this norm
             before its update (a guard against the occasional huge gradient through the MPC).
@@ -208,7 +221,7 @@ class GameSolverBase:
         if max_grad_norm is not None and not (max_grad_norm > 0):
             raise InvalidInputError(f"max_grad_norm must be > 0 or None, got {max_grad_norm!r}")
         self.min_params = as_param_set(min_params, "min_params")
-        self.max_params = as_param_set(max_params, "max_params")
+        self.max_params = as_param_set(max_params, "max_params", allow_empty=True)
         shared = {id(t) for t in td_leaves(self.min_params)} & {id(t) for t in td_leaves(self.max_params)}
         if shared:
             raise InvalidInputError(f"{len(shared)} tensor(s) appear in both min_params and max_params; "
@@ -252,6 +265,11 @@ class GameSolverBase:
             self.state.get(tuple(key.split("."))).copy_(state_dict[key])
 
     @property
+    def has_max_player(self) -> bool:
+        """False when ``max_params`` is empty (see the class doc)."""
+        return bool(td_leaves(self.max_params))
+
+    @property
     def num_steps(self) -> int:
         return int(self.state.get("step").item())
 
@@ -276,8 +294,8 @@ class GameSolverBase:
         """∇ of ``loss`` with respect to each parameter set (zeros where it does not depend on it)."""
         leaves = [td_leaves(s) for s in sets]
         flat = [t for group in leaves for t in group]
-        grads = torch.autograd.grad(loss, flat, allow_unused=True, create_graph=create_graph,
-                                    retain_graph=retain_graph, materialize_grads=True)
+        grads = () if not flat else torch.autograd.grad(loss, flat, allow_unused=True, create_graph=create_graph,
+                                                        retain_graph=retain_graph, materialize_grads=True)
         out, i = [], 0
         for s, group in zip(sets, leaves):
             g = grads[i:i + len(group)]
@@ -299,6 +317,15 @@ class GameSolverBase:
     def _apply(params: TensorDictBase, update: TensorDictBase) -> None:
         with torch.no_grad():
             params.add_(update.detach())
+
+    def _extra_max_steps(self, closure: Closure, count: int, direction: Direction, state: TensorDict) -> None:
+        """``count`` more ascent steps of the maximiser alone, 𝒥 evaluated again before each."""
+        if not self.has_max_player:
+            return
+        for _ in range(count):
+            (g_max,) = self._grads(self._evaluate(closure), [self.max_params])
+            g_max, _ = self._clip(g_max)
+            self._apply(self.max_params, direction(-g_max, state))  # ascent
 
     def _count_step(self) -> None:
         self.state.get("step").add_(1)

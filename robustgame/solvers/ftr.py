@@ -19,6 +19,7 @@ from robustgame.solvers.base import (
     td_leaves,
     td_norm,
     td_zeros_like,
+    check_max_steps,
 )
 
 __all__ = ["FollowTheRidge"]
@@ -44,8 +45,11 @@ class FollowTheRidge(GameSolverBase):
     enough steps, also where simultaneous GDA is repelled.
 
     Args:
-        min_params, max_params, lr_min, lr_max, max_grad_norm: see :class:`GameSolverBase`.
+        min_params, max_params, lr_min, lr_max, max_grad_norm: see :class:`GameSolverBase`
+            (``max_params`` may be empty: then a step is the minimiser's own step, no correction).
         optimizer: ``"sgd"`` (default), ``"momentum"`` or ``"adam"`` for both players' own steps.
+        max_steps: K ≥ 1 (default 1); K − 1 further plain ascent steps of the maximiser follow
+            each ridge step (𝒥 evaluated again before each), as in ``simultaneous_gda``.
         damping: δ ≥ 0 added to −∇²aa (keeps the solve bounded where ∇²aa is near singular).
         cg_max_iter, cg_tol: CG iteration cap and relative residual target.
         warm_start: start CG from the previous solution (kept in the solver's state).
@@ -71,9 +75,10 @@ class FollowTheRidge(GameSolverBase):
     def __init__(self, min_params: ParamsLike, max_params: ParamsLike, lr_min: float = 1e-2, lr_max: float = 1e-2,
                  *, optimizer: str = "sgd", momentum: float = 0.9, betas: Sequence[float] = (0.9, 0.999),
                  eps: float = 1e-8, damping: float = 1e-4, cg_max_iter: int = 20, cg_tol: float = 1e-6,
-                 warm_start: bool = True, on_negative_curvature: str = "drop",
+                 warm_start: bool = True, on_negative_curvature: str = "drop", max_steps: int = 1,
                  max_grad_norm: float | None = None) -> None:
         super().__init__(min_params, max_params, lr_min, lr_max, max_grad_norm=max_grad_norm)
+        self.max_steps = check_max_steps(max_steps)
         if not damping >= 0:
             raise InvalidInputError(f"damping must be ≥ 0, got {damping!r}")
         if not isinstance(cg_max_iter, int) or cg_max_iter < 1:
@@ -93,6 +98,14 @@ class FollowTheRidge(GameSolverBase):
 
     def step(self, closure: Closure) -> dict[str, float]:
         loss = self._evaluate(closure)
+        if not self.has_max_player:  # nothing to keep on a ridge: the minimiser's own step
+            (g_min,) = self._grads(loss, [self.min_params])
+            g_min, norm_min = self._clip(g_min)
+            self._apply(self.min_params, self.dir_min(g_min, self.state.get("min")))
+            self._count_step()
+            return {"game_cost": loss.item(), "grad_norm_min": norm_min, "grad_norm_max": 0.0,
+                    "cg_residual": 0.0, "cg_iterations": 0.0, "cg_negative_curvature": 0.0,
+                    "correction_dropped": 0.0, "correction_norm": 0.0}
         try:
             g_min, g_max = self._grads(loss, [self.min_params, self.max_params], create_graph=True)
         except RuntimeError as exc:
@@ -136,6 +149,7 @@ class FollowTheRidge(GameSolverBase):
         self._apply(self.min_params, up_min)
         self._apply(self.max_params, up_max + correction)
         warm.copy_(correction.detach())
+        self._extra_max_steps(closure, self.max_steps - 1, self.dir_max, self.state.get("max"))
         self._count_step()
         return {"game_cost": loss.item(), "grad_norm_min": norm_min, "grad_norm_max": norm_max,
                 "cg_residual": float(residual), "cg_iterations": float(cg.iterations),
