@@ -1,7 +1,8 @@
 """The run's figures (matplotlib, Agg backend; every file written atomically).
 
-* ``costs.png`` — mean per-sample cost of each scheme on each test condition with its 95 %
-  interval (the paper's Fig. 3);
+* ``costs.png`` — box plots of the per-sample costs of each scheme on each test condition
+  (the paper's Fig. 3), the mean as a diamond, on a log scale where the costs are skewed;
+  ``kind="violin"`` draws violins and ``kind="bar"`` the means with their 95 % intervals;
 * ``trajectories.png`` — forecasts of each scheme against the truth on OoD examples, with
   each forecast's control cost J^C(û) in the legend (the paper's Fig. 4);
 * ``training.png`` — 𝒥 and both players' gradient norms over the game's iterations, and the
@@ -11,7 +12,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import matplotlib
 
@@ -21,16 +22,33 @@ import numpy as np  # noqa: E402
 
 from robustgame.runner.checkpoint import atomic_path  # noqa: E402
 
-__all__ = ["SCHEME_STYLE", "CONDITION_LABELS", "plot_costs", "plot_trajectories", "plot_training"]
+__all__ = ["SCHEME_STYLE", "CONDITION_LABELS", "scheme_styles", "cost_scale", "plot_costs", "plot_trajectories",
+           "plot_training"]
 
-#: Colours of the paper's figures: Original blue, Data Added orange, Random green, Robust red.
+#: Label and colour per scheme. The paper's four: Original blue, Data Added orange, Random
+#: green, Robust red; then ours, each a colour of its own.
 SCHEME_STYLE = {
     "original": ("Original", "tab:blue"),
     "data_added": ("Data Added", "tab:orange"),
     "random": ("Random", "tab:green"),
     "robust": ("Robust", "tab:red"),
+    "robust_pgd": ("Robust (PGD)", "tab:purple"),
+    "oracle": ("Oracle", "black"),
 }
-CONDITION_LABELS = {"original": "Original", "ood": "OoD", "adversarial": "Synthetic Adversarial", "real": "Real series"}
+CONDITION_LABELS = {"original": "Original", "ood": "OoD", "adversarial": "Synthetic Adversarial", "real": "Real series",
+                    "attack": "Fresh attack", "closed_loop": "Closed loop"}
+#: colours for schemes that SCHEME_STYLE does not know (plugins, new schemes), in order of appearance
+_SPARE_COLOURS = ("tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
+
+
+def scheme_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:
+    """``name -> (label, colour)`` for every scheme in ``names``: SCHEME_STYLE's where it has one,
+    else the name as label and a colour no other scheme in ``names`` uses."""
+    names = list(names)
+    used = {SCHEME_STYLE[n][1] for n in names if n in SCHEME_STYLE}
+    spare = iter([c for c in _SPARE_COLOURS if c not in used] + [f"C{i}" for i in range(10)])
+    return {n: SCHEME_STYLE[n] if n in SCHEME_STYLE else (n.replace("_", " ").capitalize(), next(spare))
+            for n in names}
 
 
 def _save(fig, path: str | Path) -> None:
@@ -39,28 +57,85 @@ def _save(fig, path: str | Path) -> None:
     plt.close(fig)
 
 
-def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str | Path, title: str = "") -> None:
-    """Grouped bars: one group per condition, one bar per scheme, 95 % intervals as error bars."""
+def cost_scale(values: Sequence[np.ndarray], skew_ratio: float = 10.0) -> str:
+    """``"log"`` when positive costs are skewed (the largest over ``skew_ratio`` times the
+    median), ``"symlog"`` when they are skewed and some are 0 or negative, else ``"linear"``."""
+    v = np.concatenate([np.asarray(a, dtype=float).ravel() for a in values]) if len(values) else np.zeros(0)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "linear"
+    med = np.median(np.abs(v))
+    skewed = med > 0 and np.abs(v).max() > skew_ratio * med
+    if not skewed:
+        return "linear"
+    return "log" if (v > 0).all() else "symlog"
+
+
+def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str | Path, title: str = "",
+               kind: str = "box") -> dict[str, dict[str, Any]]:
+    """Per-sample costs, one panel per condition, one box (or violin, or bar) per scheme.
+
+    Args:
+        schemes: ``results.json``'s ``schemes``: scheme -> condition -> ``{"mean", "ci95", "per_sample"}``.
+        kind: ``"box"`` (default: median, quartiles, 1.5 IQR whiskers, outliers, the mean as a
+            diamond), ``"violin"`` or ``"bar"`` (means with 95 % intervals).
+
+    Returns:
+        condition -> ``{"scale": "log" | "symlog" | "linear", "medians": {scheme: float}}``,
+        what was drawn (for tests and captions).
+    """
+    if kind not in ("box", "violin", "bar"):
+        raise ValueError(f"kind must be 'box', 'violin' or 'bar', got {kind!r}")
     names = list(schemes)
+    styles = scheme_styles(names)
     conditions = list(next(iter(schemes.values())))
-    width = 0.8 / len(names)
-    fig, axes = plt.subplots(1, len(conditions), figsize=(3.2 * len(conditions), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(conditions), figsize=(0.55 * len(names) * len(conditions) + 2.4, 3.6),
+                             squeeze=False)
+    drawn: dict[str, dict[str, Any]] = {}
     for ax, cond in zip(axes[0], conditions):
-        for i, s in enumerate(names):
-            e = schemes[s][cond]
-            label, colour = SCHEME_STYLE[s]
-            lo, hi = e["ci95"]
-            ax.bar(i * width, e["mean"], width * 0.9, color=colour, label=label,
-                   yerr=[[e["mean"] - lo], [hi - e["mean"]]], capsize=3)
+        data = [np.asarray(schemes[s][cond].get("per_sample", [schemes[s][cond]["mean"]]), dtype=float) for s in names]
+        data = [d[np.isfinite(d)] for d in data]
+        colours = [styles[s][1] for s in names]
+        pos = np.arange(len(names))
+        scale = "linear" if kind == "bar" else cost_scale(data)
+        if kind == "bar":
+            for i, s in enumerate(names):
+                e = schemes[s][cond]
+                lo, hi = e["ci95"]
+                ax.bar(i, e["mean"], 0.8, color=colours[i], yerr=[[e["mean"] - lo], [hi - e["mean"]]], capsize=3)
+        elif kind == "violin":
+            parts = ax.violinplot([d if d.size else [np.nan] for d in data], positions=pos, showmedians=True,
+                                  showextrema=False)
+            for body, c in zip(parts["bodies"], colours):
+                body.set_facecolor(c)
+                body.set_alpha(0.6)
+        else:
+            bp = ax.boxplot(data, positions=pos, widths=0.6, patch_artist=True, showmeans=True,
+                            meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black",
+                                       "markersize": 4},
+                            medianprops={"color": "black"},
+                            flierprops={"marker": ".", "markersize": 2, "alpha": 0.4})
+            for box, c in zip(bp["boxes"], colours):
+                box.set_facecolor(c)
+                box.set_alpha(0.75)
+        if scale == "symlog":
+            pos_vals = np.concatenate([d[d > 0] for d in data]) if any((d > 0).any() for d in data) else np.ones(1)
+            ax.set_yscale("symlog", linthresh=float(np.quantile(pos_vals, 0.05)))
+        elif scale == "log":
+            ax.set_yscale("log")
         ax.set_title(CONDITION_LABELS.get(cond, cond))
-        ax.set_xticks([])
-        ax.grid(axis="y", alpha=0.3)
-    axes[0][0].set_ylabel(r"overall cost $\mathcal{J}$ (mean, 95 % CI)")
-    axes[0][-1].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+        ax.set_xticks(pos, [styles[s][0] for s in names], rotation=35, ha="right", fontsize=8)
+        ax.grid(axis="y", alpha=0.3, which="both" if scale != "linear" else "major")
+        drawn[cond] = {"scale": scale, "medians": {s: float(np.median(d)) if d.size else float("nan")
+                                                    for s, d in zip(names, data)}}
+    what = {"box": "per-sample cost (box: quartiles; diamond: mean)", "violin": "per-sample cost",
+            "bar": "mean cost, 95 % CI"}[kind]
+    axes[0][0].set_ylabel(r"overall cost $\mathcal{J}$" + f"\n{what}")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     _save(fig, path)
+    return drawn
 
 
 def plot_trajectories(
@@ -77,6 +152,7 @@ def plot_trajectories(
             (the future's channels 0 and 1); otherwise each panel is channel 0 over time.
     """
     K = history.shape[0]
+    styles = scheme_styles(forecasts)
     names = list(channel_names or [])
     # planar data (the lane change): channels named <car>px / <car>py, the first car is the ego
     cars = [n[:-2] for n in names if n.endswith("px") and n[:-2] + "py" in names]
@@ -87,11 +163,13 @@ def plot_trajectories(
         if planar:
             for j, car in enumerate(cars):
                 ix, iy = names.index(car + "px"), names.index(car + "py")
-                ax.plot(history[k, :, ix], history[k, :, iy], color="0.3" if j == 0 else "goldenrod", lw=1.5,
+                # the other cars in grey, dotted with dots: no scheme's colour, no solid line
+                ax.plot(history[k, :, ix], history[k, :, iy], color="0.3" if j == 0 else "0.55", lw=1.5,
+                        ls="-" if j == 0 else ":", marker=None if j == 0 else ".", ms=3,
                         label=f"{car.rstrip('_') or 'ego'} history")
             ax.plot(future[k, :, 0], future[k, :, 1], "k--", lw=1.5, label="ego truth")
             for s, f in forecasts.items():
-                label, colour = SCHEME_STYLE[s]
+                label, colour = styles[s]
                 ax.plot(f[k, :, 0], f[k, :, 1], color=colour, lw=1.3,
                         label=f"{label}: $J^C$={control_costs[s][k]:.3g}")
             ax.set_xlabel("px [m]")
@@ -102,7 +180,7 @@ def plot_trajectories(
             ax.plot(t_hist, history[k, :, 0], color="0.3", lw=1.5, label="history")
             ax.plot(t_fut, future[k, :, 0], "k--", lw=1.5, label="truth")
             for s, f in forecasts.items():
-                label, colour = SCHEME_STYLE[s]
+                label, colour = styles[s]
                 ax.plot(t_fut, f[k, :, 0], color=colour, lw=1.3, label=f"{label}: $J^C$={control_costs[s][k]:.3g}")
             ax.set_xlabel("time step")
             ax.set_ylabel(names[0] if names else "s")
@@ -132,9 +210,10 @@ def plot_training(game_log: Mapping[str, Sequence[float]], mse_logs: Mapping[str
     axes[1].set_title("gradient norms")
     axes[1].set_xlabel("iteration")
     axes[1].legend(fontsize=8, frameon=False)
+    mse_styles = scheme_styles([n for n in mse_logs if n != "pretrain"])
     for name, losses in mse_logs.items():
         if len(losses):
-            label, colour = SCHEME_STYLE.get(name, (name, "0.3"))
+            label, colour = mse_styles.get(name, (name, "0.3"))
             axes[2].semilogy(np.arange(1, len(losses) + 1), losses, color=colour, label=label)
     axes[2].set_title("MSE training loss (normalised)")
     axes[2].set_xlabel("epoch")
