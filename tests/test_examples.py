@@ -37,6 +37,7 @@ TESTED = {
     "04_mpc_gradients.py",
     "05_arima_reproduction.py",
     "06_lane_change_road.py",
+    "09_closed_loop.py",
 }
 
 
@@ -222,11 +223,38 @@ def test_06_lane_change_plans_are_consistent(run_example):
     assert (on_forecast >= on_truth - 1e-3).all()
 
 
+def test_09_closed_loop_costs_are_the_episodes(run_example):
+    g = run_example("09_closed_loop.py")
+    H, F, K, series = g["H"], g["F"], g["K"], g["series"]
+    s = series["series"][..., 0].double().numpy()
+    assert g["mse_log"][-1] < 0.2 * g["mse_log"][0]
+    for name, td in g["rollouts"].items():
+        # a NumPy replay of the applied controls: x_{k+1} = x_k − u_k, cost Σ (x_{k+1} − s_{H+k})² + u_k²
+        u = td["action"][..., 0].numpy()
+        assert (np.abs(u) <= 1 + 1e-6).all()
+        x = series["x0"][:, 0].double().numpy().copy()
+        cost = np.zeros(len(x))
+        for k in range(K):
+            x = x - u[:, k]
+            cost += (x - s[:, H + k]) ** 2 + u[:, k] ** 2
+        np.testing.assert_allclose(td["next", keys.X0][:, -1, 0].numpy(), x, rtol=1e-12)
+        np.testing.assert_allclose(g["closed_loop"]["test"][name].numpy(), cost, rtol=1e-9)
+        # planning on the truth is the best open-loop plan
+        assert (g["open_loop"]["test"][name] >= g["open_loop"]["test"]["perfect"] - 1e-6).all()
+    # the perfect forecaster's first control is cvxpy's plan on the true future
+    u0 = g["rollouts"]["perfect"]["action"][:, 0, 0].numpy()
+    for i in range(2):
+        ref = cvxpy_mpc([[1.0]], [[-1.0]], [[1.0]], [[1.0]], series["x0"][i].double().numpy(), s[i, H:H + F, None],
+                        -1.0, 1.0, np.array([-2.0]), np.array([12.0]))
+        assert u0[i] == pytest.approx(ref[0, 0], abs=1e-5)
+
+
 # -- the documentation's code blocks ----------------------------------------------------------
 DOCS = EXAMPLES.parent / "docs"
 #: pages whose ``.. code-block:: python`` blocks run as one script (the others show commands
 #: that start long runs)
-RUNNABLE_PAGES = ["getting_started.rst", "howto/plugin.rst", "howto/controller.rst", "howto/dataset.rst"]
+RUNNABLE_PAGES = ["getting_started.rst", "howto/plugin.rst", "howto/controller.rst", "howto/dataset.rst",
+                  "howto/closed_loop.rst"]
 
 
 def python_blocks(text: str) -> list[str]:

@@ -42,7 +42,8 @@ def long_series(dataset, split: str, steps: int) -> TensorDict:
 def _unpack(series: TensorDict | Tensor, x0: Tensor | None) -> tuple[Tensor, Tensor]:
     if isinstance(series, TensorDict):
         if "series" not in series.keys():
-            raise InvalidInputError(f"the series TensorDict needs a 'series' entry [N, T, p]; it has {list(series.keys())}")
+            raise InvalidInputError(f"the series TensorDict needs a 'series' entry [N, T, p]; it has "
+                                    f"{list(series.keys())}")
         x0 = series.get("x0") if x0 is None and "x0" in series.keys() else x0
         series = series.get("series")
     if x0 is None:
@@ -56,8 +57,8 @@ def closed_loop_rollout(forecaster, controller, series: TensorDict | Tensor, ste
     """The rollout TensorDict ``[N, K]`` of :func:`closed_loop_costs` (one batch, for plots)."""
     series, x0 = _unpack(series, x0)
     H = history_len if history_len is not None else getattr(forecaster, "history_len", None)
-    if H is None:
-        raise InvalidInputError(f"pass history_len: {type(forecaster).__name__} has no history_len attribute")
+    if H is None:  # a series of exactly H + F + K steps, as long_series draws
+        H = series.shape[1] - controller.horizon - steps
     env = SeriesTrackingEnv(controller, series, x0, H, steps, horizon=controller.horizon,
                             reference_channels=reference_channels, dtype=dtype)
     policy = mpc_policy(forecaster, controller, adversary)
@@ -80,7 +81,7 @@ def closed_loop_costs(forecaster, controller, series: TensorDict | Tensor, steps
             ``[N, T, p]`` with ``x0``; T ≥ H + F + K.
         steps: K closed-loop steps per episode.
         adversary: optional module perturbing the observed history at every step.
-        history_len: H (default: the forecaster's ``history_len``).
+        history_len: H (default: the forecaster's ``history_len``, else T − F − K).
         reference_channels: the series channels tracked (default all).
         batch_size: episodes run at once.
     """

@@ -22,6 +22,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 
 from robustgame import keys
+from robustgame.costs import GameCost
 from robustgame.errors import InvalidInputError
 
 __all__ = ["mpc_policy", "Wired", "TrueFuture", "FirstControl"]
@@ -49,7 +50,8 @@ class Wired(TensorDictModuleBase):
     Args:
         module: a TensorDict module with ``in_keys`` and ``out_keys``.
         inputs: module in-key -> chain key to read it from (keys not named are read as is).
-        outputs: module out-key -> chain key to write it to (keys not named are written as is).
+        outputs: module out-key -> chain key to write it to; when given, only the keys it names
+            are written (default: every out-key, as is).
 
     Floating inputs are cast to the module's dtype (a float32 forecaster in a float64
     environment) and its floating outputs back to the dtype of the first input.
@@ -63,6 +65,11 @@ class Wired(TensorDictModuleBase):
         inputs, outputs = dict(inputs or {}), dict(outputs or {})
         self._mod_in, self._mod_out = list(module.in_keys), list(module.out_keys)
         self.in_keys = [inputs.get(k, k) for k in self._mod_in]
+        if outputs:
+            missing = [k for k in outputs if k not in self._mod_out]
+            if missing:
+                raise InvalidInputError(f"{type(module).__name__} writes {self._mod_out}, not {missing}")
+            self._mod_out = list(outputs)
         self.out_keys = [outputs.get(k, k) for k in self._mod_out]
         self._dtype = _module_dtype(module)
 
@@ -107,10 +114,12 @@ def mpc_policy(forecaster, controller, adversary=None, *, history_key: NestedKey
         forecaster: reads a history ``[N, H, p]``, writes a forecast ``[N, F, q]`` (any TensorDict
             module; :class:`TrueFuture` for the perfect one).
         controller: a controller (reads ``[x0, reference]``, writes ``[states, controls]``).
-        adversary: optional; reads the observed history and writes a perturbed one
-            (``"history_adv"``), which the forecaster then reads: the attack acts at every step.
-            Any further in-keys it has (e.g. ``"future"``, ``"x0"`` for an attack that needs the
-            truth) are read from the observation as named.
+        adversary: optional; reads the observed history and writes a perturbed one (its first
+            in- and out-keys), which the forecaster then reads: the attack acts at every step.
+            Further in-keys are read from the observation as named. A per-sample attack
+            (``pgd``) needs the cost it maximises: pass a
+            :class:`~robustgame.costs.GameCost` holding it (it reads ``history``, ``future``,
+            ``x0`` and writes ``history_adv``), so each step's attack maximises that step's 𝒥.
         history_key, state_key, action_key: the environment's keys.
 
     The chain writes ``"history_adv"`` (with an adversary), ``"forecast"``, ``("plan", "x")``
@@ -119,6 +128,10 @@ def mpc_policy(forecaster, controller, adversary=None, *, history_key: NestedKey
     parts: list[TensorDictModuleBase] = []
     seen = history_key
     if adversary is not None:
+        if getattr(adversary, "per_sample", False) is True and not isinstance(adversary, GameCost):
+            raise InvalidInputError(
+                f"{type(adversary).__name__} maximises the game cost per sample, so it needs that cost: pass "
+                f"GameCost(forecaster, adversary, controller, lambda_f, lambda_a, ...) as the adversary")
         if not hasattr(adversary, "in_keys"):
             adversary = TensorDictModule(adversary, in_keys=[keys.HISTORY], out_keys=[keys.HISTORY_ADV])
         parts.append(Wired(adversary, {adversary.in_keys[0]: history_key}, {adversary.out_keys[0]: keys.HISTORY_ADV}))

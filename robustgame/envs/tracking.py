@@ -99,8 +99,9 @@ class SeriesTrackingEnv(EnvBase):
         F = problem.horizon if horizon is None else _positive("horizon", horizon)
         K = T - H - F if steps is None else _positive("steps", steps)
         if K < 1 or T < H + F + K:
-            raise ShapeError(f"series has T = {T} steps; {K} closed-loop steps with history_len H = {H} and horizon "
-                             f"F = {F} need T >= H + F + K = {H + F + max(K, 1)}; draw longer series or take fewer steps")
+            raise ShapeError(f"series has T = {T} steps; {K} closed-loop steps with history_len H = {H} and "
+                             f"horizon F = {F} need T >= H + F + K = {H + F + max(K, 1)}; draw longer series or "
+                             f"take fewer steps")
         chans = list(range(p)) if reference_channels is None else [int(c) for c in reference_channels]
         if len(chans) != problem.q or not all(0 <= c < p for c in chans):
             raise ShapeError(f"reference_channels {chans} must name q = {problem.q} (rows of C) of the series' p = {p} "

@@ -38,13 +38,13 @@ def _series(n: int = N, steps: int = K, seed: int = 1) -> tuple[torch.Tensor, to
 
 def reference_loop(plan, series, x0, steps, forecast=None, plant=PLANT) -> np.ndarray:
     """Σ_k stage cost of the receding-horizon loop, by hand. ``plan(x, ref) -> u [N, F, m]``;
-    ``forecast(k) -> [N, F, 1]`` the reference planned on at step k (default: the truth)."""
+    ``forecast(k, x_k) -> [N, F, 1]`` the reference planned on at step k (default: the truth)."""
     A, B, C, E, Q, R, Qf = (np.asarray(plant[k], dtype=np.float64) for k in ("A", "B", "C", "E", "Q", "R", "Qf"))
     s = series.numpy()
     x = x0.numpy().copy()
     cost = np.zeros(len(x))
     for k in range(steps):
-        ref = s[:, H + k:H + k + F] if forecast is None else forecast(k)
+        ref = s[:, H + k:H + k + F] if forecast is None else forecast(k, x)
         u0 = plan(torch.as_tensor(x), torch.as_tensor(ref))[:, 0].numpy()
         r = s[:, H + k]
         x = x @ A.T + u0 @ B.T + r @ E.T
@@ -97,7 +97,7 @@ def test_adversary_perturbs_the_history_at_every_step():
     got = closed_loop_costs(forecaster, ctrl, series, K, shift, x0=x0, history_len=H)
     s = series.numpy()
     attacked = reference_loop(_solver("lq_tracking"), series, x0, K,
-                              forecast=lambda k: np.repeat(s[:, H + k - 1:H + k] + 0.3 * (H - 1), F, axis=1))
+                              forecast=lambda k, x: np.repeat(s[:, H + k - 1:H + k] + 0.3 * (H - 1), F, axis=1))
     np.testing.assert_allclose(got.numpy(), attacked, rtol=1e-9, atol=1e-9)
     clean = closed_loop_costs(forecaster, ctrl, series, K, x0=x0, history_len=H)
     assert np.abs(clean.numpy() - attacked).min() > 1e-3  # the attack changed every episode
@@ -114,7 +114,7 @@ def test_float32_networks_in_the_float64_loop():
             prm.normal_(0, 0.3)  # its last layer starts at zero: make it perturb
     got = closed_loop_costs(f, ctrl, series, K, a, x0=x0, history_len=H)
     s = series
-    hand = lambda k: f.predict(a.attack(s[:, k:k + H].float())).detach().double().numpy()  # noqa: E731
+    hand = lambda k, x: f.predict(a.attack(s[:, k:k + H].float())).detach().double().numpy()  # noqa: E731
     want = reference_loop(_solver("mpc_qp", **BOUNDS), series, x0, K, forecast=hand)
     np.testing.assert_allclose(got.numpy(), want, rtol=1e-5, atol=1e-5)
     assert np.abs(got.numpy() - closed_loop_costs(f, ctrl, series, K, x0=x0, history_len=H).numpy()).max() > 1e-4
@@ -165,8 +165,11 @@ def test_bad_inputs_are_named():
         closed_loop_costs(TrueFuture(), ctrl, series, K + 1, x0=x0, history_len=H)
     with pytest.raises(errors.InvalidInputError, match="x0"):
         closed_loop_costs(TrueFuture(), ctrl, series, K, history_len=H)
-    with pytest.raises(errors.InvalidInputError, match="history_len"):
-        closed_loop_costs(TrueFuture(), ctrl, series, K, x0=x0)
+    # without a forecaster's history_len, H = T − F − K
+    torch.testing.assert_close(closed_loop_costs(TrueFuture(), ctrl, series, K, x0=x0),
+                               closed_loop_costs(TrueFuture(), ctrl, series, K, x0=x0, history_len=H))
+    with pytest.raises(errors.ShapeError, match="H \\+ F \\+ K"):
+        closed_loop_costs(TrueFuture(), ctrl, series, K, x0=x0, history_len=H + 1)
     with pytest.raises(errors.ConfigError, match="long_split"):
         long_series(object(), "test", K)
     with pytest.raises(errors.InvalidInputError, match="TensorDict module"):
@@ -174,3 +177,30 @@ def test_bad_inputs_are_named():
     bad = TensorDict({"x0": x0}, batch_size=[N])
     with pytest.raises(errors.InvalidInputError, match="'series'"):
         closed_loop_costs(TrueFuture(), ctrl, bad, K, history_len=H)
+
+
+def test_a_per_sample_attack_maximises_each_steps_game_cost():
+    """``pgd`` inside a GameCost: at step k it perturbs window k (inside its box) to maximise that
+    window's 𝒥; the hand loop calls the same GameCost on each window it builds itself."""
+    series, x0 = _series()
+    ctrl = rg.make("controller", "mpc_qp", horizon=F, **PLANT, **BOUNDS)
+    f = rg.make("forecaster", "mlp", history_len=H, in_channels=1, horizon=F, out_channels=1)
+    pgd = rg.make("adversary", "pgd", history_len=H, in_channels=1, bound=0.5, steps=4, random_start=False)
+    game = rg.GameCost(f, pgd, ctrl, lambda_f=2.0, lambda_a=2.0)
+    with pytest.raises(errors.InvalidInputError, match="GameCost"):
+        mpc_policy(f, ctrl, pgd)
+    got = closed_loop_costs(f, ctrl, series, K, game, x0=x0, history_len=H)
+    seen = []
+
+    def attacked_forecast(k, x):
+        window = TensorDict({keys.HISTORY: series[:, k:k + H].float(), keys.FUTURE: series[:, H + k:H + k + F].float(),
+                             keys.X0: torch.as_tensor(x).float()}, batch_size=[N])
+        adv = game(window)[keys.HISTORY_ADV].detach()
+        seen.append((adv - window[keys.HISTORY]).abs().max().item())
+        return f.predict(adv).detach().double().numpy()
+
+    want = reference_loop(_solver("mpc_qp", **BOUNDS), series, x0, K, forecast=attacked_forecast)
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-5, atol=1e-5)
+    assert 0 < max(seen) <= 0.5 + 1e-6  # it moved the history, within the box (σ_H = 1 here)
+    clean = closed_loop_costs(f, ctrl, series, K, x0=x0, history_len=H)
+    assert got.mean() > clean.mean()
