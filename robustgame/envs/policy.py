@@ -28,14 +28,13 @@ from robustgame.errors import InvalidInputError
 __all__ = ["mpc_policy", "Wired", "TrueFuture", "FirstControl"]
 
 
-def _module_dtype(module) -> torch.dtype | None:
-    """The floating dtype of a module's parameters or buffers (``None``: it has none, or is not a module)."""
-    if not isinstance(module, torch.nn.Module):
-        return None
-    for t in list(module.parameters()) + list(module.buffers()):
-        if t.is_floating_point():
-            return t.dtype
-    return None
+def _module_placement(module) -> tuple[torch.dtype | None, torch.device | None]:
+    """The dtype and device of a module's first floating parameter or buffer (``None``: it has none)."""
+    if isinstance(module, torch.nn.Module):
+        for t in list(module.parameters()) + list(module.buffers()):
+            if t.is_floating_point():
+                return t.dtype, t.device
+    return None, None
 
 
 def _check_td_module(module) -> None:
@@ -53,8 +52,9 @@ class Wired(TensorDictModuleBase):
         outputs: module out-key -> chain key to write it to; when given, only the keys it names
             are written (default: every out-key, as is).
 
-    Floating inputs are cast to the module's dtype (a float32 forecaster in a float64
-    environment) and its floating outputs back to the dtype of the first input.
+    Inputs are moved to the module's dtype and device (a float32 forecaster on a GPU in a
+    float64 CPU environment) and its outputs back to the chain's: the first input's dtype, the
+    TensorDict's device.
     """
 
     def __init__(self, module, inputs: Mapping[NestedKey, NestedKey] | None = None,
@@ -71,19 +71,18 @@ class Wired(TensorDictModuleBase):
                 raise InvalidInputError(f"{type(module).__name__} writes {self._mod_out}, not {missing}")
             self._mod_out = list(outputs)
         self.out_keys = [outputs.get(k, k) for k in self._mod_out]
-        self._dtype = _module_dtype(module)
+        self._dtype, self._device = _module_placement(module)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         values = [tensordict.get(k) for k in self.in_keys]
         out_dtype = values[0].dtype if values and values[0].is_floating_point() else None
-        if self._dtype is not None:
-            values = [v.to(self._dtype) if v.is_floating_point() else v for v in values]
-        sub = TensorDict(dict(zip(self._mod_in, values)), batch_size=tensordict.batch_size,
-                         device=tensordict.device)
+        out_device = values[0].device if values else None
+        values = [v.to(device=self._device, dtype=self._dtype if v.is_floating_point() else None) for v in values]
+        sub = TensorDict(dict(zip(self._mod_in, values)), batch_size=tensordict.batch_size, device=self._device)
         res = self.module(sub)
         for mk, k in zip(self._mod_out, self.out_keys):
             v = res.get(mk)
-            tensordict.set(k, v.to(out_dtype) if out_dtype is not None and v.is_floating_point() else v)
+            tensordict.set(k, v.to(device=out_device, dtype=out_dtype if v.is_floating_point() else None))
         return tensordict
 
 
