@@ -130,8 +130,10 @@ class ArraysDataset(ForecastDataset):
         future_columns: CSV channels of the future (default: ``columns``).
         group_column: CSV column labelling separate series (``None``: one series).
         stride: CSV rows between the starts of consecutive windows (1).
-        fractions: shares of ``train``, ``extra``, ``test`` (``{"train": 0.6, "extra": 0.2,
-            "test": 0.2}``, or a list of three in that order).
+        fractions: shares of ``train``, ``extra``, ``test`` (``{"train": 0.4, "extra": 0.4,
+            "test": 0.2}``, or a list of three in that order). Equal ``train`` and ``extra``
+            shares give equally many windows (segment lengths are rounded down alike), so the
+            Data Added scheme finds as many fresh windows as it adds by default.
         x0: ``"last"``, or a number / list of ``n`` numbers (used where the file has no x0).
         ood_path: a second file whose windows are the ``"ood"`` split.
         dt: seconds between steps (for plots; ``None``: no physical clock).
@@ -150,7 +152,7 @@ class ArraysDataset(ForecastDataset):
                  path: str | Path, history_len: int | None = None, horizon: int | None = None,
                  columns: Sequence[str] | None = None, future_columns: Sequence[str] | None = None,
                  group_column: str | None = None, stride: int = 1,
-                 fractions: Mapping[str, float] | Sequence[float] = (0.6, 0.2, 0.2),
+                 fractions: Mapping[str, float] | Sequence[float] = (0.4, 0.4, 0.2),
                  x0: str | float | Sequence[float] = "last", ood_path: str | Path | None = None,
                  dt: float | None = None, adversary_columns: Sequence[str] | None = None) -> None:
         super().__init__(seed=seed, dtype=dtype, cache_dir=cache_dir, cache=cache)
@@ -215,6 +217,13 @@ class ArraysDataset(ForecastDataset):
             raise ConfigError(f"x0 must be 'last', a finite number or a list of them, got {x0!r}.")
         return v
 
+    def _cut(self, a: np.ndarray, n: int) -> list[np.ndarray]:
+        """``a[:n]`` in order into train, extra, test: floor(share * n) rows each for train and
+        extra (so equal shares give equal lengths), the rest for test."""
+        n_train = int(np.floor(self.fractions["train"] * n + 1e-9))
+        n_extra = int(np.floor(self.fractions["extra"] * n + 1e-9))
+        return [a[:n_train], a[n_train:n_train + n_extra], a[n_train + n_extra:n]]
+
     # -- reading -------------------------------------------------------------------------------
     def _read(self, path: Path, split_into_segments: bool) -> dict[str, dict[str, np.ndarray]]:
         if not path.is_file():
@@ -250,8 +259,7 @@ class ArraysDataset(ForecastDataset):
         parts: dict[str, list[np.ndarray]] = {}
         for s in series:
             if split_into_segments:
-                bounds = np.round(np.cumsum([0.0] + [self.fractions[k] for k in SEGMENTS]) * s.shape[0]).astype(int)
-                segs = {k: s[bounds[i]:bounds[i + 1]] for i, k in enumerate(SEGMENTS)}
+                segs = dict(zip(SEGMENTS, self._cut(s, s.shape[0])))
             else:
                 segs = {"all": s}
             for k, seg in segs.items():
@@ -291,10 +299,10 @@ class ArraysDataset(ForecastDataset):
                 raise InvalidInputError(f"{path}: has {k if k != 'all' else ''}history but no matching future array.")
             out[k] = self._check_windows(path, k, g)
         if "all" in out and split_into_segments:
-            n = out["all"]["history"].shape[0]
-            bounds = np.round(np.cumsum([0.0] + [self.fractions[s] for s in SEGMENTS]) * n).astype(int)
             allw = out.pop("all")
-            out = {s: {e: a[bounds[i]:bounds[i + 1]] for e, a in allw.items()} for i, s in enumerate(SEGMENTS)}
+            n = allw["history"].shape[0]
+            cut = {e: self._cut(a, n) for e, a in allw.items()}
+            out = {s: {e: cut[e][i] for e in allw} for i, s in enumerate(SEGMENTS)}
         h, f = next(iter(out.values()))["history"], next(iter(out.values()))["future"]
         names = [str(c) for c in arrays["channel_names"]] if "channel_names" in arrays else \
             [f"s{i}" for i in range(h.shape[2])]

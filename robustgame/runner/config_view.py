@@ -101,7 +101,7 @@ def config_rows(cfg) -> list[tuple[str, str, str]]:
             if isinstance(v, Component):
                 rows.extend(_component_rows(f.name, COMPONENT_SECTIONS[f.name], v))
             else:
-                rows.append((f.name, _fmt(None), "default (none)"))
+                rows.append((f.name, _fmt(None), "default"))
             continue
         if dataclasses.is_dataclass(v):
             default_obj = f.default_factory() if f.default_factory is not dataclasses.MISSING else None

@@ -37,7 +37,7 @@ def test_csv_windows_are_the_slices_of_each_time_ordered_segment(series):
               history_len=5, horizon=3, stride=2, dtype="float64")
     assert set(ds.split_names) == {"train", "extra", "test"}
     both = np.stack([load, temp], 1)
-    for split, (lo, hi) in {"train": (0, 60), "extra": (60, 80), "test": (80, 100)}.items():
+    for split, (lo, hi) in {"train": (0, 40), "extra": (40, 80), "test": (80, 100)}.items():  # 0.4, 0.4, 0.2
         w = _expected_windows(both, lo, hi, 8, 2)
         td = ds.split(split)
         np.testing.assert_array_equal(td["history"].numpy(), w[:, :5, :])
@@ -52,7 +52,7 @@ def test_normalizer_is_fit_on_the_training_windows(series):
     path, load, temp = series
     ds = make("dataset", "arrays", path=str(path), columns=["load", "temp"], future_columns=["load"],
               history_len=5, horizon=3, dtype="float64")
-    h = _expected_windows(np.stack([load, temp], 1), 0, 60, 8, 1)[:, :5].reshape(-1, 2)
+    h = _expected_windows(np.stack([load, temp], 1), 0, 40, 8, 1)[:, :5].reshape(-1, 2)
     np.testing.assert_allclose(ds.normalizer.history_mean.numpy(), h.mean(0), rtol=1e-12)
     np.testing.assert_allclose(ds.normalizer.history_std.numpy(), h.std(0), rtol=1e-12)
 
@@ -114,6 +114,8 @@ def test_wrong_files_and_arguments_are_named(series, tmp_path):
         make("dataset", "arrays", path=str(tmp_path / "none.csv"), history_len=5, horizon=3)
     with pytest.raises(ConfigError, match="needs history_len and horizon"):
         make("dataset", "arrays", path=str(path))
+    ds = make("dataset", "arrays", path=str(path), history_len=5, horizon=3, fractions=[0.3, 0.3, 0.4])
+    assert ds.split("train").batch_size == ds.split("extra").batch_size  # 30 rows each: Data Added has enough
     with pytest.raises(ConfigError, match="add up to 1"):
         make("dataset", "arrays", path=str(path), history_len=5, horizon=3, fractions=[0.5, 0.2, 0.2])
     with pytest.raises(InvalidInputError, match="get no window"):
