@@ -3,8 +3,8 @@
 ::
 
     rd = RunDir("runs/arima")
-    rd.check_new()              # refuse a folder that holds a run, or files of the user's
     with rd.claim():            # exclusive for this process until the block ends
+        rd.check_new()          # inside the lock: refuse a folder holding a run, or the user's files
         rd.write_config(cfg.to_dict())
         rd.save_checkpoint(state)
         rd.write_json(rd.RESULTS, results)
@@ -35,12 +35,29 @@ from typing import Any, Iterator, Mapping
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, RunLockedError
 from robustgame.runner import checkpoint
-from robustgame.runner.config import dump_config, read_config_file
+from robustgame.runner.config import dump_config, read_config_file, safe_load
 
 __all__ = ["RunDir", "RESULT_KEYS"]
 
 #: The top-level keys of a complete ``results.json`` (see :mod:`robustgame.runner.report`).
 RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s")
+
+
+_MISSING = object()
+
+
+def _plain(data: Any) -> Any:
+    # through JSON, as results.json stores configurations, so 1 and 1.0 or tuples and lists agree
+    return json.loads(json.dumps(data))
+
+
+def _flat(data: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(data, dict) and data:
+        out: dict[str, Any] = {}
+        for k, v in data.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: data}
 
 
 class RunDir:
@@ -238,6 +255,9 @@ class RunDir:
     def claim(self) -> Iterator["RunDir"]:
         """Hold the folder exclusively for the block (the run's life); released on exit.
 
+        Check what the folder holds (:meth:`check_new`, :meth:`check_resume`) inside the block,
+        so that no other process can start a run between the check and the start.
+
         Raises:
             RunLockedError: another live process holds it (its pid is named).
             RunFolderError: the folder cannot be written.
@@ -306,6 +326,35 @@ class RunDir:
         """``checkpoints/latest.pt`` (read with ``weights_only=True``; see
         :func:`robustgame.runner.checkpoint.load_checkpoint` for the errors)."""
         return checkpoint.load_checkpoint(self.checkpoint_path)
+
+    def check_resume(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``(config.yaml's data, the checkpoint's state)`` of a run to continue, once it is sure
+        that ``config.yaml`` is the configuration the checkpoint was written with (its
+        ``state["config"]``, YAML text or data): a file edited by hand is refused rather than
+        reported as if it had been used.
+
+        Raises:
+            RunFolderError: no checkpoint or ``config.yaml``, or the two disagree (the message
+                lists the differing keys).
+            ConfigError, CorruptFileError: either file is unreadable.
+        """
+        if not (self.checkpoint_path.is_file() and self.config_path.is_file()):
+            raise RunFolderError(f"cannot resume: {self.path} has no {self.CHECKPOINT} and {self.CONFIG}; start the "
+                                 f"run without --resume")
+        data = self.read_config()
+        state = self.load_checkpoint()
+        stored = state.get("config")
+        if isinstance(stored, str):
+            stored = safe_load(stored)
+        if stored is not None:
+            a, b = _flat(_plain(stored)), _flat(_plain(data))
+            changed = sorted(k for k in set(a) | set(b) if a.get(k, _MISSING) != b.get(k, _MISSING))
+            if changed:
+                shown = "; ".join(f"{k}: {a.get(k, '(absent)')!r} -> {b.get(k, '(absent)')!r}" for k in changed[:8])
+                raise RunFolderError(f"cannot resume: {self.config_path} was changed after its checkpoint was written "
+                                     f"({shown}); restore it, or pass the change as a resume override "
+                                     f"(--resume key=value) where that setting may change, or start a new --out")
+        return data, state
 
     # -- writing (atomic) -----------------------------------------------------------------------
     def save_checkpoint(self, state: Mapping[str, Any]) -> None:

@@ -221,3 +221,23 @@ def test_model_paths_stay_inside_models(tmp_path):
     for bad in ("", "../x", ".hidden"):
         with pytest.raises(ValueError):
             rd.model_path(bad)
+
+
+def test_resume_refuses_a_config_edited_after_the_checkpoint(tmp_path):
+    import yaml
+
+    rd = RunDir(tmp_path)
+    cfg = {"name": "x", "game": {"lambda_f": 2.0, "iterations": 10}}
+    rd.write_config(cfg)
+    rd.save_checkpoint({"config": yaml.safe_dump(cfg), "done": ["pretrain"]})
+    data, state = rd.check_resume()
+    assert data == cfg and state["done"] == ["pretrain"]
+    edited = {"name": "x", "game": {"lambda_f": 5.0, "iterations": 10}}
+    rd.write_config(edited)  # the user edits config.yaml by hand
+    with pytest.raises(RunFolderError, match=r"changed after its checkpoint.*game\.lambda_f: 2\.0 -> 5\.0"):
+        rd.check_resume()
+    rd.write_config({**cfg, "seed": 3})
+    with pytest.raises(RunFolderError, match=r"seed: '\(absent\)' -> 3"):
+        rd.check_resume()
+    with pytest.raises(RunFolderError, match="cannot resume: .* has no"):
+        RunDir(tmp_path / "empty").check_resume()
