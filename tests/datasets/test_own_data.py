@@ -140,3 +140,40 @@ def test_wrong_files_and_arguments_are_named(series, tmp_path):
     np.savez(tmp_path / "pq.npz", history=np.zeros((8, 3, 2)), future=np.zeros((8, 2, 1)))
     with pytest.raises(InvalidInputError, match="p = q"):
         make("dataset", "arrays", path=str(tmp_path / "pq.npz"))
+
+
+def test_gallery_example_08_runs_and_its_numbers_check(monkeypatch, tmp_path):
+    """examples/08_own_data.py at the tiny size: windows and results checked by hand."""
+    import runpy
+    import tempfile
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    monkeypatch.setenv("ROBUSTGAME_EXAMPLE_SIZE", "tiny")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(plt, "show", lambda *a, **k: None)
+    try:
+        g = runpy.run_path(str(Path(__file__).resolve().parents[2] / "examples" / "08_own_data.py"),
+                           run_name="__main__")
+    finally:
+        plt.close("all")
+    # the CSV read back independently: site, hour, load; three sites of 200 hours
+    lines = g["csv_path"].read_text().splitlines()[1:]
+    sites = np.array([ln.split(",")[0] for ln in lines])
+    load = np.array([float(ln.split(",")[2]) for ln in lines])
+    north = load[sites == "north"]
+    # 40 % of 200 rows = 80 training rows per site, windows of 36 every 2 rows: 23 per site
+    ds = g["ds"]
+    assert ds.split("train").batch_size[0] == 3 * 23
+    assert ds.split("test").batch_size[0] == 3 * 3  # 40 test rows: starts 0, 2, 4
+    np.testing.assert_allclose(ds.split("test")["history"][0, :, 0].numpy(), north[160:184], rtol=1e-6)
+    np.testing.assert_allclose(ds.split("test")["x0"][0, 0].item(), north[183], rtol=1e-6)
+    results = g["results"]
+    assert set(results["schemes"]) == {"original", "data_added", "random", "robust"}
+    for row in results["schemes"].values():
+        for entry in row.values():
+            a = np.asarray(entry["per_sample"])
+            assert a.shape == (9,) and np.isfinite(a).all()
+            assert entry["mean"] == pytest.approx(a.mean(), rel=1e-12)
+    assert (g["out_dir"] / "costs.png").is_file()
