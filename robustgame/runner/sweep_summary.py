@@ -18,14 +18,15 @@ Runs that failed are listed with their error; every number says how many seeds i
 
 from __future__ import annotations
 
-import json
 import math
+import warnings
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
+from robustgame.errors import TooFewSamplesWarning
 from robustgame.runner import stats
 from robustgame.runner.config import BASELINES
 from robustgame.runner.rundir import RunDir
@@ -116,7 +117,11 @@ def summarize(plan, alpha: float = 0.05) -> dict[str, Any]:
             missing.append({"point": run.point, "seed": run.seed})
     points = []
     for name, values in plan.points:
-        ps = _point_summary(values, by_point[name], alpha, alternative)
+        with warnings.catch_warnings():
+            # every number of the summary says how many seeds it rests on, and each across-seed
+            # test carries its attainable floor and an "underpowered" flag: no warning on top
+            warnings.simplefilter("ignore", TooFewSamplesWarning)
+            ps = _point_summary(values, by_point[name], alpha, alternative)
         ps["point"] = name
         ps["failed_seeds"] = [f["seed"] for f in failed if f["point"] == name]
         points.append(ps)
