@@ -37,6 +37,7 @@ TESTED = {
     "04_mpc_gradients.py",
     "05_arima_reproduction.py",
     "06_lane_change_road.py",
+    "07_residual_prior.py",  # tested in tests/forecasters/test_residual_example.py
     "08_own_data.py",  # tested in tests/datasets/test_own_data.py
     "09_closed_loop.py",
 }
