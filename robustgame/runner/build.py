@@ -1,16 +1,18 @@
-"""Build an experiment's components from its configuration, through the registry only.
+"""Build an experiment once, from its configuration, through the registry only.
 
-The runner fills in what it can derive (:data:`~robustgame.runner.config.DERIVED_ARGS`): the
-forecaster's and adversary's sizes and normalisation from the dataset, the adversary's
-channel mask from the dataset (unless the configuration sets one), the controller's horizon,
-and the solver's two parameter sets. Model initialisation is seeded per model, so a resumed
-run rebuilds exactly the modules it had before loading their saved parameters.
+:class:`Experiment` is the bundle every phase works with: the data, the controller, factories
+for forecasters and adversaries (fresh, or from saved state), the game cost, and the extra data
+sets (validation, oracle, extra test sets) that :class:`~robustgame.runner.config.DataRef`
+names. The arguments the runner derives for each component (sizes, normalisation, parameters)
+are declared once in :data:`~robustgame.runner.derived.DERIVED_ARGS`. Model initialisation is
+seeded per model, so a resumed run rebuilds exactly the modules it had before loading their
+saved parameters.
 """
 
 from __future__ import annotations
 
 import inspect
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -19,10 +21,11 @@ from tensordict import TensorDict
 from robustgame.costs import GameCost
 from robustgame.errors import ConfigError, ShapeError
 from robustgame.registry import make, spec
-from robustgame.runner.config import ExperimentConfig
+from robustgame.runner.config import DataRef, ExperimentConfig
+from robustgame.runner.derived import inject
 
-__all__ = ["ExperimentData", "load_data", "build_forecaster", "build_adversary", "build_controller",
-           "build_solver", "build_game_cost", "seed_for", "DTYPES"]
+__all__ = ["Experiment", "ExperimentData", "load_data", "load_data_ref", "build_forecaster", "build_adversary",
+           "build_controller", "build_solver", "build_game_cost", "adversary_channels", "seed_for", "DTYPES"]
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -46,12 +49,14 @@ class ExperimentData:
         info: the dataset's ``info`` dataclass (history_len, in_channels, horizon, ...).
         normalizer: the dataset's normaliser (per-channel means and stds fit on train).
         real: the real-series test set, or ``None``.
+        dataset: the dataset object itself.
     """
 
     splits: dict[str, TensorDict]
     info: Any
     normalizer: Any
     real: TensorDict | None = None
+    dataset: Any = None
 
     def stat(self, name: str) -> torch.Tensor:
         """A normaliser statistic (``history_mean``, ``future_std``, ...) as a float64 tensor."""
@@ -80,12 +85,17 @@ def _check_split(td: TensorDict, name: str, info: Any) -> None:
         raise ShapeError(f"dataset split {name!r} has no 'x0' entry (keys: {list(td.keys())})")
 
 
+def _make_dataset(cfg: ExperimentConfig, overrides: dict[str, Any] | None = None):
+    args = dict(cfg.dataset.args)
+    args.update(overrides or {})
+    args.setdefault("seed", cfg.seed)
+    return make("dataset", cfg.dataset.name, **inject("dataset", {"dtype": cfg.dtype}, args))
+
+
 def load_data(cfg: ExperimentConfig, need: tuple[str, ...]) -> ExperimentData:
     """Make the dataset (and the real-series set) and load the splits in ``need``."""
     dtype, device = DTYPES[cfg.dtype], cfg.device
-    args = dict(cfg.dataset.args)
-    args.setdefault("seed", cfg.seed)
-    ds = make("dataset", cfg.dataset.name, dtype=cfg.dtype, **args)
+    ds = _make_dataset(cfg)
     missing = [s for s in need if s not in ds.split_names]
     if missing:
         raise ConfigError(f"dataset {cfg.dataset.name!r} has no split(s) {missing}; it has {list(ds.split_names)}")
@@ -105,30 +115,83 @@ def load_data(cfg: ExperimentConfig, need: tuple[str, ...]) -> ExperimentData:
         real = _to_run(td, dtype, device)
     elif cfg.real is not None:
         rargs = dict(cfg.real.args)
+        derived = {"dtype": cfg.dtype}
         for k, v in (("history_len", ds.info.history_len), ("horizon", ds.info.horizon)):
             if _accepts("dataset", cfg.real.name, k):
-                rargs[k] = v
+                derived[k] = v
         rargs.setdefault("seed", cfg.seed)
-        rds = make("dataset", cfg.real.name, dtype=cfg.dtype, **rargs)
+        rds = make("dataset", cfg.real.name, **inject("real", derived, rargs))
         names = list(rds.split_names)
         split = "test" if "test" in names else names[0]
         td = rds.split(split)
         _check_split(td, f"{cfg.real.name}:{split}", ds.info)
         real = _to_run(td, dtype, device)
-    return ExperimentData(splits, ds.info, ds.normalizer, real)
+    return ExperimentData(splits, ds.info, ds.normalizer, real, ds)
+
+
+def load_data_ref(cfg: ExperimentConfig, ref: DataRef, where: str, main: ExperimentData) -> TensorDict:
+    """The split ``ref`` names (a split of the run's dataset, made with ``ref.dataset``'s argument
+    overrides), checked against the main dataset's sizes, on the run's device and dtype.
+
+    Raises:
+        ConfigError: an unknown split or dataset argument (``where`` names the configuration key).
+    """
+    if ref.dataset:
+        accepted = spec("dataset", cfg.dataset.name).parameters()
+        if accepted is not None:
+            bad = sorted(k for k in ref.dataset if k not in accepted or k == "dtype")
+            if bad:
+                from robustgame.registry import check_config_keys
+
+                check_config_keys({k: None for k in bad}, [a for a in accepted if a != "dtype"],
+                                  f"{where}.dataset (arguments of dataset {cfg.dataset.name!r})")
+        ds = _make_dataset(cfg, ref.dataset)
+    else:
+        ds = main.dataset if main.dataset is not None else _make_dataset(cfg)
+    if ref.split not in ds.split_names:
+        import difflib
+
+        close = difflib.get_close_matches(ref.split, list(ds.split_names), n=1)
+        raise ConfigError(f"{where}.split: dataset {cfg.dataset.name!r} has no split {ref.split!r}"
+                          + (f" (did you mean {close[0]!r}?)" if close else "") + f"; splits: {list(ds.split_names)}")
+    td = ds.split(ref.split)
+    _check_split(td, f"{where} ({ref.split})", main.info)
+    return _to_run(td, DTYPES[cfg.dtype], cfg.device)
+
+
+def _forecaster_derived(data: ExperimentData, name: str) -> dict[str, Any]:
+    info = data.info
+    derived = dict(history_len=info.history_len, in_channels=info.in_channels, horizon=info.horizon,
+                   out_channels=info.out_channels, history_mean=data.stat("history_mean"),
+                   history_std=data.stat("history_std"), future_mean=data.stat("future_mean"),
+                   future_std=data.stat("future_std"))
+    params = spec("forecaster", name).parameters()
+    if params is not None and "dataset_info" in params:  # forecasters with a physical prior need dt, channels
+        derived["dataset_info"] = info
+    return derived
 
 
 def build_forecaster(cfg: ExperimentConfig, data: ExperimentData) -> torch.nn.Module:
     """The configured forecaster, initialised with a seed of its own."""
-    info = data.info
     torch.manual_seed(seed_for(cfg.seed, "forecaster-init"))
-    f = make(
-        "forecaster", cfg.forecaster.name,
-        history_len=info.history_len, in_channels=info.in_channels, horizon=info.horizon,
-        out_channels=info.out_channels, history_mean=data.stat("history_mean"), history_std=data.stat("history_std"),
-        future_mean=data.stat("future_mean"), future_std=data.stat("future_std"), **cfg.forecaster.args,
-    )
+    args = inject("forecaster", _forecaster_derived(data, cfg.forecaster.name), cfg.forecaster.args)
+    f = make("forecaster", cfg.forecaster.name, **args)
     return f.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
+
+
+def forecaster_spec(cfg: ExperimentConfig, data: ExperimentData) -> dict[str, Any]:
+    """The registered name and every constructor argument of the configured forecaster, as
+    plain data (tensors as lists): what a self-describing forecaster file stores beside its
+    weights (see :mod:`robustgame.runner.load`)."""
+    args = inject("forecaster", _forecaster_derived(data, cfg.forecaster.name), cfg.forecaster.args)
+    plain = {}
+    for k, v in args.items():
+        if isinstance(v, torch.Tensor):
+            v = v.tolist()
+        elif hasattr(v, "to_dict"):
+            v = {"__dataset_info__": v.to_dict()}
+        plain[k] = v
+    return {"kind": "forecaster", "name": cfg.forecaster.name, "args": plain, "dtype": cfg.dtype}
 
 
 def adversary_channels(cfg: ExperimentConfig, data: ExperimentData) -> list[int] | None:
@@ -139,23 +202,37 @@ def adversary_channels(cfg: ExperimentConfig, data: ExperimentData) -> list[int]
     return None if chans is None else list(chans)
 
 
+def _adversary_args(cfg: ExperimentConfig, data: ExperimentData, name: str, args: dict[str, Any]) -> dict[str, Any]:
+    info = data.info
+    args = dict(args)
+    args["channel_mask"] = adversary_channels(cfg, data)
+    derived = dict(history_len=info.history_len, in_channels=info.in_channels,
+                   history_mean=data.stat("history_mean"), history_std=data.stat("history_std"))
+    return inject("adversary", derived, args)
+
+
 def build_adversary(cfg: ExperimentConfig, data: ExperimentData) -> torch.nn.Module:
     """The configured adversary (near-zero perturbation at initialisation, by contract)."""
-    info = data.info
-    args = dict(cfg.adversary.args)
-    args["channel_mask"] = adversary_channels(cfg, data)
     torch.manual_seed(seed_for(cfg.seed, "adversary-init"))
-    a = make(
-        "adversary", cfg.adversary.name,
-        history_len=info.history_len, in_channels=info.in_channels,
-        history_mean=data.stat("history_mean"), history_std=data.stat("history_std"), **args,
-    )
+    a = make("adversary", cfg.adversary.name, **_adversary_args(cfg, data, cfg.adversary.name, cfg.adversary.args))
+    return a.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
+
+
+def build_inner_max(cfg: ExperimentConfig, data: ExperimentData, *, steps: int, restarts: int, norm: str,
+                    step_size: float | None, seed: int):
+    """A per-sample PGD maximiser under the run's threat model (the adversary's bound and
+    channels), for the ``robust_pgd`` scheme, the ``attack`` condition and validation."""
+    bound = cfg.adversary.args.get("bound")
+    args = {"bound": bound, "steps": steps, "restarts": restarts, "norm": norm, "step_size": step_size,
+            "seed": seed}
+    a = make("adversary", "pgd", **_adversary_args(cfg, data, "pgd", args))
     return a.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
 
 
 def build_controller(cfg: ExperimentConfig, data: ExperimentData):
     """The configured controller for the dataset's horizon."""
-    ctrl = make("controller", cfg.controller.name, horizon=int(data.info.horizon), **cfg.controller.args)
+    args = inject("controller", {"horizon": int(data.info.horizon)}, cfg.controller.args)
+    ctrl = make("controller", cfg.controller.name, **args)
     p = ctrl.problem
     if p.q != data.info.out_channels:
         raise ConfigError(
@@ -172,8 +249,8 @@ def build_controller(cfg: ExperimentConfig, data: ExperimentData):
 
 def build_solver(cfg: ExperimentConfig, forecaster: torch.nn.Module, adversary: torch.nn.Module):
     """The configured game solver over the forecaster's (min) and adversary's (max) parameters."""
-    return make("solver", cfg.solver.name, min_params=[p for p in forecaster.parameters()],
-                max_params=[p for p in adversary.parameters()], **cfg.solver.args)
+    derived = {"min_params": list(forecaster.parameters()), "max_params": list(adversary.parameters())}
+    return make("solver", cfg.solver.name, **inject("solver", derived, cfg.solver.args))
 
 
 def build_game_cost(cfg: ExperimentConfig, data: ExperimentData, forecaster, adversary, controller) -> GameCost:
@@ -184,6 +261,83 @@ def build_game_cost(cfg: ExperimentConfig, data: ExperimentData, forecaster, adv
         history_scale=data.stat("history_std") if scale else None,
         future_scale=data.stat("future_std") if scale else None,
     )
+
+
+@dataclass
+class Experiment:
+    """An experiment built once: what every phase needs.
+
+    Attributes:
+        cfg: the validated configuration.
+        data: the main dataset's splits (:class:`ExperimentData`).
+        controller: the configured controller.
+        channels: the adversary's channels (``None``: all).
+    """
+
+    cfg: ExperimentConfig
+    data: ExperimentData
+    controller: Any
+    channels: list[int] | None = None
+    _refs: dict[str, TensorDict] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def build(cls, cfg: ExperimentConfig, need: tuple[str, ...] | None = None) -> "Experiment":
+        """Load the data the configuration needs and build the controller."""
+        if need is None:
+            need = needed_splits(cfg)
+        data = load_data(cfg, need)
+        controller = build_controller(cfg, data)
+        return cls(cfg, data, controller, adversary_channels(cfg, data))
+
+    # -- models ---------------------------------------------------------------------------
+    def forecaster(self, state: dict | None = None, *, eval_mode: bool = False) -> torch.nn.Module:
+        """A forecaster as configured (fresh, or with ``state`` loaded)."""
+        f = build_forecaster(self.cfg, self.data)
+        if state is not None:
+            f.load_state_dict(state)
+        if eval_mode:
+            f.eval()
+        return f
+
+    def adversary(self, state: dict | None = None, *, eval_mode: bool = False) -> torch.nn.Module:
+        """The configured network adversary (fresh, or with ``state`` loaded)."""
+        a = build_adversary(self.cfg, self.data)
+        if state is not None:
+            a.load_state_dict(state)
+        if eval_mode:
+            a.eval()
+        return a
+
+    def inner_max(self, *, steps: int, restarts: int = 1, norm: str = "sign", step_size: float | None = None,
+                  seed: int = 0):
+        """A per-sample PGD maximiser under the run's threat model."""
+        return build_inner_max(self.cfg, self.data, steps=steps, restarts=restarts, norm=norm,
+                               step_size=step_size, seed=seed)
+
+    def game_cost(self, forecaster, adversary=None) -> GameCost:
+        """𝒥 for ``forecaster`` against ``adversary`` (``None``: clean histories)."""
+        return build_game_cost(self.cfg, self.data, forecaster, adversary, self.controller)
+
+    def stat(self, name: str) -> torch.Tensor:
+        return self.data.stat(name)
+
+    # -- data ------------------------------------------------------------------------------
+    def data_ref(self, ref: DataRef, where: str) -> TensorDict:
+        """The data set a :class:`DataRef` names (built once per run and key)."""
+        key = f"{where}:{ref.split}:{sorted(ref.dataset.items())!r}"
+        if key not in self._refs:
+            self._refs[key] = load_data_ref(self.cfg, ref, where, self.data)
+        return self._refs[key]
+
+
+def needed_splits(cfg: ExperimentConfig) -> tuple[str, ...]:
+    """The main dataset's splits a run uses."""
+    need = ["train", "test"]
+    if "ood" in cfg.conditions:
+        need.append("ood")
+    if "data_added" in cfg.schemes.run:
+        need.append("extra")
+    return tuple(need)
 
 
 def signature_accepts(fn, name: str) -> bool:

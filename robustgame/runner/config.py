@@ -35,6 +35,7 @@ import yaml
 
 from robustgame.errors import ConfigError
 from robustgame.registry import check_config_keys
+from robustgame.runner.derived import DERIVED_ARGS
 
 __all__ = [
     "SCHEMES",
@@ -133,13 +134,19 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     return dict(data)
 
 
-#: The training schemes of SPEC §4, in the paper's order.
-SCHEMES: tuple[str, ...] = ("original", "data_added", "random", "robust")
-#: The schemes Robust is compared against.
+#: The training schemes: SPEC §4's four in the paper's order, then SPEC §6's ``robust_pgd``
+#: (the forecaster trained against the per-sample inner maximisation) and ``oracle`` (trained on
+#: data from the shifted distribution, to measure headroom).
+SCHEMES: tuple[str, ...] = ("original", "data_added", "random", "robust", "robust_pgd", "oracle")
+#: The schemes the robust schemes are compared against.
 BASELINES: tuple[str, ...] = ("original", "data_added", "random")
-#: Test conditions: the original test set, the OoD set, the final adversary on the original
-#: test set, and (where a ``real`` section is configured) windows of real series.
-CONDITIONS: tuple[str, ...] = ("original", "ood", "adversarial", "real")
+#: The robust schemes: each is compared against every baseline.
+ROBUST_SCHEMES: tuple[str, ...] = ("robust", "robust_pgd")
+#: Test conditions: the original test set, the OoD set, the final adversary of ``robust`` on the
+#: original test set (the paper's Synthetic Adversarial), a fresh per-sample attack on each
+#: scheme's frozen forecaster (SPEC §6), and (where configured) windows of real series. Named
+#: extra test sets (``evaluation.extra``) come after these.
+CONDITIONS: tuple[str, ...] = ("original", "ood", "adversarial", "attack", "real")
 
 #: Section name -> registry kind, for the sections that name a component.
 COMPONENT_SECTIONS: dict[str, str] = {
@@ -150,19 +157,6 @@ COMPONENT_SECTIONS: dict[str, str] = {
     "controller": "controller",
     "solver": "solver",
 }
-
-#: Component arguments the runner derives (from the dataset's info and normaliser, from the
-#: built models, or from the top-level ``dtype``); a file that sets one is an error.
-DERIVED_ARGS: dict[str, frozenset[str]] = {
-    "dataset": frozenset({"dtype"}),
-    "real": frozenset({"dtype", "history_len", "horizon"}),
-    "forecaster": frozenset({"history_len", "in_channels", "horizon", "out_channels", "history_mean",
-                             "history_std", "future_mean", "future_std", "in_keys", "out_keys"}),
-    "adversary": frozenset({"history_len", "in_channels", "history_mean", "history_std", "in_keys", "out_keys"}),
-    "controller": frozenset({"horizon", "in_keys", "out_keys"}),
-    "solver": frozenset({"min_params", "max_params"}),
-}
-
 
 @dataclass
 class Component:
@@ -223,8 +217,8 @@ class SchemesConfig:
     """The training schemes and the added examples (SPEC §4).
 
     Attributes:
-        run: schemes to train; ``robust`` is required (the adversarial test set and every
-            comparison need it).
+        run: schemes to train (default: the paper's four); the ``adversarial`` condition needs
+            ``robust``, and ``oracle`` needs :attr:`oracle`.
         n_added: the number of examples each of Data Added, Random and Robust adds to the
             original training set (``None``: as many as the training set has). Data Added adds
             ``n_added`` fresh draws (the dataset's ``extra`` split), Random adds ``n_added``
@@ -236,12 +230,104 @@ class SchemesConfig:
         noise_channels: ``"all"`` history channels get noise (SPEC), or only the ``"adversary"``
             channels (the ones the adversary may perturb; all channels where the dataset has no
             restriction).
+        oracle: the training set of the ``oracle`` scheme, a :class:`DataRef` drawn from the
+            shifted distribution (e.g. ``{split: ood, dataset: {seed: 1000, n_ood: 4000}}``):
+            fine-tuned like the baselines on it, it measures how much of the Original-to-oracle
+            gap each scheme closes.
     """
 
-    run: list[str] = field(default_factory=lambda: list(SCHEMES))
+    run: list[str] = field(default_factory=lambda: list(SCHEMES[:4]))
     n_added: int | None = None
     noise_std: float = 1.0
     noise_channels: Literal["all", "adversary"] = "all"
+    oracle: DataRef | None = None
+
+
+@dataclass
+class DataRef:
+    """A split of the run's dataset, optionally made with other dataset arguments: the one
+    mechanism behind extra test sets, the validation set and the oracle's training set::
+
+        {split: ood, dataset: {sigma_ood: 0.1, seed: 123}}
+
+    Attributes:
+        split: a split name of the dataset (``train``, ``test``, ``ood``, ``extra``, ...).
+        dataset: arguments that override the ``dataset`` section's for this set (e.g. another
+            ``seed`` for a fresh draw, another noise level); ``{}``: the run's own dataset.
+    """
+
+    split: str
+    dataset: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class InnerMaxConfig:
+    """The per-sample inner maximisation of the ``robust_pgd`` scheme (SPEC §6; Madry et al.).
+
+    Each outer step draws the batch, finds δ* for every added row by ``steps`` projected
+    sign-gradient ascent steps on 𝒥 inside the adversary's box (``adversary.bound`` in units of
+    σ_H, on the adversary's channels), from a random start, then takes one Adam step of the
+    forecaster on 𝒥 at δ* held fixed (Danskin). The original rows stay clean, so with
+    ``schemes.n_added = n_train`` the step is on ½(𝒥 clean + 𝒥 attacked).
+
+    Attributes:
+        iterations: outer (forecaster) steps.
+        lr: the forecaster's Adam learning rate.
+        steps: K, ascent steps per outer step.
+        step_size: ascent step in units of σ_H (``None``: 2.5·bound/K).
+        restarts: random restarts per outer step (each sample keeps its best).
+        batch_size: rows per outer step (``None``: full batch).
+    """
+
+    iterations: int = 300
+    lr: float = 1e-3
+    steps: int = 7
+    step_size: float | None = None
+    restarts: int = 1
+    batch_size: int | None = None
+
+
+@dataclass
+class AttackConfig:
+    """The ``attack`` condition: a fresh per-sample attack on each scheme's frozen forecaster,
+    on the original test set, under the run's threat model (box ``adversary.bound``·σ_H on the
+    adversary's channels, −λa‖δ/σ_H‖² inside it). An ensemble: every norm in ``norms``, each
+    with ``restarts`` random starts of ``steps`` steps; each sample keeps its worst case.
+
+    Attributes:
+        steps: ascent steps per start.
+        restarts: random starts per norm.
+        norms: ``sign`` (ℓ∞ steepest ascent) and/or ``l2`` steps.
+        step_size: in units of σ_H (``None``: 2.5·bound/steps).
+    """
+
+    steps: int = 50
+    restarts: int = 2
+    norms: list[str] = field(default_factory=lambda: ["sign", "l2"])
+    step_size: float | None = None
+
+
+@dataclass
+class SelectionConfig:
+    """Model selection for the game schemes on validation data, never a test set (SPEC §6).
+
+    Every ``every`` outer steps (and at the end) the forecaster is scored on ``data`` — its mean
+    clean per-sample cost plus, with ``attack_steps > 0``, its mean cost under a short
+    per-sample attack — and the best iterate so far is kept; the scheme's final forecaster is
+    that iterate. With ``patience``, the game stops after that many checks without improvement.
+
+    Attributes:
+        data: the validation set (a split of the training distribution, e.g. a fresh draw of
+            ``extra`` under another seed); ``None`` disables selection (the last iterate is kept).
+        every: outer steps between checks.
+        attack_steps: ascent steps of the validation attack (0: clean cost only).
+        patience: checks without improvement before stopping (``None``: never stop early).
+    """
+
+    data: DataRef | None = None
+    every: int = 25
+    attack_steps: int = 10
+    patience: int | None = None
 
 
 @dataclass
@@ -249,6 +335,9 @@ class EvaluationConfig:
     """Evaluation of every scheme on every test condition.
 
     Attributes:
+        extra: named extra test sets, each a :class:`DataRef` (e.g. ``noisier: {split: ood,
+            dataset: {sigma_ood: 0.1, seed: 123}}``), scored and compared like the built-in
+            conditions and reported under their names.
         conditions: test conditions, a subset of :data:`CONDITIONS`. ``real`` is the dataset's
             ``"real"`` split (the ARIMA dataset's windows of real series), or the ``real``
             section's dataset where one is configured.
@@ -267,6 +356,7 @@ class EvaluationConfig:
     """
 
     conditions: list[str] = field(default_factory=lambda: ["original", "ood", "adversarial"])
+    extra: dict[str, DataRef] = field(default_factory=dict)
     include_perturbation_penalty: bool = False
     ci: Literal["t", "bootstrap"] = "t"
     bootstrap_samples: int = 10000
@@ -316,6 +406,8 @@ class ExperimentConfig:
         dataset, forecaster, adversary, controller, solver: registered components.
         real: optional separate dataset for the ``real`` test condition (its ``"test"`` split,
             else its first); without it, ``real`` is the main dataset's ``"real"`` split.
+        logger: optional torchrl logger for per-step metrics besides ``metrics.csv``:
+            ``{type: tensorboard}`` (or ``wandb``, ``mlflow``, ``csv``; other keys go to it).
     """
 
     dataset: Component
@@ -332,10 +424,14 @@ class ExperimentConfig:
     pretrain: TrainConfig = field(default_factory=TrainConfig)
     finetune: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20))
     game: GameConfig = field(default_factory=GameConfig)
+    pgd: InnerMaxConfig = field(default_factory=InnerMaxConfig)
+    attack: AttackConfig = field(default_factory=AttackConfig)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
     schemes: SchemesConfig = field(default_factory=SchemesConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     equilibrium: EquilibriumConfig = field(default_factory=EquilibriumConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    logger: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (what ``yaml.safe_dump`` and ``json.dump`` accept); loads back equal."""
@@ -394,6 +490,9 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if origin is dict or tp is dict:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{where} must be a mapping, got {type(value).__name__} {value!r}")
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is not Any:  # dict[str, X]: check every value against X
+            return {k: _coerce(v, args[1], f"{where}.{k}") for k, v in value.items()}
         return dict(value)
     if tp is Any:
         return value
@@ -474,8 +573,24 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
             close = difflib.get_close_matches(s, SCHEMES, n=1)
             raise ConfigError(f"schemes.run: unknown scheme {s!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
                               + f"; schemes: {list(SCHEMES)}")
-    if "robust" not in cfg.schemes.run:
-        raise ConfigError("schemes.run must include 'robust': the adversarial test set and every comparison need it")
+    if "adversarial" in cfg.evaluation.conditions and "robust" not in cfg.schemes.run:
+        raise ConfigError("evaluation.conditions has 'adversarial' (the final adversary of the 'robust' game) but "
+                          "schemes.run has no 'robust'; add the scheme or remove the condition")
+    if "oracle" in cfg.schemes.run and cfg.schemes.oracle is None:
+        raise ConfigError("schemes.run has 'oracle' but schemes.oracle names no training set; set e.g. "
+                          "schemes.oracle: {split: ood, dataset: {seed: 1000}} (a draw of the shifted distribution)")
+    needs_box = [n for n, on in (("the 'robust_pgd' scheme", "robust_pgd" in cfg.schemes.run),
+                                 ("the 'attack' condition", "attack" in cfg.evaluation.conditions)) if on]
+    if needs_box and cfg.adversary.args.get("bound") is None:
+        raise ConfigError(f"{' and '.join(needs_box)} need a threat model: set adversary.bound (the box |δ| ≤ "
+                          f"bound·σ_H on the adversary's channels, SPEC §6), e.g. adversary.bound=0.05")
+    clash = sorted(set(cfg.evaluation.extra) & (set(CONDITIONS) | {"closed_loop"}))
+    if clash:
+        raise ConfigError(f"evaluation.extra: {clash} {'is' if len(clash) == 1 else 'are'} the name of a built-in "
+                          f"condition; give the extra test set another name")
+    for norm in cfg.attack.norms:
+        if norm not in ("sign", "l2"):
+            raise ConfigError(f"attack.norms: unknown norm {norm!r}; norms: ['sign', 'l2']")
     if len(set(cfg.schemes.run)) != len(cfg.schemes.run):
         raise ConfigError(f"schemes.run lists a scheme twice: {cfg.schemes.run}")
     for c in cfg.evaluation.conditions:
@@ -489,12 +604,15 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
         raise ConfigError("a 'real' section is configured but 'real' is not in evaluation.conditions; add it or "
                           "remove the section")
     positive = {
-        "game.iterations": cfg.game.iterations, "pretrain.epochs": cfg.pretrain.epochs,
-        "finetune.epochs": cfg.finetune.epochs, "evaluation.batch_size": cfg.evaluation.batch_size,
-        "evaluation.bootstrap_samples": cfg.evaluation.bootstrap_samples,
+        "game.iterations": cfg.game.iterations, "pgd.iterations": cfg.pgd.iterations, "pgd.steps": cfg.pgd.steps,
+        "pgd.restarts": cfg.pgd.restarts, "attack.steps": cfg.attack.steps, "attack.restarts": cfg.attack.restarts,
+        "selection.every": cfg.selection.every, "selection.attack_steps": cfg.selection.attack_steps,
+        "pretrain.epochs": cfg.pretrain.epochs, "finetune.epochs": cfg.finetune.epochs,
+        "evaluation.batch_size": cfg.evaluation.batch_size, "evaluation.bootstrap_samples": cfg.evaluation.bootstrap_samples,
     }
     for key, value in positive.items():
-        if value < 0 or (value == 0 and key.endswith(("batch_size", "samples"))):
+        if value < 0 or (value == 0 and key.endswith(("batch_size", "samples", "steps", "restarts", "every"))
+                         and key != "selection.attack_steps"):
             raise ConfigError(f"{key} must be positive, got {value}")
     for key, value in (("game.batch_size", cfg.game.batch_size), ("pretrain.batch_size", cfg.pretrain.batch_size),
                        ("finetune.batch_size", cfg.finetune.batch_size), ("schemes.n_added", cfg.schemes.n_added),

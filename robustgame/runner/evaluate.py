@@ -1,4 +1,5 @@
-"""Per-sample costs of a trained forecaster on a test condition.
+"""Per-sample costs of a trained forecaster on a test condition, and the attacks that make
+the attacked conditions.
 
 The per-sample quantity the runner reports is the overall cost 𝒥 of SPEC §1 for one test
 example, with the test condition's input:
@@ -6,12 +7,12 @@ example, with the test condition's input:
     cost_i = [J^C(û_i; x0_i, s_F,i) − J^C(u_i; x0_i, s_F,i)] + λf ‖s_F,i − ŝ_F,i‖²
 
 where ŝ_F,i is the forecast from the clean history (conditions ``original``, ``ood``,
-``real``) or from the history the final adversary θa* perturbed (``adversarial``). On the
-clean conditions s_H^adv = s_H, so this *is* 𝒥; on ``adversarial`` the −λa ‖s_H − s_H^adv‖²
-term is left out unless ``evaluation.include_perturbation_penalty`` is set, because it is the
-same for every scheme and would only shift every mean (see
-:class:`~robustgame.runner.config.EvaluationConfig`). The norms use the same scales as the
-game (the training data's stds, by default).
+``real`` and the extra test sets) or from a perturbed one: ``adversarial`` (the history that
+the final adversary θa* of the ``robust`` game perturbed, the same for every scheme) and
+``attack`` (a fresh per-sample attack on *this* scheme's frozen forecaster, SPEC §6). The
+−λa ‖s_H − s_H^adv‖² term is left out unless ``evaluation.include_perturbation_penalty`` is
+set (see :class:`~robustgame.runner.config.EvaluationConfig`). The norms use the same scales as
+the game (the training data's stds, by default).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from robustgame import keys
 from robustgame.costs import GameCost
 from robustgame.runner.train import true_plan_costs
 
-__all__ = ["prepare_condition", "per_sample_costs", "forecasts"]
+__all__ = ["prepare_condition", "per_sample_costs", "attack_histories", "forecasts"]
 
 
 @torch.no_grad()
@@ -44,15 +45,10 @@ def prepare_condition(td: TensorDict, controller, adversary=None, batch_size: in
     return out
 
 
-class _Fixed(torch.nn.Module):
-    """A stand-in adversary returning a precomputed ``history_adv`` (the same perturbed
-    histories for every scheme)."""
-
-    in_keys = [keys.HISTORY]
-    out_keys = [keys.HISTORY_ADV]
-
-    def forward(self, td):
-        return td
+def _precomputed_game(forecaster, controller, lambda_f, lambda_a, history_scale, future_scale, adversarial: bool):
+    """𝒥 that reads the condition's precomputed ``history_adv`` (or the clean history)."""
+    return GameCost(forecaster, "precomputed" if adversarial else None, controller, lambda_f, lambda_a,
+                    history_scale=history_scale, future_scale=future_scale)
 
 
 @torch.no_grad()
@@ -61,15 +57,15 @@ def per_sample_costs(
     history_scale: torch.Tensor | None, future_scale: torch.Tensor | None,
     include_perturbation_penalty: bool = False, batch_size: int = 4096,
 ) -> dict[str, torch.Tensor]:
-    """Per-sample terms ``[N]`` (float64, CPU) on a condition prepared by :func:`prepare_condition`.
+    """Per-sample terms ``[N]`` (float64, CPU) on a condition prepared by :func:`prepare_condition`
+    (with ``history_adv`` set on attacked conditions).
 
     Returns ``{"cost": reported per-sample cost, "regret", "forecast_penalty",
     "perturbation_penalty", "control_forecast_plan"}``.
     """
     forecaster.eval()
-    adversarial = keys.HISTORY_ADV in td.keys()
-    game = GameCost(forecaster, _Fixed() if adversarial else None, controller, lambda_f, lambda_a,
-                    history_scale=history_scale, future_scale=future_scale)
+    game = _precomputed_game(forecaster, controller, lambda_f, lambda_a, history_scale, future_scale,
+                             keys.HISTORY_ADV in td.keys())
     parts: dict[str, list[torch.Tensor]] = {k: [] for k in
                                              ("regret", "forecast_penalty", "perturbation_penalty", "control_forecast_plan")}
     for start in range(0, td.batch_size[0], batch_size):
@@ -84,6 +80,36 @@ def per_sample_costs(
         cost = cost + res["perturbation_penalty"]
     res["cost"] = cost
     return res
+
+
+def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int = 4096) -> torch.Tensor:
+    """The worst case per sample over an ensemble of per-sample attacks.
+
+    Args:
+        game_costs: one 𝒥 per attack, each with a per-sample maximiser as its adversary and
+            the same frozen forecaster (e.g. sign and ℓ2 steps).
+        td: the clean condition ``[N]``, prepared by :func:`prepare_condition`.
+
+    Returns:
+        ``history_adv [N, H, p]``: for each sample, the attack's history with the largest 𝒥
+        (the max player's payoff, penalty included), detached.
+    """
+    best_h, best_total = None, None
+    for game in game_costs:
+        game.forecaster.eval()
+        hs, totals = [], []
+        for start in range(0, td.batch_size[0], batch_size):
+            out = game(td[start:start + batch_size])
+            hs.append(out.get(keys.HISTORY_ADV).detach())
+            totals.append(out.get(keys.GAME_COST).detach())
+        h, total = torch.cat(hs), torch.cat(totals)
+        if best_h is None:
+            best_h, best_total = h, total
+        else:
+            better = total > best_total
+            best_total = torch.where(better, total, best_total)
+            best_h = torch.where(better.reshape(-1, *([1] * (h.ndim - 1))), h, best_h)
+    return best_h
 
 
 @torch.no_grad()

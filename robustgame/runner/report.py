@@ -1,13 +1,20 @@
 """``results.json`` and ``table.md``: the numbers of a finished run, for scripts and people.
 
-``results.json`` has exactly this shape (scripts rely on it)::
+``results.json`` has this shape (scripts rely on it)::
 
     {"config": {...},
      "schemes": {SCHEME: {CONDITION: {"mean": float, "ci95": [lo, hi], "per_sample": [...]}}},
-     "improvement_pct": {BASELINE: {CONDITION: float}},
+     "improvement_pct": {BASELINE: {CONDITION: float}},      # robust (else robust_pgd) vs each baseline
      "wilcoxon_p": {BASELINE: {CONDITION: float}},
-     "equilibrium": {...check_equilibrium report...},
+     "comparisons": {ROBUST_SCHEME: {BASELINE: {CONDITION: {"improvement_pct": float, "wilcoxon_p": float}}}},
+     "headroom": {SCHEME: {CONDITION: float}},                # share of the Original-to-oracle gap closed
+     "equilibrium": {...check_equilibrium report of robust...},
+     "equilibrium_pgd": {...per-sample minimax report of robust_pgd...},
+     "selection": {SCHEME: {"best_step", "best_score", "stopped_at", "history"}},
+     "environment": {...versions, git commit...},
      "timing_s": {...}}
+
+CONDITION runs over the configured conditions, then the ``evaluation.extra`` sets by name.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-from robustgame.runner.config import BASELINES
+from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
 from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE
 from robustgame.runner import stats
 
@@ -26,21 +33,54 @@ __all__ = ["compare", "build_results", "format_table", "load_results", "RESULT_K
 RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s")
 
 
-def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided"
-            ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
-    """Improvement % and paired Wilcoxon p-values of ``robust`` against each baseline run."""
-    robust = schemes["robust"]
+def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
+            robust: str | None = None) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
+    """Improvement % and paired Wilcoxon p-values (``robust`` first, so ``alternative="less"``
+    means the robust scheme's costs are lower) of a robust scheme against each baseline run
+    (default: ``robust``, else ``robust_pgd``; empty if neither ran)."""
+    if robust is None:
+        robust = next((r for r in ROBUST_SCHEMES if r in schemes), None)
     imp: dict[str, dict[str, float]] = {}
     pv: dict[str, dict[str, float]] = {}
+    if robust is None:
+        return imp, pv
     for b in BASELINES:
         if b not in schemes:
             continue
         imp[b], pv[b] = {}, {}
-        for cond, r in robust.items():
+        for cond, r in schemes[robust].items():
             base = schemes[b][cond]
             imp[b][cond] = stats.improvement_pct(r["mean"], base["mean"])
             pv[b][cond] = stats.wilcoxon_p(r["per_sample"], base["per_sample"], alternative)
     return imp, pv
+
+
+def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided"
+                ) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
+    """Every robust scheme that ran against every baseline that ran (see :func:`compare`)."""
+    out = {}
+    for r in ROBUST_SCHEMES:
+        if r in schemes:
+            imp, pv = compare(schemes, alternative, r)
+            out[r] = {b: {c: {"improvement_pct": imp[b][c], "wilcoxon_p": pv[b][c]} for c in imp[b]} for b in imp}
+    return out
+
+
+def headroom(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> dict[str, dict[str, float]]:
+    """Per scheme and condition, the share of the Original-to-oracle gap it closes,
+    (original − scheme) / (original − oracle): 0 = as Original, 1 = as the oracle ({} without
+    both schemes; NaN where the oracle is no better than Original)."""
+    if "oracle" not in schemes or "original" not in schemes:
+        return {}
+    out: dict[str, dict[str, float]] = {}
+    for s, row in schemes.items():
+        if s in ("original", "oracle"):
+            continue
+        out[s] = {}
+        for c, r in row.items():
+            gap = schemes["original"][c]["mean"] - schemes["oracle"][c]["mean"]
+            out[s][c] = (schemes["original"][c]["mean"] - r["mean"]) / gap if gap > 0 else float("nan")
+    return out
 
 
 def _finite(obj: Any) -> Any:
@@ -66,12 +106,24 @@ def _inf_as_text(obj: Any) -> Any:
 
 
 def build_results(config: dict[str, Any], schemes: dict, equilibrium: dict, timing: dict,
-                  alternative: str = "two-sided") -> dict[str, Any]:
+                  alternative: str = "two-sided", **extra: Any) -> dict[str, Any]:
     """Assemble ``results.json`` (``config`` with ±inf written as ``"inf"``/``"-inf"``,
-    non-finite numbers of the equilibrium report as ``null``)."""
+    non-finite numbers elsewhere as ``null``); ``extra`` entries (``equilibrium_pgd``,
+    ``selection``, ``environment``) are added as given."""
     imp, pv = compare(schemes, alternative)
-    return {"config": _inf_as_text(config), "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
-            "equilibrium": _finite(equilibrium), "timing_s": timing}
+    out = {"config": _inf_as_text(config), "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
+           "comparisons": _finite(comparisons(schemes, alternative)), "headroom": _finite(headroom(schemes)),
+           "equilibrium": _finite(equilibrium), "timing_s": timing}
+    out.update({k: _finite(v) for k, v in extra.items()})
+    return out
+
+
+def _label(c: str) -> str:
+    return CONDITION_LABELS.get(c, c)
+
+
+def _scheme(s: str) -> str:
+    return SCHEME_STYLE.get(s, (s,))[0]
 
 
 def _fmt(x: float) -> str:
@@ -96,28 +148,44 @@ def format_table(results: Mapping[str, Any]) -> str:
                  f"({'Student-t' if cfg.get('evaluation', {}).get('ci', 't') == 't' else 'percentile bootstrap'}); "
                  f"n = test examples per condition.")
     lines.append("")
-    header = "| scheme | " + " | ".join(f"{CONDITION_LABELS.get(c, c)} (n={len(schemes['robust'][c]['per_sample'])})"
-                                         for c in conds) + " |"
+    first = next(iter(schemes.values()))
+    header = "| scheme | " + " | ".join(f"{_label(c)} (n={len(first[c]['per_sample'])})" for c in conds) + " |"
     lines += [header, "|---" * (len(conds) + 1) + "|"]
     for s, row in schemes.items():
         cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]" for c in conds]
-        name = SCHEME_STYLE.get(s, (s,))[0]
-        lines.append(f"| {'**' + name + '**' if s == 'robust' else name} | " + " | ".join(cells) + " |")
-    imp, pv = results["improvement_pct"], results["wilcoxon_p"]
-    if imp:
-        alt = cfg.get("evaluation", {}).get("alternative", "two-sided")
-        lines += ["", f"Robust against each baseline: improvement of the mean, 100·(baseline − robust)/baseline, and "
-                      f"the paired Wilcoxon signed-rank p-value ({alt}).", ""]
-        lines += ["| Robust vs | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds) + " |",
+        name = _scheme(s)
+        lines.append(f"| {'**' + name + '**' if s in ROBUST_SCHEMES else name} | " + " | ".join(cells) + " |")
+    comps = results.get("comparisons") or ({"robust": {b: {c: {"improvement_pct": results["improvement_pct"][b][c],
+                                                               "wilcoxon_p": results["wilcoxon_p"][b][c]}
+                                                           for c in results["improvement_pct"][b]}
+                                                       for b in results["improvement_pct"]}}
+                                           if results.get("improvement_pct") else {})
+    alt = cfg.get("evaluation", {}).get("alternative", "two-sided")
+    for r, by_base in comps.items():
+        if not by_base:
+            continue
+        lines += ["", f"{_scheme(r)} against each baseline: improvement of the mean, 100·(baseline − {r})/baseline, "
+                      f"and the paired Wilcoxon signed-rank p-value ({alt}).", ""]
+        lines += [f"| {_scheme(r)} vs | " + " | ".join(_label(c) for c in conds) + " |",
                   "|---" * (len(conds) + 1) + "|"]
-        for b in imp:
-            cells = [f"{imp[b][c]:+.2f} % (p = {_fmt_p(pv[b][c])})" for c in conds]
-            lines.append(f"| {SCHEME_STYLE.get(b, (b,))[0]} | " + " | ".join(cells) + " |")
-    eq = results.get("equilibrium") or {}
-    if eq:
-        lines += ["", "Equilibrium check on the final Robust parameters:", ""]
-        for k in ("is_local_nash", "is_local_minimax", "grad_norm_min", "grad_norm_max", "hess_min_eig",
-                  "hess_max_eig", "n_samples", "error"):
+        for b, row in by_base.items():
+            cells = [f"{row[c]['improvement_pct']:+.2f} % (p = {_fmt_p(row[c]['wilcoxon_p'])})" for c in conds]
+            lines.append(f"| {_scheme(b)} | " + " | ".join(cells) + " |")
+    head = results.get("headroom") or {}
+    if head:
+        lines += ["", "Share of the Original-to-Oracle gap each scheme closes (1 = as good as the oracle trained "
+                      "on the shifted distribution):", "",
+                  "| scheme | " + " | ".join(_label(c) for c in conds) + " |", "|---" * (len(conds) + 1) + "|"]
+        for s, row in head.items():
+            lines.append(f"| {_scheme(s)} | " + " | ".join(_fmt(row.get(c)) for c in conds) + " |")
+    for key, title in (("equilibrium", "Equilibrium check on the final Robust parameters"),
+                       ("equilibrium_pgd", "Per-sample minimax check on the final Robust (PGD) point")):
+        eq = results.get(key) or {}
+        if not eq:
+            continue
+        lines += ["", f"{title}:", ""]
+        for k in ("is_local_nash", "is_local_minimax", "verdict", "failed", "grad_norm_min", "grad_norm_max",
+                  "hess_min_eig", "hess_max_eig", "n_samples", "error"):
             if k in eq:
                 v = eq[k]
                 lines.append(f"- {k}: {_fmt(v) if isinstance(v, float) else v}")

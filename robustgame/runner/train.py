@@ -1,4 +1,5 @@
-"""Training phases: MSE (pre-training and the baselines' fine-tuning) and the robust game.
+"""Trainers: MSE (pre-training and the baselines' fine-tuning), the paper's game, and the
+forecaster against the per-sample inner maximisation (``robust_pgd``).
 
 Each phase is an object with ``step()`` (one epoch, or one solver step), ``done``, and
 ``state_dict()``/``load_state_dict()`` holding everything needed to continue bit for bit:
@@ -20,9 +21,11 @@ from tensordict.nn import TensorDictModuleBase
 from robustgame import keys
 from robustgame.costs import GameCost
 from robustgame.errors import InvalidInputError
-from robustgame.runner.config import GameConfig, TrainConfig
+from robustgame.runner.config import GameConfig, InnerMaxConfig, TrainConfig
+from robustgame.runner.selection import Selection
 
-__all__ = ["ADV_MASK", "MaskedAdversary", "MSETrainer", "GameTrainer", "true_plan_costs", "forecast_mse"]
+__all__ = ["ADV_MASK", "MaskedAdversary", "MSETrainer", "GameTrainer", "InnerMaxTrainer", "true_plan_costs",
+           "forecast_mse"]
 
 #: Per-row flag ``[N]`` (bool) of the Robust scheme's training set: True for the rows the
 #: adversary perturbs (the added examples), False for the original rows, which it leaves clean.
@@ -164,7 +167,8 @@ class GameTrainer:
         seed: seeds the minibatch generator (unused for full-batch play).
     """
 
-    def __init__(self, game_cost: GameCost, solver, data: TensorDict, cfg: GameConfig, seed: int) -> None:
+    def __init__(self, game_cost: GameCost, solver, data: TensorDict, cfg: GameConfig, seed: int,
+                 selection: Selection | None = None) -> None:
         self.game_cost = game_cost
         self.solver = solver
         self.data = data
@@ -172,6 +176,8 @@ class GameTrainer:
         self.generator = torch.Generator().manual_seed(seed)
         self.iteration = 0
         self.converged_at: int | None = None
+        self.stopped_at: int | None = None
+        self.selection = selection
         self.log: dict[str, list[float]] = {}
 
     @property
@@ -184,14 +190,10 @@ class GameTrainer:
 
     @property
     def done(self) -> bool:
-        return self.iteration >= self.cfg.iterations or self.converged_at is not None
+        return self.iteration >= self.total or self.converged_at is not None or self.stopped_at is not None
 
     def _batch(self) -> TensorDict:
-        n = self.data.batch_size[0]
-        if self.cfg.batch_size is None or self.cfg.batch_size >= n:
-            return self.data
-        idx = torch.randperm(n, generator=self.generator)[: self.cfg.batch_size].to(self.data.device)
-        return self.data[idx]
+        return _draw_batch(self.data, self.cfg.batch_size, self.generator)
 
     def step(self) -> dict[str, float]:
         """One solver step; returns the solver's log (𝒥, both gradient norms, ...)."""
@@ -220,22 +222,155 @@ class GameTrainer:
         if (tol is not None and self.iteration >= self.cfg.min_iterations
                 and row.get("grad_norm_min", math.inf) < tol and row.get("grad_norm_max", math.inf) < tol):
             self.converged_at = self.iteration
+        _select(self, row)
         return row
 
+    def snapshot(self) -> dict[str, Any]:
+        """The players' parameters now (what model selection keeps of an iterate)."""
+        return {"forecaster": self.game_cost.forecaster.state_dict(),
+                "adversary": self.game_cost.adversary.state_dict()}
+
+    def finalize(self) -> None:
+        """Load the iterate that model selection chose (no-op without selection)."""
+        if self.selection is not None and self.selection.best_state is not None:
+            self.game_cost.forecaster.load_state_dict(self.selection.best_state["forecaster"])
+            self.game_cost.adversary.load_state_dict(self.selection.best_state["adversary"])
+
     def state_dict(self) -> dict[str, Any]:
-        return {"iteration": self.iteration, "converged_at": self.converged_at,
+        return {"iteration": self.iteration, "converged_at": self.converged_at, "stopped_at": self.stopped_at,
                 "forecaster": self.game_cost.forecaster.state_dict(),
                 "adversary": self.game_cost.adversary.state_dict(),
-                "solver": self.solver.state_dict(), "generator": self.generator.get_state(), "log": self.log}
+                "solver": self.solver.state_dict(), "generator": self.generator.get_state(), "log": self.log,
+                "selection": None if self.selection is None else self.selection.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.iteration = int(state["iteration"])
         self.converged_at = None if state["converged_at"] is None else int(state["converged_at"])
+        self.stopped_at = None if state.get("stopped_at") is None else int(state["stopped_at"])
         self.game_cost.forecaster.load_state_dict(state["forecaster"])
         self.game_cost.adversary.load_state_dict(state["adversary"])
         self.solver.load_state_dict(state["solver"])
         self.generator.set_state(state["generator"])
         self.log = {k: list(v) for k, v in state["log"].items()}
+        if self.selection is not None and state.get("selection") is not None:
+            self.selection.load_state_dict(state["selection"])
+
+
+class InnerMaxTrainer:
+    """The forecaster against the per-sample inner maximisation (the ``robust_pgd`` scheme).
+
+    Each step: draw the batch; ``game_cost`` (whose adversary is a per-sample maximiser)
+    finds δ* for the rows flagged in ``adv_mask`` and evaluates 𝒥 there with δ* held fixed;
+    one Adam step of the forecaster on that 𝒥 (Danskin's theorem: its gradient at the
+    maximiser is the gradient of the max).
+
+    Args:
+        game_cost: 𝒥 with a per-sample maximiser as its adversary.
+        data: the training set ``[N]`` with ``adv_mask`` and ``("game", "control_true_plan")``.
+        cfg: the ``pgd`` section (iterations, lr, batch size).
+        seed: seeds the minibatch generator.
+        selection: optional model selection on validation data.
+    """
+
+    def __init__(self, game_cost: GameCost, data: TensorDict, cfg: InnerMaxConfig, seed: int,
+                 selection: Selection | None = None) -> None:
+        self.game_cost = game_cost
+        self.data = data
+        self.cfg = cfg
+        self.optimizer = torch.optim.Adam(game_cost.forecaster.parameters(), lr=cfg.lr)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.iteration = 0
+        self.stopped_at: int | None = None
+        self.converged_at: int | None = None
+        self.selection = selection
+        self.log: dict[str, list[float]] = {}
+
+    @property
+    def total(self) -> int:
+        return self.cfg.iterations
+
+    @property
+    def position(self) -> int:
+        return self.iteration
+
+    @property
+    def done(self) -> bool:
+        return self.iteration >= self.total or self.stopped_at is not None
+
+    def step(self) -> dict[str, float]:
+        """One outer step; returns 𝒥 at δ*, the forecaster's gradient norm and the share of
+        attacked values on the box's boundary."""
+        forecaster = self.game_cost.forecaster
+        forecaster.train()
+        batch = _draw_batch(self.data, self.cfg.batch_size, self.generator)
+        t0 = time.perf_counter()
+        out = self.game_cost(batch)
+        loss = out.get(keys.LOSS_GAME)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_sq = sum(float(p.grad.detach().pow(2).sum()) for p in forecaster.parameters() if p.grad is not None)
+        self.optimizer.step()
+        self.iteration += 1
+        row = {"game_cost": float(loss.detach()), "grad_norm_min": math.sqrt(grad_sq),
+               "regret": float(out.get(keys.REGRET).detach().mean()),
+               "perturbation_penalty": float(out.get(keys.PERTURBATION_PENALTY).detach().mean()),
+               "step_time_s": time.perf_counter() - t0}
+        _check_finite(row["game_cost"], "the game cost 𝒥 at the inner maximiser", self.iteration)
+        for k in set(self.log) | set(row):
+            self.log.setdefault(k, [float("nan")] * (self.iteration - 1)).append(row.get(k, float("nan")))
+        _select(self, row)
+        return row
+
+    def snapshot(self) -> dict[str, Any]:
+        return {"forecaster": self.game_cost.forecaster.state_dict()}
+
+    def finalize(self) -> None:
+        if self.selection is not None and self.selection.best_state is not None:
+            self.game_cost.forecaster.load_state_dict(self.selection.best_state["forecaster"])
+
+    def state_dict(self) -> dict[str, Any]:
+        inner = getattr(self.game_cost.adversary, "generator", None)  # the maximiser's random starts
+        return {"iteration": self.iteration, "stopped_at": self.stopped_at,
+                "forecaster": self.game_cost.forecaster.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state(), "log": self.log,
+                "inner_generator": None if inner is None else inner.get_state(),
+                "selection": None if self.selection is None else self.selection.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.stopped_at = None if state.get("stopped_at") is None else int(state["stopped_at"])
+        self.game_cost.forecaster.load_state_dict(state["forecaster"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.log = {k: list(v) for k, v in state["log"].items()}
+        inner = getattr(self.game_cost.adversary, "generator", None)
+        if inner is not None and state.get("inner_generator") is not None:
+            inner.set_state(state["inner_generator"])
+        if self.selection is not None and state.get("selection") is not None:
+            self.selection.load_state_dict(state["selection"])
+
+
+def _draw_batch(data: TensorDict, batch_size: int | None, generator: torch.Generator) -> TensorDict:
+    n = data.batch_size[0]
+    if batch_size is None or batch_size >= n:
+        return data
+    idx = torch.randperm(n, generator=generator)[:batch_size].to(data.device)
+    return data[idx]
+
+
+def _select(trainer, row: dict[str, float]) -> None:
+    """Model selection after a step: score the iterate when due, log it, stop when told."""
+    sel = trainer.selection
+    if sel is None:
+        return
+    last = trainer.iteration >= trainer.total or trainer.converged_at is not None
+    if sel.due(trainer.iteration, last):
+        model = trainer.game_cost.forecaster
+        was_training = model.training
+        if sel.check(trainer.iteration, last):
+            trainer.stopped_at = trainer.iteration
+        model.train(was_training)
+        row["validation_score"] = sel.history[-1][1]
 
 
 def _is_number(v: Any) -> bool:

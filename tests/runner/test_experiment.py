@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from robustgame.cli import main
-from robustgame.errors import ConfigError
+from robustgame.errors import ConfigError, RunFolderError
 from robustgame.runner import OUTPUT_FILES, RunInterrupted, run_experiment
-from robustgame.runner.build import load_data
-from robustgame.runner.experiment import added_rows, scheme_training_set
+from robustgame.runner.build import Experiment
+from robustgame.runner.schemes import added_rows, scheme_training_set
 from robustgame.runner.train import ADV_MASK
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -35,12 +35,15 @@ def _finite(x) -> bool:
 def test_every_output_file_exists_and_results_have_the_documented_shape(finished, tiny):
     out, results = finished
     for name in OUTPUT_FILES:
-        assert (out / name).is_file(), name
+        assert (out / name).exists(), name
+    assert sorted(p.name for p in (out / "models").iterdir()) == sorted(f"{s}.pt" for s in SCHEMES)
     for png in ("costs.png", "trajectories.png", "training.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == results
-    assert set(on_disk) == {"config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s"}
+    assert set(on_disk) == {"config", "schemes", "improvement_pct", "wilcoxon_p", "comparisons", "headroom",
+                            "equilibrium", "selection", "environment", "timing_s"}
+    assert on_disk["comparisons"]["robust"]["original"]["ood"]["wilcoxon_p"] == on_disk["wilcoxon_p"]["original"]["ood"]
     assert set(on_disk["schemes"]) == SCHEMES
     for scheme, conds in on_disk["schemes"].items():
         assert set(conds) == CONDITIONS
@@ -124,7 +127,7 @@ def test_resume_may_change_the_length_of_an_unfinished_game_only(tmp_path, tiny)
 
 def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished, tiny):
     out, _ = finished
-    with pytest.raises(ConfigError, match="already holds a run"):
+    with pytest.raises(RunFolderError, match="already holds a run"):
         run_experiment(tiny(), out, progress=False)
     with pytest.raises(ConfigError, match=r"differs .*game.iterations"):
         run_experiment(tiny("game.iterations=9"), out, resume=True, progress=False)
@@ -132,9 +135,10 @@ def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(
 
 def test_scheme_training_sets_have_the_same_number_of_added_examples(tiny):
     cfg = tiny()
-    data = load_data(cfg, ("train", "extra"))
+    exp = Experiment.build(cfg, ("train", "extra"))
+    data = exp.data
     n = data.splits["train"].batch_size[0]
-    sets = {s: scheme_training_set(s, cfg, data.splits, data.normalizer, None) for s in SCHEMES}
+    sets = {s: scheme_training_set(s, exp) for s in SCHEMES if s != "oracle"}
     assert sets["original"].batch_size[0] == n
     assert {sets[s].batch_size[0] for s in ("data_added", "random", "robust")} == {2 * n}
     for s in ("data_added", "random", "robust"):  # the originals come first, unchanged

@@ -1,0 +1,162 @@
+"""Use a finished run: its configuration, results and trained models, without retyping sizes.
+
+::
+
+    run = robustgame.load_run("runs/arima")
+    f = run.forecaster("robust_pgd")                 # eval mode, the run's weights
+    test = run.dataset().split("test")
+    game = run.game_cost("robust_pgd")               # the run's λ's and scales, no adversary
+    game(test)["loss_game"]                          # = results.json's original-test mean
+
+    f = robustgame.load_forecaster("runs/arima/models/robust_pgd.pt")   # no configuration needed
+
+Nothing here executes code from the folder: the configuration is read with a safe YAML loader
+and every model file with ``torch.load(weights_only=True)``; components are made by registered
+name only.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from robustgame.errors import ConfigError, CorruptFileError
+
+__all__ = ["Run", "load_run", "load_forecaster", "export_forecaster"]
+
+
+class Run:
+    """A finished (or checkpointed) run folder, read back.
+
+    Attributes:
+        path: the folder.
+        config: the :class:`~robustgame.runner.config.ExperimentConfig` it ran.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        from robustgame.runner.config import config_from_dict
+        from robustgame.runner.rundir import RunDir
+
+        self.rundir = RunDir(path)
+        self.path = self.rundir.path
+        if not self.rundir.config_path.is_file():
+            raise ConfigError(f"{self.path} holds no run (no config.yaml): pass the --out folder of a run")
+        self.config = config_from_dict(self.rundir.read_config())
+
+    def __repr__(self) -> str:
+        return f"Run({str(self.path)!r}, schemes={self.config.schemes.run})"
+
+    @cached_property
+    def results(self) -> dict[str, Any]:
+        """``results.json`` (raises FileNotFoundError for an unfinished run)."""
+        return self.rundir.read_results()
+
+    @cached_property
+    def _state(self) -> dict[str, Any]:
+        return self.rundir.load_checkpoint()
+
+    @cached_property
+    def experiment(self):
+        """The :class:`~robustgame.runner.build.Experiment` rebuilt from the configuration
+        (data regenerated from its seed, or read from the dataset cache)."""
+        from robustgame.runner.build import Experiment
+
+        return Experiment.build(self.config)
+
+    def _models(self) -> dict[str, Any]:
+        models = self._state.get("models")
+        if not isinstance(models, dict):
+            raise CorruptFileError(f"corrupt checkpoint: {self.rundir.checkpoint_path}: it holds no models")
+        return models
+
+    def forecaster(self, scheme: str) -> torch.nn.Module:
+        """The trained forecaster of ``scheme`` (``"pretrained"`` too), in eval mode."""
+        models = self._models()
+        if scheme not in models:
+            trained = sorted(k for k in models if k != "adversary")
+            raise KeyError(f"run {self.path} has no forecaster {scheme!r}; it has {trained}")
+        return self.experiment.forecaster(models[scheme], eval_mode=True)
+
+    def adversary(self) -> torch.nn.Module:
+        """The final network adversary of the ``robust`` game, in eval mode."""
+        models = self._models()
+        if "adversary" not in models:
+            raise KeyError(f"run {self.path} trained no network adversary (schemes: {self.config.schemes.run})")
+        return self.experiment.adversary(models["adversary"], eval_mode=True)
+
+    def controller(self):
+        """The run's controller."""
+        return self.experiment.controller
+
+    def dataset(self):
+        """The configured dataset object (``.split("test")``, ``.info``, ``.normalizer``)."""
+        return self.experiment.data.dataset
+
+    def game_cost(self, scheme: str, adversary=None):
+        """𝒥 for ``scheme``'s forecaster with the run's λ's and scales; no adversary unless
+        given, so on a clean test set its mean total equals the reported mean."""
+        return self.experiment.game_cost(self.forecaster(scheme), adversary)
+
+
+def load_run(path: str | Path) -> Run:
+    """Read the run in folder ``path`` (see :class:`Run`)."""
+    return Run(path)
+
+
+def load_forecaster(path: str | Path, map_location: str | torch.device = "cpu") -> torch.nn.Module:
+    """A forecaster from a self-describing file (``models/<scheme>.pt`` of a run, or one written
+    by ``robustgame export``), in eval mode: made by its registered name and saved arguments,
+    with its weights; read with ``weights_only=True``.
+
+    Raises:
+        CorruptFileError: the file is not such a forecaster file.
+    """
+    from robustgame.registry import make
+    from robustgame.runner.phases.report import FORECASTER_FORMAT
+
+    p = Path(path)
+    try:
+        obj = torch.load(p, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:
+        raise CorruptFileError(f"corrupt forecaster file: {p}: {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, dict) or obj.get("format") != FORECASTER_FORMAT:
+        raise CorruptFileError(f"{p} is not a robustgame forecaster file (format {FORECASTER_FORMAT!r}); export one "
+                               f"with `robustgame export RUN --scheme NAME -o FILE`")
+    args = {}
+    for k, v in obj["args"].items():
+        if isinstance(v, dict) and "__dataset_info__" in v:
+            from robustgame.datasets.base import DatasetInfo
+
+            v = DatasetInfo(**v["__dataset_info__"])
+        elif k in ("history_mean", "history_std", "future_mean", "future_std"):
+            v = torch.as_tensor(v, dtype=torch.float64)
+        args[k] = v
+    f = make("forecaster", obj["name"], **args)
+    dtype = {"float32": torch.float32, "float64": torch.float64}[obj.get("dtype", "float32")]
+    f = f.to(dtype=dtype)
+    f.load_state_dict(obj["state_dict"])
+    return f.eval()
+
+
+def export_forecaster(run_dir: str | Path, scheme: str, path: str | Path) -> Path:
+    """Write ``scheme``'s forecaster of a finished run to ``path`` as a self-describing file."""
+    import shutil
+
+    from robustgame.atomic_io import atomic_path
+    from robustgame.runner.rundir import RunDir
+
+    src = RunDir(run_dir).model_path(scheme)
+    if not src.is_file():
+        run = Run(run_dir)
+        raise KeyError(f"run {run.path} has no saved forecaster {scheme!r} (models/{scheme}.pt); schemes: "
+                       f"{run.config.schemes.run}")
+    load_forecaster(src)  # refuse to export something that does not load
+    out = Path(path)
+    with atomic_path(out) as tmp:
+        shutil.copyfile(src, tmp)
+    return out

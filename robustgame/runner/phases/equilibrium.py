@@ -1,0 +1,92 @@
+"""``equilibrium``: is the final point of each robust scheme a local equilibrium (SPEC §2)?
+
+``robust``: :func:`robustgame.check_equilibrium` on the forecaster's and the network adversary's
+parameters. ``robust_pgd``: the max player is the per-sample perturbation δ in its box, so the
+check is per sample (projected gradient, Hessian on the free coordinates; exact, since the max
+player's Hessian is block-diagonal) with the forecaster's parameters as the min player.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from robustgame import keys
+from robustgame.runner.build import seed_for
+from robustgame.runner.phases.base import RunContext, log
+from robustgame.runner.phases.game import _training_set
+from robustgame.runner.train import MaskedAdversary
+
+__all__ = ["Equilibrium"]
+
+
+def _plain(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in d.items()}
+
+
+class Equilibrium:
+    """Reports under ``state["equilibrium"]`` (``robust``) and ``state["equilibrium_pgd"]``."""
+
+    name = "equilibrium"
+
+    def _subsample(self, ctx: RunContext, td):
+        n = td.batch_size[0]
+        k = n if ctx.cfg.equilibrium.n_samples is None else min(n, ctx.cfg.equilibrium.n_samples)
+        g = torch.Generator().manual_seed(seed_for(ctx.cfg.seed, "equilibrium-rows"))
+        return td[torch.randperm(n, generator=g)[:k].to(td.device)], k
+
+    def _robust(self, ctx: RunContext) -> dict[str, Any]:
+        exp, cfg = ctx.exp, ctx.cfg
+        logs = ctx.state["logs"]
+        extra = {"iterations": int(logs.get("robust_iterations", 0)), "converged_at": logs.get("robust_converged_at")}
+        from robustgame.solvers.equilibrium import check_equilibrium
+
+        f = exp.forecaster(ctx.state["models"]["robust"], eval_mode=True)
+        adversary = exp.adversary(ctx.state["models"]["adversary"], eval_mode=True)
+        game_cost = exp.game_cost(f, MaskedAdversary(adversary))
+        sub, k = self._subsample(ctx, _training_set(exp, "robust"))
+        torch.manual_seed(seed_for(cfg.seed, "equilibrium"))
+
+        def closure() -> torch.Tensor:
+            return game_cost(sub).get(keys.LOSS_GAME)
+
+        try:
+            rep = check_equilibrium(closure, list(f.parameters()), list(adversary.parameters()),
+                                    **cfg.equilibrium.options)
+        except Exception as exc:  # a failed check must not lose a finished run's results
+            log.exception("the equilibrium check failed")
+            return {"error": f"{type(exc).__name__}: {exc}", "n_samples": k, **extra}
+        d = _plain(rep.to_dict() if hasattr(rep, "to_dict") else dict(rep))
+        d.update({"n_samples": k, **extra})
+        return d
+
+    def _robust_pgd(self, ctx: RunContext) -> dict[str, Any]:
+        exp, cfg = ctx.exp, ctx.cfg
+        from robustgame.solvers.equilibrium import check_per_sample_minimax
+
+        f = exp.forecaster(ctx.state["models"]["robust_pgd"], eval_mode=True)
+        pc = cfg.pgd
+        pgd = exp.inner_max(steps=max(pc.steps, 20), restarts=pc.restarts, norm="sign", step_size=pc.step_size,
+                            seed=seed_for(cfg.seed, "equilibrium-pgd"))
+        sub, k = self._subsample(ctx, _training_set(exp, "robust_pgd"))
+        torch.manual_seed(seed_for(cfg.seed, "equilibrium-pgd"))
+        try:
+            rep = check_per_sample_minimax(exp.game_cost(f, pgd), sub)
+        except Exception as exc:
+            log.exception("the per-sample equilibrium check failed")
+            return {"error": f"{type(exc).__name__}: {exc}", "n_samples": k}
+        d = _plain(rep.to_dict() if hasattr(rep, "to_dict") else dict(rep))
+        d.update({"n_samples": k, "iterations": int(ctx.state["logs"].get("robust_pgd_iterations", 0))})
+        return d
+
+    def run(self, ctx: RunContext) -> None:
+        schemes = ctx.cfg.schemes.run
+        with ctx.timed(self.name):
+            if not ctx.cfg.equilibrium.enabled:
+                ctx.state["equilibrium"] = {"skipped": True}
+                return
+            if "robust" in schemes:
+                ctx.state["equilibrium"] = self._robust(ctx)
+            if "robust_pgd" in schemes:
+                ctx.state["equilibrium_pgd"] = self._robust_pgd(ctx)

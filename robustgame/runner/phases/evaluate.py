@@ -1,0 +1,91 @@
+"""``evaluate``: the per-sample cost of every scheme on every test condition.
+
+Conditions (SPEC §4, §6): ``original``, ``ood``, ``real`` and each ``evaluation.extra`` set are
+clean; ``adversarial`` is the final adversary of the ``robust`` game applied to the original
+test set (the same histories for every scheme); ``attack`` is a fresh per-sample attack on each
+scheme's own frozen forecaster, on the original test set, under the run's threat model.
+"""
+
+from __future__ import annotations
+
+from tensordict import TensorDict
+
+from robustgame import keys
+from robustgame.runner.build import Experiment, seed_for
+from robustgame.runner.evaluate import attack_histories, per_sample_costs, prepare_condition
+from robustgame.runner.phases.base import RunContext, log
+from robustgame.runner.phases.game import cost_kwargs
+from robustgame.runner.progress import progress_bar
+
+__all__ = ["Evaluate", "condition_names", "condition_inputs"]
+
+
+def condition_names(cfg) -> list[str]:
+    """The run's conditions in report order: the configured built-in ones, then the extra sets."""
+    return list(cfg.evaluation.conditions) + list(cfg.evaluation.extra)
+
+
+def shared_conditions(exp: Experiment, adversary=None) -> dict[str, TensorDict]:
+    """Every condition whose inputs do not depend on the scheme, prepared (truth's plan cost
+    cached; ``history_adv`` from ``adversary``, the robust game's final one, for
+    ``adversarial``). ``attack`` maps to the clean original test set it starts from."""
+    cfg, data, bs = exp.cfg, exp.data, exp.cfg.evaluation.batch_size
+    sets: dict[str, TensorDict] = {}
+    test = prepare_condition(data.splits["test"], exp.controller, None, bs)
+    for cond in cfg.evaluation.conditions:
+        if cond in ("original", "attack"):
+            sets[cond] = test
+        elif cond == "ood":
+            sets[cond] = prepare_condition(data.splits["ood"], exp.controller, None, bs)
+        elif cond == "real":
+            sets[cond] = prepare_condition(data.real, exp.controller, None, bs)
+        elif cond == "adversarial":
+            sets[cond] = prepare_condition(data.splits["test"], exp.controller, adversary, bs)
+    for name, ref in cfg.evaluation.extra.items():
+        sets[name] = prepare_condition(exp.data_ref(ref, f"evaluation.extra.{name}"), exp.controller, None, bs)
+    return sets
+
+
+def attacked_condition(exp: Experiment, forecaster, test: TensorDict, scheme: str) -> TensorDict:
+    """The ``attack`` condition for one scheme: the test set with ``history_adv`` from the
+    strongest of an ensemble of fresh per-sample attacks (every norm of ``attack.norms``,
+    ``attack.restarts`` random starts each) on this scheme's frozen forecaster."""
+    ac = exp.cfg.attack
+    games = [exp.game_cost(forecaster, exp.inner_max(steps=ac.steps, restarts=ac.restarts, norm=norm,
+                                                     step_size=ac.step_size,
+                                                     seed=seed_for(exp.cfg.seed, f"attack-{scheme}-{norm}")))
+             for norm in ac.norms]
+    out = test.clone(recurse=False)
+    out.set(keys.HISTORY_ADV, attack_histories(games, test, exp.cfg.evaluation.batch_size))
+    return out
+
+
+def condition_inputs(exp: Experiment, scheme: str, forecaster, shared: dict[str, TensorDict]
+                     ) -> dict[str, TensorDict]:
+    """Every condition's input for ``scheme``: the shared ones, and its own ``attack``."""
+    return {cond: attacked_condition(exp, forecaster, shared[cond], scheme) if cond == "attack" else shared[cond]
+            for cond in condition_names(exp.cfg)}
+
+
+class Evaluate:
+    """Per-sample costs ``state["evaluation"][scheme][condition]`` (lists of floats)."""
+
+    name = "evaluate"
+
+    def run(self, ctx: RunContext) -> None:
+        exp, cfg = ctx.exp, ctx.cfg
+        with ctx.timed(self.name):
+            ctx.seed_phase(self.name)
+            adversary = (exp.adversary(ctx.state["models"]["adversary"], eval_mode=True)
+                         if "adversarial" in cfg.evaluation.conditions else None)
+            shared = shared_conditions(exp, adversary)
+            kw = cost_kwargs(exp)
+            out: dict[str, dict[str, list[float]]] = {}
+            for scheme in progress_bar(cfg.schemes.run, desc="evaluate", disable=not ctx.progress, leave=False):
+                f = exp.forecaster(ctx.state["models"][scheme], eval_mode=True)
+                out[scheme] = {}
+                for cond, td in condition_inputs(exp, scheme, f, shared).items():
+                    res = per_sample_costs(f, exp.controller, td, **kw)
+                    out[scheme][cond] = [float(v) for v in res["cost"].tolist()]
+                    log.info("[evaluate] %s on %s: mean %.6g", scheme, cond, float(res["cost"].mean()))
+            ctx.state["evaluation"] = out

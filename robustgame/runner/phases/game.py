@@ -1,0 +1,137 @@
+"""The two robust schemes: the paper's game (``robust``) and the forecaster against the
+per-sample inner maximisation (``robust_pgd``), both with optional model selection on
+validation data."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Callable
+
+import torch
+
+from robustgame import keys
+from robustgame.runner.build import Experiment, build_solver, seed_for
+from robustgame.runner.evaluate import attack_histories, per_sample_costs, prepare_condition
+from robustgame.runner.phases.base import RunContext
+from robustgame.runner.schemes import scheme_training_set
+from robustgame.runner.selection import Selection
+from robustgame.runner.train import GameTrainer, InnerMaxTrainer, MaskedAdversary, true_plan_costs
+
+__all__ = ["RobustGame", "RobustPGD", "validation_score", "UnboundedAdversaryWarning"]
+
+
+class UnboundedAdversaryWarning(UserWarning):
+    """The adversary has no box: its best response may be unbounded (SPEC §6)."""
+
+
+def cost_kwargs(exp: Experiment) -> dict:
+    """The reported per-sample cost's settings (λ's, scales), the same for every condition."""
+    cfg = exp.cfg
+    scale = cfg.game.scale_by_std
+    return dict(lambda_f=cfg.game.lambda_f, lambda_a=cfg.game.lambda_a,
+                history_scale=exp.stat("history_std") if scale else None,
+                future_scale=exp.stat("future_std") if scale else None,
+                include_perturbation_penalty=cfg.evaluation.include_perturbation_penalty,
+                batch_size=cfg.evaluation.batch_size)
+
+
+def validation_score(exp: Experiment, label: str) -> Callable[[torch.nn.Module], float] | None:
+    """``forecaster -> score`` on ``selection.data`` (lower is better): the mean clean cost plus,
+    with ``selection.attack_steps > 0``, the mean cost under a short per-sample attack; ``None``
+    without selection data."""
+    sel = exp.cfg.selection
+    if sel.data is None:
+        return None
+    td = prepare_condition(exp.data_ref(sel.data, "selection.data"), exp.controller, None,
+                           exp.cfg.evaluation.batch_size)
+    kw = cost_kwargs(exp)
+    attacked = sel.attack_steps > 0 and exp.cfg.adversary.args.get("bound") is not None
+
+    def score(forecaster: torch.nn.Module) -> float:
+        forecaster.eval()
+        value = float(per_sample_costs(forecaster, exp.controller, td, **kw)["cost"].mean())
+        if attacked:
+            # a fixed seed per check, so every iterate is scored against the same random starts
+            pgd = exp.inner_max(steps=sel.attack_steps, restarts=1, norm="sign",
+                                seed=seed_for(exp.cfg.seed, f"{label}-validation"))
+            adv = td.clone(recurse=False)
+            adv.set(keys.HISTORY_ADV, attack_histories([exp.game_cost(forecaster, pgd)], td,
+                                                       exp.cfg.evaluation.batch_size))
+            value += float(per_sample_costs(forecaster, exp.controller, adv, **kw)["cost"].mean())
+        return value
+
+    return score
+
+
+def _selection(exp: Experiment, label: str, forecaster, snapshot) -> Selection | None:
+    score = validation_score(exp, label)
+    if score is None:
+        return None
+    sel = exp.cfg.selection
+    return Selection(lambda: score(forecaster), snapshot, sel.every, sel.patience)
+
+
+def _training_set(exp: Experiment, scheme: str):
+    td = scheme_training_set(scheme, exp)
+    td.set(keys.COST_TRUE_PLAN, true_plan_costs(exp.controller, td, exp.cfg.evaluation.batch_size))
+    return td
+
+
+def _record(ctx: RunContext, name: str, trainer) -> None:
+    logs = ctx.state["logs"]
+    logs[name] = trainer.log
+    logs[f"{name}_converged_at"] = trainer.converged_at
+    logs[f"{name}_iterations"] = trainer.iteration
+    sel = trainer.selection
+    logs[f"{name}_selection"] = None if sel is None else {
+        "best_step": sel.best_step, "best_score": sel.best_score, "stopped_at": trainer.stopped_at,
+        "history": [list(h) for h in sel.history]}
+
+
+class RobustGame:
+    """``robust``: from the pre-trained forecaster, the paper's game on the original set plus
+    ``n_added`` copies of training histories that the network adversary perturbs, with the
+    configured solver."""
+
+    name = "robust"
+
+    def run(self, ctx: RunContext) -> None:
+        exp = ctx.exp
+        if exp.cfg.adversary.args.get("bound") is None:
+            warnings.warn("the adversary has no bound (adversary.bound): its best response may be unbounded, and "
+                          "then the game has no equilibrium (SPEC §6); watch perturbation_penalty in the log",
+                          UnboundedAdversaryWarning, stacklevel=2)
+        f = exp.forecaster(ctx.state["models"]["pretrained"])
+        adversary = exp.adversary()
+        game_cost = exp.game_cost(f, MaskedAdversary(adversary))
+        solver = build_solver(exp.cfg, f, adversary)
+        trainer = GameTrainer(game_cost, solver, _training_set(exp, self.name), exp.cfg.game,
+                              seed_for(exp.cfg.seed, "robust-batches"))
+        trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
+        ctx.run_steps(self.name, trainer)
+        trainer.finalize()
+        ctx.state["models"]["robust"] = f.state_dict()
+        ctx.state["models"]["adversary"] = adversary.state_dict()
+        _record(ctx, self.name, trainer)
+
+
+class RobustPGD:
+    """``robust_pgd``: from the pre-trained forecaster, Adam steps on 𝒥 at the per-sample
+    inner maximiser δ* of the added rows (SPEC §6), with the same λ's, box and added rows."""
+
+    name = "robust_pgd"
+
+    def run(self, ctx: RunContext) -> None:
+        exp = ctx.exp
+        pc = exp.cfg.pgd
+        f = exp.forecaster(ctx.state["models"]["pretrained"])
+        pgd = exp.inner_max(steps=pc.steps, restarts=pc.restarts, norm="sign", step_size=pc.step_size,
+                            seed=seed_for(exp.cfg.seed, "robust_pgd-inner"))
+        game_cost = exp.game_cost(f, pgd)
+        trainer = InnerMaxTrainer(game_cost, _training_set(exp, self.name), pc,
+                                  seed_for(exp.cfg.seed, "robust_pgd-batches"))
+        trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
+        ctx.run_steps(self.name, trainer)
+        trainer.finalize()
+        ctx.state["models"]["robust_pgd"] = f.state_dict()
+        _record(ctx, self.name, trainer)

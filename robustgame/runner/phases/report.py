@@ -1,0 +1,103 @@
+"""The report of a finished run: ``results.json``, ``table.md``, the figures, and one
+self-describing file per trained forecaster in ``models/``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from robustgame import keys
+from robustgame.atomic_io import atomic_path
+from robustgame.runner import plots, report, stats
+from robustgame.runner.build import Experiment, forecaster_spec, seed_for
+from robustgame.runner.config import BASELINES
+from robustgame.runner.phases.evaluate import condition_names
+from robustgame.runner.rundir import RunDir
+
+__all__ = ["write_report", "forecaster_file"]
+
+#: The ``format`` entry of a self-describing forecaster file.
+FORECASTER_FORMAT = "robustgame.forecaster/1"
+
+
+def forecaster_file(exp: Experiment, state_dict: dict, scheme: str) -> dict[str, Any]:
+    """What ``models/<scheme>.pt`` holds: the forecaster's registered name, its constructor
+    arguments (plain data), dtype and weights, so that it loads with ``weights_only=True``
+    and no configuration (:func:`robustgame.load_forecaster`)."""
+    return {"format": FORECASTER_FORMAT, "scheme": scheme, **forecaster_spec(exp.cfg, exp.data),
+            "state_dict": state_dict}
+
+
+def _environment() -> dict[str, Any]:
+    try:
+        from robustgame.runner.environment import environment_info
+    except ImportError:  # pragma: no cover - the module ships with the package
+        return {}
+    return environment_info()
+
+
+def _selection(state: dict) -> dict[str, Any]:
+    logs = state["logs"]
+    return {s: logs[f"{s}_selection"] for s in ("robust", "robust_pgd") if logs.get(f"{s}_selection")}
+
+
+def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str, Any]:
+    """Write every output of a finished run into ``rd`` and return ``results.json``'s contents."""
+    cfg = exp.cfg
+    ev = state["evaluation"]
+    method = cfg.evaluation.ci
+    kw = {"n_resamples": cfg.evaluation.bootstrap_samples, "seed": cfg.seed} if method == "bootstrap" else {}
+    conds = condition_names(cfg)
+    schemes = {s: {c: stats.summarize(ev[s][c], method, **kw) for c in conds} for s in cfg.schemes.run}
+    timing = {k: float(v) for k, v in state["timing"].items()}
+    timing["total"] = float(sum(timing.values()))
+    extra = {"selection": _selection(state), "environment": _environment()}
+    if state.get("equilibrium_pgd") is not None:
+        extra["equilibrium_pgd"] = state["equilibrium_pgd"]
+    results = report.build_results(cfg.to_dict(), schemes, dict(state["equilibrium"] or {}), timing,
+                                   cfg.evaluation.alternative, **extra)
+    for s in cfg.schemes.run:
+        _save_model(rd, s, forecaster_file(exp, state["models"][s], s))
+    rd.write_json(rd.RESULTS, results)
+    rd.write_text(rd.TABLE, report.format_table(results))
+    plots.plot_costs(schemes, rd / "costs.png", title=cfg.name)
+    _plot_trajectories(rd, exp, state)
+    logs = state["logs"]
+    mse = {"pretrain": logs.get("pretrain", {}).get("loss", [])}
+    for s in (*BASELINES, "oracle"):
+        if f"finetune_{s}" in logs:
+            mse[s] = logs[f"finetune_{s}"]["loss"]
+    game_log = logs.get("robust") or logs.get("robust_pgd") or {}
+    plots.plot_training(game_log, mse, rd / "training.png", logs.get("robust_converged_at"))
+    return results
+
+
+def _save_model(rd: RunDir, scheme: str, obj: dict) -> None:
+    """``models/<scheme>.pt``, written to a temporary name and renamed (never half-written)."""
+    path = rd.model_path(scheme)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict) -> None:
+    cfg, data = exp.cfg, exp.data
+    base = data.splits["ood"] if "ood" in data.splits else data.splits["test"]
+    K = min(cfg.evaluation.n_trajectories, base.batch_size[0])
+    g = torch.Generator().manual_seed(seed_for(cfg.seed, "trajectory-examples"))
+    idx = torch.randperm(base.batch_size[0], generator=g)[:K].to(base.device)
+    td = base[idx]
+    x0, future = td.get(keys.X0), td.get(keys.FUTURE)
+    fc, costs = {}, {}
+    shown = [s for s in ("original", "random", "robust", "robust_pgd", "data_added") if s in cfg.schemes.run]
+    with torch.no_grad():
+        for s in shown:
+            f = exp.forecaster(state["models"][s], eval_mode=True)
+            pred = f(td.select(*f.in_keys).clone(recurse=False)).get(f.out_keys[0])
+            _, u = exp.controller.solve(x0, pred)
+            fc[s] = pred.detach().cpu().double().numpy()
+            costs[s] = exp.controller.control_cost(u, x0, future).detach().cpu().double().numpy()
+    names = list(getattr(data.info, "channel_names", []) or [])
+    plots.plot_trajectories(td.get(keys.HISTORY).cpu().double().numpy(), future.cpu().double().numpy(), fc, costs,
+                            rd / "trajectories.png", names, title=f"{cfg.name}: OoD examples")
