@@ -218,4 +218,5 @@ def test_help_does_not_import_torch():
 def test_the_lazy_package_still_exports_its_names():
     assert robustgame.GameCost.__name__ == "GameCost"
     assert callable(robustgame.control_cost)
-    assert set(robustgame.__all__) <= set(dir(robustgame)) | {"GameCost", "control_cost", "check_equilibrium"}
+    for name in robustgame.__all__:  # every public name resolves, loaded lazily or not
+        assert getattr(robustgame, name) is not None, name
