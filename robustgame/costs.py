@@ -267,7 +267,17 @@ class GameCost(TensorDictModuleBase):
                 "true_plan_cost": cost_true, "regret": regret, "forecast_penalty": forecast_pen,
                 "perturbation_penalty": perturb_pen, "total": regret + forecast_pen + perturb_pen}
 
-    def _adv_rows(self, tensordict: TensorDictBase, n: int) -> Tensor | None:
+    def with_adversary(self, adversary: TensorDictModuleBase | str | None) -> "GameCost":
+        """A GameCost with the same forecaster, controller, λ's, scales and keys, and another
+        adversary (``None``, a module, or ``"precomputed"``)."""
+        other = GameCost(self.forecaster, adversary, self.controller, self.lambda_f, self.lambda_a,
+                         history_scale=self.history_scale, future_scale=self.future_scale)
+        other.set_keys(**dataclasses.asdict(self._keys))
+        return other
+
+    def adv_rows(self, tensordict: TensorDictBase) -> Tensor | None:
+        """The input's ``adv_mask [N]`` (bool), or None where it has none (every row attacked)."""
+        n = read_input(tensordict, self._keys.history, self).shape[0]
         mask = tensordict.get(self._keys.adv_mask, None)
         if mask is None:
             return None
@@ -281,7 +291,7 @@ class GameCost(TensorDictModuleBase):
         per-sample adversary)."""
         k = self._keys
         history = read_input(tensordict, k.history, self)
-        rows = self._adv_rows(tensordict, history.shape[0])
+        rows = self.adv_rows(tensordict)
         if self.adversary is None:
             return history
         if self.precomputed:

@@ -18,26 +18,27 @@ is applied with an inner conjugate-gradient solve of ``(−H_aa) w = H_af v``. P
 from double backward where the closure supports it, from central differences of gradients
 where it does not; ``method="auto"`` finds out which (see :func:`check_equilibrium`). Small
 problems (at most ``dense_max_dim`` parameters in all) are checked on the dense Hessian.
+
+A max player that is a per-sample perturbation in a box (the ``"pgd"`` adversary) is checked
+by :func:`~robustgame.solvers.per_sample_equilibrium.check_per_sample_minimax` (re-exported here).
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Literal
+from typing import Any, Callable
 
-import numpy as np
 import torch
 from torch import Tensor
 
-from robustgame.errors import InvalidInputError, SolverFailedError
-from robustgame.solvers._hvp import conjugate_gradient, fd_step_size, hvp_double_backward, lanczos_extremes
+from robustgame.errors import InvalidInputError
+from robustgame.solvers._hvp import conjugate_gradient, lanczos_extremes
+from robustgame.solvers._oracle import Method, Oracle, json_safe
 from robustgame.solvers.base import Closure, ParamsLike, as_param_set, td_leaves
+from robustgame.solvers.per_sample_equilibrium import PerSampleMinimaxReport, check_per_sample_minimax
 
-__all__ = ["EquilibriumReport", "check_equilibrium"]
-
-Method = Literal["auto", "double_backward", "finite_difference"]
+__all__ = ["EquilibriumReport", "check_equilibrium", "PerSampleMinimaxReport", "check_per_sample_minimax"]
 
 
 @dataclass
@@ -104,7 +105,7 @@ class EquilibriumReport:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict (non-finite floats become None), with ``verdict`` added."""
-        out = {k: _json_safe(v) for k, v in asdict(self).items()}
+        out = {k: json_safe(v) for k, v in asdict(self).items()}
         out["verdict"] = self.verdict
         return out
 
@@ -117,151 +118,6 @@ class EquilibriumReport:
                 f"min eig(S) = {schur}\n"
                 f"  {self.num_min_params} + {self.num_max_params} parameters, {self.method} ({self.eig_method}), "
                 f"{self.hvp_count} Hessian-vector products, {self.seconds:.2f} s")
-
-
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, dict):
-        return {str(k): _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (np.floating, np.integer, np.bool_)):
-        return _json_safe(v.item())
-    return v
-
-
-# -- the Hessian oracle -------------------------------------------------------------------
-class _Oracle:
-    """Gradients and Hessian-vector products of the closure at the current parameters, on
-    flat vectors; the parameters are restored exactly after every finite difference."""
-
-    def __init__(self, closure: Closure, fmin: list[Tensor], amax: list[Tensor], method: Method,
-                 fd_eps: float | None, probe_rtol: float, seed: int) -> None:
-        self.closure, self.fmin, self.amax = closure, fmin, amax
-        self.params = fmin + amax
-        self.n_f = sum(t.numel() for t in fmin)
-        self.n_a = sum(t.numel() for t in amax)
-        self.dtype = fmin[0].dtype
-        self.device = fmin[0].device
-        self.count = 0
-        self._graph_grads: list[Tensor] | None = None
-        loss = self._loss()
-        self.game_cost = loss.item()
-        self.method, self.reason = method, "requested"
-        if method == "finite_difference":
-            self.grad = self._flat_grad(loss)
-        else:
-            try:
-                grads = torch.autograd.grad(loss, self.params, create_graph=True, allow_unused=True,
-                                            materialize_grads=True)
-                self.grad = torch.cat([g.detach().reshape(-1) for g in grads])
-                self._graph_grads = list(grads)
-            except RuntimeError as exc:
-                if method == "double_backward":
-                    raise SolverFailedError(f"double backward of the closure failed: {exc}; use "
-                                            f"method='finite_difference' or 'auto'") from exc
-                self.grad = self._flat_grad(self._loss())
-                self.method = "finite_difference"
-                self.reason = f"the closure has no graph for second derivatives ({exc})"
-            if self.method != "finite_difference":
-                self.method = "double_backward"
-                if method == "auto":
-                    self._probe(fd_eps, probe_rtol, seed)
-        scale = torch.cat([p.detach().reshape(-1) for p in self.params]).norm().item() / math.sqrt(self.n_f + self.n_a)
-        self.fd_h = fd_eps if fd_eps is not None else fd_step_size(self.dtype, scale)
-
-    def _loss(self) -> Tensor:
-        loss = self.closure()
-        if not isinstance(loss, Tensor) or loss.numel() != 1:
-            raise InvalidInputError("the closure must return the scalar game cost as a tensor")
-        loss = loss.reshape(())
-        if not torch.isfinite(loss):
-            raise SolverFailedError(f"the closure returned {loss.item()} at the point being checked")
-        if not loss.requires_grad:
-            raise InvalidInputError("the closure's value does not depend on the parameters (requires_grad=False); "
-                                    "is it evaluated under torch.no_grad()?")
-        return loss
-
-    def _flat_grad(self, loss: Tensor) -> Tensor:
-        grads = torch.autograd.grad(loss, self.params, allow_unused=True, materialize_grads=True)
-        return torch.cat([g.reshape(-1) for g in grads]).detach()
-
-    def _split(self, v: Tensor) -> list[Tensor]:
-        out, i = [], 0
-        for p in self.params:
-            out.append(v[i:i + p.numel()].view_as(p))
-            i += p.numel()
-        return out
-
-    def hvp_db(self, v: Tensor) -> Tensor:
-        assert self._graph_grads is not None
-        self.count += 1
-        return torch.cat([h.reshape(-1) for h in hvp_double_backward(self._graph_grads, self.params, self._split(v))])
-
-    def hvp_fd(self, v: Tensor, h: float | None = None) -> Tensor:
-        self.count += 1
-        vn = v.norm().item()
-        if vn == 0.0:
-            return torch.zeros_like(v)
-        eps = (h if h is not None else self.fd_h) / vn
-        saved = [p.detach().clone() for p in self.params]
-        pieces = self._split(v)
-        try:
-            with torch.no_grad():
-                for p, d in zip(self.params, pieces):
-                    p.add_(d, alpha=eps)
-            g_plus = self._flat_grad(self._loss())
-            with torch.no_grad():
-                for p, s, d in zip(self.params, saved, pieces):
-                    p.copy_(s).add_(d, alpha=-eps)
-            g_minus = self._flat_grad(self._loss())
-        finally:
-            with torch.no_grad():
-                for p, s in zip(self.params, saved):
-                    p.copy_(s)  # bit-exact restore: no drift from ± steps
-        return (g_plus - g_minus) / (2.0 * eps)
-
-    def hvp(self, v: Tensor) -> Tensor:
-        """H v for a flat v ``[n_f + n_a]``."""
-        return self.hvp_db(v) if self.method == "double_backward" else self.hvp_fd(v)
-
-    def _probe(self, fd_eps: float | None, rtol: float, seed: int) -> None:
-        # a backward that is not itself differentiable (a custom autograd Function computing it
-        # outside autograd) gives second derivatives that silently miss terms; compare one
-        # product with central differences to catch that
-        gen = torch.Generator(device="cpu").manual_seed(seed + 1)
-        v = torch.randn(self.n_f + self.n_a, generator=gen, dtype=torch.float64).to(self.dtype).to(self.device)
-        scale = torch.cat([p.detach().reshape(-1) for p in self.params]).norm().item() / math.sqrt(v.numel())
-        h = fd_eps if fd_eps is not None else fd_step_size(self.dtype, scale)
-        if not any(g.requires_grad for g in self._graph_grads or []):
-            hv_db = torch.zeros_like(v)
-        else:
-            hv_db = self.hvp_db(v)
-        hv_fd = self.hvp_fd(v, h)
-        hv_fd2 = self.hvp_fd(v, 2.0 * h)
-        # the finite differences moved the parameters in place (and back), which invalidates the
-        # graph kept for double backward: build it again at the restored point
-        grads = torch.autograd.grad(self._loss(), self.params, create_graph=True, allow_unused=True,
-                                    materialize_grads=True)
-        self._graph_grads = list(grads)
-        diff = (hv_db - hv_fd).norm().item()
-        size = max(hv_db.norm().item(), hv_fd.norm().item())
-        # how far central differences can be trusted here (rounding, truncation): the spread
-        # between two step sizes; double backward is overruled only by a clearly larger gap
-        fd_spread = (hv_fd - hv_fd2).norm().item()
-        if size > 0 and diff > max(rtol * size, 10.0 * fd_spread):
-            self.method = "finite_difference"
-            self._graph_grads = None
-            self.reason = (f"double backward disagreed with central differences along a random direction "
-                           f"(relative difference {diff / size:.2e} > {rtol:g}, central differences "
-                           f"self-consistent to {fd_spread / size:.1e}): the closure's backward is not fully "
-                           f"twice differentiable")
-        else:
-            rel = 0.0 if size == 0 else diff / size
-            spread = 0.0 if size == 0 else fd_spread / size
-            self.reason = (f"double backward is available and consistent with central differences along a "
-                           f"random direction (rel. diff {rel:.1e}; central differences' own spread {spread:.1e})")
 
 
 # -- eigenvalues ------------------------------------------------------------------------------
@@ -336,7 +192,7 @@ def check_equilibrium(
     dtypes = {t.dtype for t in fmin + amax}
     if len(dtypes) != 1:
         raise InvalidInputError(f"all parameters must share one dtype for the check, got {sorted(map(str, dtypes))}")
-    orc = _Oracle(closure, fmin, amax, method, fd_eps, probe_rtol, seed)
+    orc = Oracle(closure, fmin, amax, method, fd_eps, probe_rtol, seed)
     nf, na = orc.n_f, orc.n_a
     notes: list[str] = []
 
