@@ -42,7 +42,8 @@ from typing import Any, Callable
 
 import torch
 
-from robustgame.controllers.benchmark_problems import PROBLEMS
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchmark_problems import PROBLEMS  # noqa: E402 - benchmarks/ itself
 from robustgame.registry import available, make
 
 INF = float("inf")
@@ -62,7 +63,7 @@ def build(method: str, kwargs: dict[str, Any]) -> Any:
 
 
 def time_call(fn: Callable[[], Any], repeats: int, budget: float) -> tuple[float | None, str]:
-    """Median seconds of ``fn`` and a note on how many calls were timed.
+    """Median seconds of ``fn`` and a note: how many calls were timed and their spread (min–max).
 
     A first call that takes under a second is a warm-up and is discarded; a slower first call
     (cvxpylayers at large N) is kept as a measurement. Further calls stop after ``repeats``
@@ -76,7 +77,8 @@ def time_call(fn: Callable[[], Any], repeats: int, budget: float) -> tuple[float
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times), f"{len(times)} run{'s' if len(times) > 1 else ''}"
+    spread = f", {fmt_ms(min(times))}–{fmt_ms(max(times))} ms" if len(times) > 1 else ""
+    return statistics.median(times), f"{len(times)} run{'s' if len(times) > 1 else ''}{spread}"
 
 
 def active_share(ctrl: Any, x: torch.Tensor, u: torch.Tensor, tol: float = 1e-7) -> tuple[float, float, float]:
@@ -220,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Made by `{' '.join(['python benchmarks/mpc.py', *(argv if argv is not None else sys.argv[1:])])}` on {started}: "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
         f"{args.threads} thread(s), float64. Median of up to {repeats} timed calls (a first call under 1 s is "
-        f"a discarded warm-up; slower first calls count; the note gives the count). All numbers "
+        f"a discarded warm-up; slower first calls count; the note gives the count and the spread, min–max). "
+        f"Provisional: measured on a loaded shared machine; to be rerun on an idle one. All numbers "
         f"(and so the ratios) were measured in one run, on a machine shared with other jobs, so they are "
         f"noisy (repeats varied by tens of percent).\n\n"
         f"fwd+bwd = forward and the gradient of Σu + Σx with respect to x0 and the reference. "

@@ -231,6 +231,14 @@ class NativeQP:
         self.soft_rows = self.soft_rows.to(device)
         self.rounds = [(a.to(device), b.to(device)) for a, b in self.rounds]
         self.eps = torch.finfo(dtype).eps
+        # the boxes of the stacked controls and states, for the check of the unconstrained plan
+        self.has_bounds = problem.has_bounds
+        self.u_box, self.x_box = (
+            (lo.repeat(self.F).to(dtype=dtype, device=device), hi.repeat(self.F).to(dtype=dtype, device=device),
+             1.0 + float(torch.cat([lo, hi])[torch.isfinite(torch.cat([lo, hi]))].abs().max()))
+            if bool(torch.isfinite(torch.cat([lo, hi])).any()) else (None, None, None)
+            for lo, hi in ((problem.u_min, problem.u_max), (problem.x_min, problem.x_max))
+        )
         self._admm_cache: dict[float, Tensor] = {}
         self._scratch: tuple[Tensor, Tensor] | None = None
 
@@ -257,6 +265,19 @@ class NativeQP:
             return x0.new_zeros(x0.shape[0])
         v = x0 @ self.const_ox.T + ref @ self.const_or.T
         return torch.maximum((v - self.const_hi).clamp_min(0), (self.const_lo - v).clamp_min(0)).amax(1)
+
+    def free_states(self, x0: Tensor, ref: Tensor) -> Tensor:
+        """``Φ x0 + Ψ Rf`` ``[N, F·n]``: the stacked states reached with z = 0."""
+        return x0 @ self.Phi.T + ref @ self.Psi.T
+
+    def violated(self, U: Tensor, X: Tensor, tol: float) -> Tensor:
+        """``[N]`` rows whose stacked controls U ``[N, F·m]`` or states X ``[N, F·n]`` break a bound by
+        more than ``tol`` relative to ``1 + max|finite bound|`` (of the controls, of the states)."""
+        out = torch.zeros(U.shape[0], dtype=torch.bool, device=U.device)
+        for v, (lo, hi, scale) in ((U, self.u_box), (X, self.x_box)):
+            if scale is not None:
+                out |= ((v - hi).amax(1) > tol * scale) | ((lo - v).amax(1) > tol * scale)
+        return out
 
     def controls(self, x0: Tensor, ref: Tensor, z: Tensor) -> Tensor:
         """Stacked controls ``[N, F·m]`` of the decision vector z (z itself unless pre-stabilised)."""

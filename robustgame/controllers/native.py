@@ -199,45 +199,46 @@ class NativeMPC(ControllerBase):
         N = x0.shape[0]
         x0c = x0.to(cdt)
         ref = reference.to(cdt).flatten(1)
+        # the unconstrained plan (on the autograd tape when a gradient is wanted): it is the solution
+        # of every row where it meets all bounds, and only the other rows are searched
+        g = qp.linear_term(x0c, ref)
+        z = -(g @ qp.Hinv)
+        free = qp.free_states(x0c, ref)
+        X = free + z @ qp.Gamma.T
+        U = qp.controls(x0c, ref, z)
         with torch.no_grad():
-            found = self._search(qp, x0c.detach(), ref.detach())
+            found = self._search(qp, x0c.detach(), ref.detach(), g.detach(), z.detach(), U.detach(), X.detach())
         self.last_stats = found.stats
-        z = found.z
-        if torch.is_grad_enabled() and (x0c.requires_grad or ref.requires_grad):
-            # the same linear systems, now on the autograd tape: the unconstrained solution for every
-            # row, and the active set's KKT solve (with the search's factor) for the searched rows
-            g = qp.linear_term(x0c, ref)
-            z = -(g @ qp.Hinv)
-            idx = found.rows
-            if idx.numel():
+        idx = found.rows
+        if idx.numel():
+            if torch.is_grad_enabled() and (x0c.requires_grad or ref.requires_grad):
+                # the active set's KKT solve again, with the search's factor, now on the autograd tape
                 lo, hi = qp.bounds(x0c[idx], ref[idx])
                 za, _, _, _ = qp.solve_active(g[idx], lo, hi, found.aset, found.factor)
                 if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
                     za = torch.where(found.straight[:, None], za + (found.z[idx] - za).detach(), za)
-                z = z.index_copy(0, idx, za)
-            if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
-                r = found.qp_rows
-                _, u_fb = self._fallback().solve_rows(x0c[r], reference.to(cdt)[r], row_ids=r.tolist())
-                z = z.index_copy(0, r, qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt)))
-        x = qp.states(x0c, ref, z)
-        u = qp.controls(x0c, ref, z)
-        return x.to(out_dtype), u.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
+                if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
+                    r = found.qp_rows
+                    _, u_fb = self._fallback().solve_rows(x0c[r], reference.to(cdt)[r], row_ids=r.tolist())
+                    pos = torch.searchsorted(idx, r)
+                    za = za.index_copy(0, pos, qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt)))
+            else:
+                za = found.z[idx]
+            X = X.index_copy(0, idx, free[idx] + za @ qp.Gamma.T)
+            U = U.index_copy(0, idx, qp.controls(x0c[idx], ref[idx], za))
+        x = torch.cat([x0c.unsqueeze(1), X.reshape(N, self.problem.horizon, self.problem.n)], 1)
+        return x.to(out_dtype), U.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
 
-    def _search(self, qp: NativeQP, x0: Tensor, ref: Tensor) -> _Found:
+    def _search(self, qp: NativeQP, x0: Tensor, ref: Tensor, g: Tensor, z: Tensor, U: Tensor, X: Tensor) -> _Found:
+        """Rows whose unconstrained plan (z, controls U, states X) breaks a bound get an active set."""
         N = x0.shape[0]
         tol = self._tol(qp.dtype)
         stats = SolveStats(rows=N)
-        g = qp.linear_term(x0, ref)
-        lo, hi = qp.bounds(x0, ref)
-        self._check_trivially_infeasible(qp, x0, ref, lo, hi, tol)
-        z = -(g @ qp.Hinv)  # the unconstrained plan: optimal wherever it meets every bound
         none = torch.zeros(0, dtype=torch.long, device=g.device)
-        empty = ActiveSet(lo.new_zeros(0, qp.p, dtype=torch.bool), lo.new_zeros(0, qp.p, dtype=torch.bool))
-        if qp.p == 0 or N == 0:
+        empty = ActiveSet(z.new_zeros(0, qp.p, dtype=torch.bool), z.new_zeros(0, qp.p, dtype=torch.bool))
+        if N == 0 or not qp.has_bounds:
             return _Found(z, none, empty, None, stats)
-        Az = z @ qp.A.T
-        vtol = tol * qp.scales(g, lo, hi)[0][:, None]
-        todo = ((Az - hi > vtol) | (lo - Az > vtol)).any(1).nonzero().flatten()
+        todo = qp.violated(U, X, tol).nonzero().flatten()
         warm = self._warm
         usable = self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == g.device
         stats.warm_started = bool(usable)
@@ -246,8 +247,11 @@ class NativeMPC(ControllerBase):
             if self.warm_start:
                 self._warm = empty.expand_to(N, none)
             return _Found(z, none, empty, None, stats)
-
-        gt, lt, ht = g[todo], lo[todo], hi[todo]
+        lt, ht = qp.bounds(x0[todo], ref[todo])
+        self._check_trivially_infeasible(qp, x0[todo], ref[todo], lt, ht, tol, todo)
+        if qp.p == 0:  # only bounds that no control can move, and they hold
+            return _Found(z, none, empty, None, stats)
+        gt = g[todo]
         if usable:
             aset0 = warm.rows(todo)
         else:
@@ -345,14 +349,17 @@ class NativeMPC(ControllerBase):
         straight[bad] = ok
         return rows[~ok]
 
-    def _check_trivially_infeasible(self, qp: NativeQP, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, tol: float) -> None:
-        """Rows where two parallel bounds, or a bound no control can move, contradict each other."""
+    def _check_trivially_infeasible(
+        self, qp: NativeQP, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, tol: float, row_ids: Tensor
+    ) -> None:
+        """Rows (batch rows ``row_ids``) where two parallel bounds, or a bound no control can move,
+        contradict each other."""
         viol = qp.constant_row_violation(x0, ref)
         scale = torch.ones_like(viol)
         if qp.p:
             viol = torch.maximum(viol, (lo - hi).clamp_min(0).amax(1))  # merged parallel bounds that cross
             scale = scale + torch.maximum(lo.nan_to_num(0.0, 0.0, 0.0).abs(), hi.nan_to_num(0.0, 0.0, 0.0).abs()).amax(1)
-        bad = (viol > tol * scale).nonzero().flatten()
+        bad = row_ids[(viol > tol * scale).nonzero().flatten()]
         if bad.numel():
             raise InfeasibleProblemError(
                 f"mpc_native: no plan meets the state bounds for batch row(s) {_rows(bad)}: an early state "

@@ -8,7 +8,9 @@ speed change (ax, and vx ≤ 32 m/s, bind).
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Callable
 
@@ -19,6 +21,9 @@ import torch
 from robustgame.controllers.dynamics import double_integrator
 from robustgame.errors import ConfigError
 from robustgame.registry import make
+
+# the benchmark problems (benchmarks/benchmark_problems.py) are shared with benchmarks/mpc.py
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
 
 @dataclass

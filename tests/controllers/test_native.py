@@ -11,7 +11,7 @@ from tensordict import TensorDict
 
 from robustgame import keys
 from robustgame.controllers import check_gradients
-from robustgame.controllers.benchmark_problems import (
+from benchmark_problems import (  # benchmarks/, on the path through conftest.py
     PROBLEMS, arima_draw, arima_problem, lane_change_draw, lane_change_problem,
 )
 from robustgame.controllers.native import NativeMPC

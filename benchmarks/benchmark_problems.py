@@ -1,6 +1,6 @@
 """The two paper MPC problems with bounds that bind, and reproducible instances of them.
 
-Shared by ``benchmarks/mpc.py`` and the native controller's tests, so that the benchmark
+Shared by ``benchmarks/mpc.py`` and the native controller's tests (which put ``benchmarks/`` on the path), so that the benchmark
 measures the very instances the tests check. Bounds bind on most rows:
 
 * ARIMA (SPEC §4): n = m = 1, A = 1, B = −1, Q = R = 1, F = 25, |u| ≤ 0.5, |x| ≤ 1.5;
