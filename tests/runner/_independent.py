@@ -256,17 +256,20 @@ class Recompute:
         return {"regret": regret, "forecast_penalty": fpen, "perturbation_penalty": ppen, "cost": cost}
 
 
-def tolerance(reported: np.ndarray) -> float:
-    """Absolute tolerance for comparing reported with recomputed per-sample costs.
+def tolerance(reported: np.ndarray) -> np.ndarray:
+    """Per-sample absolute tolerance ``[N]`` for reported vs recomputed costs: 1e-4 + 4e-6·|cost|.
 
-    The run computes in float32: each J^C is a sum of F ≈ 25 squared tracking errors of size
-    up to ~10 (the ARIMA state climbs from x0 = 1 to the series' level), so J^C ≈ 1e2–1e3 and
-    its float32 rounding is ~1e-4; the regret is a difference of two of them. Clarabel's
-    solution (gaps 1e-11) and the runner's exact active-set MPC agree far below that. So 1e-3
-    plus 1e-5 relative to the largest cost leaves a margin of ~10 over float32's rounding,
-    and is ~100 times below the effects these tests look for.
+    The run computes in float32 (ε = 6e-8). Its J^C are sums over F ≈ 25 steps of squared
+    tracking errors of up to ~10 (the ARIMA state climbs from x0 = 1 to the series' level), so
+    each is ~1e2–1e3 with a rounding error of ~ε·1e3 ≈ 6e-5, and the regret is a difference of
+    two of them: hence the absolute part. The λf term grows with the cost and is rounded
+    relative to it over some 50 operations, ~50·ε ≈ 3e-6: hence the relative part. Clarabel's
+    solution (gaps 1e-11) and the runner's exact active-set MPC agree far below both. Measured
+    on the tiny runs: the largest error is 6 % of this tolerance, while the effects these tests
+    look for (another scheme's weights, a dropped term, clean "attacked" histories) exceed it
+    by factors of 30 to 10⁵.
     """
-    return 1e-3 + 1e-5 * float(np.max(np.abs(reported)))
+    return 1e-4 + 4e-6 * np.abs(np.asarray(reported, dtype=np.float64))
 
 
 def is_finite_list(v) -> bool:

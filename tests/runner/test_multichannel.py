@@ -99,10 +99,10 @@ def test_the_multichannel_costs_match_an_independent_recomputation(rc):
         for cond in conds:
             terms = rc.terms(cond, f, attacked if cond == "adversarial" else None)
             rep = np.asarray(conds[cond]["per_sample"])
-            assert np.abs(rep - terms["cost"]).max() <= tolerance(rep), (scheme, cond)
+            assert (np.abs(rep - terms["cost"]) <= tolerance(rep)).all(), (scheme, cond)
     a = np.asarray(rc.results["schemes"]["original"]["adversarial"]["per_sample"])
     o = np.asarray(rc.results["schemes"]["original"]["original"]["per_sample"])
-    assert np.abs(a - o).max() > 10 * tolerance(o)
+    assert (np.abs(a - o) > 10 * tolerance(o)).any()
 
 
 # -- MaskedAdversary (the wrapper that lets the game perturb only the added rows) -----------------
