@@ -109,12 +109,12 @@ for name, r in regret.items():
 # Left: one OoD window per row, in the ego's frame at the last history step (px = 0). Black: the
 # ego's history and (dashed) its true future; green: the constant-velocity prior; orange: the
 # prior plus the learned residual; grey dotted: the plain MLP. Right: the forward speed each
-# forecast carries. The MLP has to extrapolate to speeds above those it was trained on. The
-# residual forecaster keeps the prior's speed and learns the lateral motion of the lane change,
-# which the prior alone ignores. But its correction is learned in the training range only: on
-# OoD inputs it pulls the speed back towards the speeds it was trained on, and the MPC tracks
-# the speed too. With this few trials the prior alone can still have the lower OoD regret. (The lateral axis is stretched:
-# the lanes are 4 m wide, the windows about 150 m long.)
+# forecast carries. The MLP's speed falls back to the training range at once. The residual
+# forecaster starts from the prior's speed and learns the lateral motion of the lane change,
+# which the prior alone ignores. But its correction was learned in the training range only: on
+# OoD inputs it pulls the speed back towards the training speeds as the horizon grows, and the
+# MPC tracks the speed too. With this few trials the prior alone can still have the lowest OoD
+# regret. (The lateral axis is stretched: the lanes are 4 m wide, the windows about 150 m long.)
 shown = min(3, len(ood))
 fig, axes = plt.subplots(shown, 2, figsize=(12, 2.4 * shown), squeeze=False, gridspec_kw={"width_ratios": [3, 1]})
 h, f = ood[keys.HISTORY], ood[keys.FUTURE]

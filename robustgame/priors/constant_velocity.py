@@ -51,6 +51,10 @@ class ConstantVelocity(PriorBase):
                  velocities: Mapping[str, str] | None = None, *, dataset_info: Any = None) -> None:
         super().__init__(history_len, in_channels, horizon, out_channels, dataset_info=dataset_info)
         c = self.context
+        if dataset_info is None:
+            raise PriorMismatchError("constant_velocity was given no dataset_info: it needs the dataset's time step "
+                                     "and channel names (pass dataset_info=dataset.info, or a mapping with dt and "
+                                     "channel_names)")
         if c.dt is None or not c.dt > 0:
             raise PriorMismatchError(f"constant_velocity needs the time step: dataset_info.dt must be > 0 seconds, "
                                      f"got {c.dt!r} (this dataset has no physical clock; use persistence or "

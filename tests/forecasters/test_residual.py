@@ -92,7 +92,8 @@ def test_an_inner_forecaster_that_cannot_start_at_zero_is_refused() -> None:
 
     try:
         with pytest.raises(ConfigError, match="cannot start as the prior"):
-            make("forecaster", "residual", history_len=3, in_channels=1, horizon=2, out_channels=1, inner="_offset_test")
+            make("forecaster", "residual", history_len=3, in_channels=1, horizon=2, out_channels=1,
+                 inner="_offset_test")
     finally:
         REGISTRY.unregister("forecaster", "_offset_test")
 

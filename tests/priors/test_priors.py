@@ -83,8 +83,8 @@ def test_constant_velocity_takes_the_lane_change_info_and_an_explicit_velocity_m
     h = torch.zeros(1, info.history_len, info.in_channels, dtype=torch.float64)
     h[0, -1, :4] = torch.tensor([0.0, -1.0, 30.0, -2.0])
     out = prior(h)[0]
-    torch.testing.assert_close(out[-1], torch.tensor([info.horizon * info.dt * 30.0, -1.0 - info.horizon * info.dt * 2.0,
-                                                      30.0, -2.0], dtype=torch.float64))
+    T = info.horizon * info.dt
+    torch.testing.assert_close(out[-1], torch.tensor([T * 30.0, -1.0 - T * 2.0, 30.0, -2.0], dtype=torch.float64))
     mapped = _make("constant_velocity", p=2, q=1, F=2,
                    dataset_info={"dt": 0.5, "channel_names": ["x", "speed"], "future_channel_names": ["x"]},
                    velocities={"x": "speed"}).double()
@@ -101,6 +101,8 @@ def test_a_prior_that_does_not_fit_the_dataset_is_a_named_error() -> None:
         make("prior", "constant_velocity", **sizes, dataset_info={**arima.to_dict(), "dt": 1.0})
     with pytest.raises(PriorMismatchError, match="channel names"):
         make("prior", "constant_velocity", **sizes, dataset_info={"dt": 1.0})
+    with pytest.raises(PriorMismatchError, match="no dataset_info"):
+        make("prior", "constant_velocity", **sizes)
     with pytest.raises(PriorMismatchError, match="ego_channels"):  # p ≠ q and no map
         _make("persistence")
     with pytest.raises(PriorMismatchError, match="names 4 history channels"):
