@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 from typing import Sequence
 
 import torch
@@ -67,8 +68,14 @@ class PGDAdversary(PerSampleAdversary):
                 raise InvalidInputError(f"{name} must be a positive integer, got {value!r}")
         if norm not in NORMS:
             raise InvalidInputError(f"norm must be one of {NORMS}, got {norm!r}")
-        if not isinstance(seed, int) or isinstance(seed, bool):
-            raise InvalidInputError(f"seed must be an integer, got {seed!r}")
+        try:
+            if isinstance(seed, bool):
+                raise TypeError
+            seed = operator.index(seed)  # numpy integers too
+        except TypeError:
+            raise InvalidInputError(f"seed must be an integer, got {seed!r}") from None
+        if seed < 0:
+            raise InvalidInputError(f"seed must be an integer ≥ 0, got {seed!r}")
         self.steps, self.restarts, self.norm = steps, restarts, norm
         self.random_start, self.adaptive, self.seed = bool(random_start), bool(adaptive), seed
         if step_size is None:

@@ -25,6 +25,7 @@ closure's backward is not twice differentiable).
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -157,6 +158,7 @@ def check_per_sample_minimax(
     probe_rtol: float = 0.1,
     seed: int = 0,
     max_listed: int = 10,
+    dtype: torch.dtype | None = None,
 ) -> PerSampleMinimaxReport:
     """Check whether the forecaster and the per-sample best response form a local minimax point.
 
@@ -183,6 +185,10 @@ def check_per_sample_minimax(
             (``lanczos_tol``, ``lanczos_max_iter``), each Schur product costing two Hessian-vector
             products and n exact ``[d, d]`` solves.
         max_listed: how many failing samples each list in the report names.
+        dtype: run the check on a copy of the game cost (forecaster, adversary, controller) and
+            of the data in this dtype, e.g. ``torch.float64`` for a float32 model: central
+            differences, and the probe that validates double backward, are coarse in float32.
+            Default: as given.
 
     Returns:
         A :class:`PerSampleMinimaxReport`; ``.verdict`` and ``.failures`` say which condition fails.
@@ -193,6 +199,14 @@ def check_per_sample_minimax(
     from robustgame.adversaries.per_sample import PerSampleAdversary
 
     t0 = time.perf_counter()
+    if dtype is not None:
+        def cast(x):
+            return x if x is None else x.to(dtype) if isinstance(x, Tensor) and x.is_floating_point() else x
+
+        game_cost = copy.deepcopy(game_cost).to(dtype)
+        adversary = None if adversary is None else copy.deepcopy(adversary).to(dtype)
+        tensordict = tensordict.apply(cast)
+        history_adv = cast(history_adv)
     adv = game_cost.adversary if adversary is None else adversary
     if not isinstance(adv, PerSampleAdversary):
         raise InvalidInputError(

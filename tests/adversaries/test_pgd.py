@@ -171,6 +171,9 @@ def test_bad_arguments_are_named() -> None:
         _pgd(steps=0)
     with pytest.raises(InvalidInputError, match="norm must be one of"):
         _pgd(norm="linf")
+    with pytest.raises(InvalidInputError, match="seed must be an integer"):
+        _pgd(seed=1.5)
+    assert _pgd(seed=np.int64(3)).seed == 3  # a seed derived with numpy is fine
     with pytest.raises(ShapeError, match="step_size"):
         _pgd(channel_mask=[0, 1], step_size=[0.1, 0.2, 0.3])
     a = _pgd()

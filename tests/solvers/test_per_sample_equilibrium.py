@@ -203,3 +203,18 @@ def test_a_network_adversary_is_named() -> None:
     net = make("adversary", "mlp", history_len=H, in_channels=1, bound=BOUND).to(DT)
     with pytest.raises(InvalidInputError, match="needs a per-sample adversary"):
         check_per_sample_minimax(game.with_adversary(net), _data())
+
+
+def test_a_float32_game_is_checked_on_a_float64_copy() -> None:
+    import copy
+
+    td = _data()
+    game = _game(0.0)
+    h_adv = game.perturbed_history(td)
+    ref = check_per_sample_minimax(game, td, history_adv=h_adv)
+    game32 = copy.deepcopy(game).to(torch.float32)
+    td32 = td.apply(lambda t: t.float())
+    rep = check_per_sample_minimax(game32, td32, history_adv=h_adv.float(), dtype=torch.float64)
+    assert rep.is_local_minimax and rep.method == "double_backward"
+    assert rep.schur_min_eig == pytest.approx(ref.schur_min_eig, rel=1e-5)
+    assert game32.forecaster.t.dtype == torch.float32  # the given game is untouched
