@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -12,7 +12,7 @@ from torch import Tensor
 
 from robustgame.controllers._kkt import is_infeasible, polish
 from robustgame.controllers.base import ControllerBase, SolverFallbackWarning
-from robustgame.controllers.problem import MatrixLike, _rows
+from robustgame.controllers.problem import MPCProblem, _rows
 from robustgame.controllers.qp import DEFAULT_STATE_PENALTY, MPCQP
 from robustgame.errors import InfeasibleProblemError, SolverFailedError
 from robustgame.registry import register
@@ -108,8 +108,8 @@ class MPCCvxpyLayers(ControllerBase):
     batched controller for training.
 
     Args:
-        A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the problem
-            (:class:`~robustgame.controllers.base.ControllerBase`).
+        problem, A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the MPC problem, as for
+            :class:`~robustgame.controllers.base.ControllerBase`.
         solver_args: diffcp arguments merged over :data:`DEFAULT_SOLVER_ARGS` (Clarabel
             settings such as ``max_iter`` go here too).
         derivative_args: diffcp arguments used only for a differentiable solve, merged over
@@ -126,18 +126,7 @@ class MPCCvxpyLayers(ControllerBase):
 
     def __init__(
         self,
-        A: MatrixLike,
-        B: MatrixLike,
-        Q: MatrixLike,
-        R: MatrixLike,
-        horizon: int,
-        u_min: MatrixLike | None = None,
-        u_max: MatrixLike | None = None,
-        x_min: MatrixLike | None = None,
-        x_max: MatrixLike | None = None,
-        Qf: MatrixLike | None = None,
-        C: MatrixLike | None = None,
-        E: MatrixLike | None = None,
+        problem: MPCProblem | Mapping[str, Any] | None = None,
         *,
         solver_args: dict[str, Any] | None = None,
         derivative_args: dict[str, Any] | None = None,
@@ -147,8 +136,9 @@ class MPCCvxpyLayers(ControllerBase):
         state_penalty: float = DEFAULT_STATE_PENALTY,
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
+        **fields: Any,
     ) -> None:
-        super().__init__(A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E, in_keys=in_keys, out_keys=out_keys)
+        super().__init__(problem, in_keys=in_keys, out_keys=out_keys, **fields)
         from robustgame._optional import require
 
         cp = require("cvxpy", "the mpc_cvxpylayers controller")
@@ -159,8 +149,7 @@ class MPCCvxpyLayers(ControllerBase):
         self.fallback = bool(fallback)
         # the same problem through mpc_qp: the fallback, and the condensed data for the checks
         self.reference_qp = MPCQP(
-            A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E,
-            solver=fallback_solver, soft_state_bounds=soft_state_bounds, state_penalty=state_penalty,
+            self.problem, solver=fallback_solver, soft_state_bounds=soft_state_bounds, state_penalty=state_penalty,
         )
         self.state_penalty = self.reference_qp.state_penalty
         self.solver_args = {**DEFAULT_SOLVER_ARGS, **(solver_args or {})}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 from tensordict.utils import NestedKey
@@ -10,7 +10,7 @@ from torch import Tensor
 
 from robustgame.controllers._condensed import CondensedQP
 from robustgame.controllers.base import ControllerBase
-from robustgame.controllers.problem import MatrixLike
+from robustgame.controllers.problem import MPCProblem
 from robustgame.errors import ConfigError
 from robustgame.registry import register
 
@@ -36,23 +36,13 @@ class LQTracking(ControllerBase):
 
     def __init__(
         self,
-        A: MatrixLike,
-        B: MatrixLike,
-        Q: MatrixLike,
-        R: MatrixLike,
-        horizon: int,
-        u_min: MatrixLike | None = None,
-        u_max: MatrixLike | None = None,
-        x_min: MatrixLike | None = None,
-        x_max: MatrixLike | None = None,
-        Qf: MatrixLike | None = None,
-        C: MatrixLike | None = None,
-        E: MatrixLike | None = None,
+        problem: MPCProblem | Mapping[str, Any] | None = None,
         *,
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
+        **fields: Any,
     ) -> None:
-        super().__init__(A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E, in_keys=in_keys, out_keys=out_keys)
+        super().__init__(problem, in_keys=in_keys, out_keys=out_keys, **fields)
         p = self.problem
         if p.has_bounds:
             given = [

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 from tensordict.utils import NestedKey
@@ -16,7 +16,7 @@ from torch import Tensor
 from robustgame.controllers._native_qp import ActiveSet, NativeQP, SolveStats
 from robustgame.controllers._native_search import admm, final_factor, pdas, pdas_guess, store_factor
 from robustgame.controllers.base import ControllerBase, SolverFallbackWarning
-from robustgame.controllers.problem import MatrixLike, _rows
+from robustgame.controllers.problem import MPCProblem, _rows
 from robustgame.controllers.qp import DEFAULT_STATE_PENALTY
 from robustgame.errors import InfeasibleProblemError, InvalidInputError, SolverFailedError
 from robustgame.registry import register
@@ -94,7 +94,7 @@ class NativeMPC(ControllerBase):
     and the last active set: use one instance per thread.
 
     Args:
-        A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: see
+        problem, A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the MPC problem, as for
             :class:`~robustgame.controllers.base.ControllerBase`.
         compute_dtype: ``"float64"`` (default), ``"float32"`` or ``"input"`` (the input's dtype).
         warm_start: start from the previous call's active set when the batch size matches.
@@ -125,18 +125,7 @@ class NativeMPC(ControllerBase):
 
     def __init__(
         self,
-        A: MatrixLike,
-        B: MatrixLike,
-        Q: MatrixLike,
-        R: MatrixLike,
-        horizon: int,
-        u_min: MatrixLike | None = None,
-        u_max: MatrixLike | None = None,
-        x_min: MatrixLike | None = None,
-        x_max: MatrixLike | None = None,
-        Qf: MatrixLike | None = None,
-        C: MatrixLike | None = None,
-        E: MatrixLike | None = None,
+        problem: MPCProblem | Mapping[str, Any] | None = None,
         *,
         compute_dtype: str = "float64",
         warm_start: bool = True,
@@ -148,8 +137,9 @@ class NativeMPC(ControllerBase):
         state_penalty: float = DEFAULT_STATE_PENALTY,
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
+        **fields: Any,
     ) -> None:
-        super().__init__(A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E, in_keys=in_keys, out_keys=out_keys)
+        super().__init__(problem, in_keys=in_keys, out_keys=out_keys, **fields)
         if compute_dtype not in _DTYPES:
             raise InvalidInputError(f"compute_dtype must be one of {sorted(_DTYPES)}, got {compute_dtype!r}")
         for name, v in (("admm_iters", admm_iters), ("max_active_set_iters", max_active_set_iters),
@@ -304,7 +294,7 @@ class NativeMPC(ControllerBase):
         if self._fallback_qp is None:
             from robustgame.controllers.qp import MPCQP
 
-            self._fallback_qp = MPCQP(**self.problem.kwargs(), soft_state_bounds=self.soft_state_bounds,
+            self._fallback_qp = MPCQP(self.problem, soft_state_bounds=self.soft_state_bounds,
                                       state_penalty=self.state_penalty)
         return self._fallback_qp
 

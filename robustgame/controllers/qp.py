@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -13,7 +13,7 @@ from robustgame.controllers._condensed import CondensedQP
 from robustgame.controllers._kkt import FAILED, INFEASIBLE, QPFunction, SharedQP
 from robustgame.controllers._kkt import solve_rows as solve_qp_rows
 from robustgame.controllers.base import ControllerBase
-from robustgame.controllers.problem import MatrixLike, _rows
+from robustgame.controllers.problem import MPCProblem, _rows
 from robustgame.errors import ConfigError, InfeasibleProblemError, SolverFailedError
 from robustgame.registry import register
 
@@ -71,8 +71,8 @@ class MPCQP(ControllerBase):
     ``qpsolvers.solve_problem``.
 
     Args:
-        A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the problem
-            (:class:`~robustgame.controllers.base.ControllerBase`).
+        problem, A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the MPC problem, as for
+            :class:`~robustgame.controllers.base.ControllerBase`.
         solver: a name in ``qpsolvers.available_solvers`` (default ``"piqp"``).
         solver_options: keyword options for the solver, merged over tight defaults.
         soft_state_bounds: replace the hard state bounds by an exact penalty
@@ -98,18 +98,7 @@ class MPCQP(ControllerBase):
 
     def __init__(
         self,
-        A: MatrixLike,
-        B: MatrixLike,
-        Q: MatrixLike,
-        R: MatrixLike,
-        horizon: int,
-        u_min: MatrixLike | None = None,
-        u_max: MatrixLike | None = None,
-        x_min: MatrixLike | None = None,
-        x_max: MatrixLike | None = None,
-        Qf: MatrixLike | None = None,
-        C: MatrixLike | None = None,
-        E: MatrixLike | None = None,
+        problem: MPCProblem | Mapping[str, Any] | None = None,
         *,
         solver: str = "piqp",
         solver_options: dict[str, Any] | None = None,
@@ -117,8 +106,9 @@ class MPCQP(ControllerBase):
         state_penalty: float = DEFAULT_STATE_PENALTY,
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
+        **fields: Any,
     ) -> None:
-        super().__init__(A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E, in_keys=in_keys, out_keys=out_keys)
+        super().__init__(problem, in_keys=in_keys, out_keys=out_keys, **fields)
         import qpsolvers
 
         if solver not in qpsolvers.available_solvers:
