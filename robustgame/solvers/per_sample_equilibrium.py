@@ -60,10 +60,11 @@ class PerSampleMinimaxReport:
             player's hold on every sample).
         num_active, num_free: coordinates, over all samples, at a bound with an outward
             gradient, and the others.
-        max_projected_grad_norm: the largest per-sample ‖projected ∇z_i 𝒥_i‖.
-        max_hess_max_eig: the largest per-sample top eigenvalue of A_i^FF (None if no sample
-            has a free coordinate).
-        hess_min_spectrum: [smallest, largest] eigenvalue of H_ff.
+        grad_norm_max: the largest per-sample ‖projected ∇z_i 𝒥_i‖ (the max player's
+            first-order residual).
+        hess_max_eig: the largest top eigenvalue of the blocks A_i^FF, per-sample units (None
+            if no sample has a free coordinate); it must be < 0.
+        hess_min_eig, hess_min_spectrum: smallest, and [smallest, largest], eigenvalue of H_ff.
         schur_min_eig: smallest eigenvalue of S (None where it was not formed).
         is_local_minimax, is_local_nash: the verdicts.
         failures: each failed condition in words (which samples, by how much).
@@ -90,8 +91,9 @@ class PerSampleMinimaxReport:
     max_second_order: bool
     num_active: int
     num_free: int
-    max_projected_grad_norm: float
-    max_hess_max_eig: float | None
+    grad_norm_max: float
+    hess_max_eig: float | None
+    hess_min_eig: float
     hess_min_spectrum: list[float]
     schur_min_eig: float | None
     is_local_minimax: bool
@@ -125,7 +127,7 @@ class PerSampleMinimaxReport:
         schur = "n/a" if self.schur_min_eig is None else f"{self.schur_min_eig:.4g}"
         return (f"PerSampleMinimaxReport: {self.verdict}\n"
                 f"  𝒥 = {self.game_cost:.6g}; ‖∇f‖ = {self.grad_norm_min:.3g}; max per-sample ‖proj ∇z‖ = "
-                f"{self.max_projected_grad_norm:.3g}; {self.num_active} active / {self.num_free} free coordinates\n"
+                f"{self.grad_norm_max:.3g}; {self.num_active} active / {self.num_free} free coordinates\n"
                 f"  eig(H_ff) ∈ [{self.hess_min_spectrum[0]:.4g}, {self.hess_min_spectrum[1]:.4g}], "
                 f"min eig(S) = {schur}; {self.num_attacked} of {self.num_samples} samples attacked, "
                 f"{self.hvp_count} Hessian-vector products, {self.seconds:.2f} s")
@@ -378,9 +380,9 @@ def check_per_sample_minimax(
         grad_norm_min=gnf, grad_norm_min_rel=gnf / pf if pf > 0 else None, param_norm_min=pf,
         min_first_order=min_first, max_first_order=max_first, max_second_order=max_second,
         num_active=int(active.sum()), num_free=int(free.sum()),
-        max_projected_grad_norm=pg_norm.max().item() if n else 0.0,
-        max_hess_max_eig=top[has_free].max().item() if bool(has_free.any()) else None,
-        hess_min_spectrum=[f_lo, f_hi], schur_min_eig=schur, is_local_minimax=minimax, is_local_nash=nash,
+        grad_norm_max=pg_norm.max().item(),
+        hess_max_eig=top[has_free].max().item() if bool(has_free.any()) else None,
+        hess_min_eig=f_lo, hess_min_spectrum=[f_lo, f_hi], schur_min_eig=schur, is_local_minimax=minimax, is_local_nash=nash,
         failures=failures, max_stationarity_failures=stat_fail, max_curvature_failures=curv_fail,
         block_diagonal_error=block_err, method=orc.method, method_reason=orc.reason, eig_method=eig_method,
         tolerances={"grad_atol": grad_atol, "grad_rtol": grad_rtol, "eig_atol": eig_atol, "eig_rtol": eig_rtol,

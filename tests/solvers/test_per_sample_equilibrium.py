@@ -87,7 +87,7 @@ def test_certifies_the_symmetric_point_and_its_schur_complement_is_d2phi() -> No
     assert rep.verdict.endswith("local minimax") and rep.failures == []
     assert rep.max_first_order and rep.max_second_order and rep.min_first_order
     assert rep.num_active > 0 and rep.num_free > 0  # the box binds somewhere, not everywhere
-    assert rep.max_hess_max_eig < 0 and rep.block_diagonal_error < 1e-10
+    assert rep.hess_max_eig < 0 and rep.grad_norm_max < 1e-4 and rep.block_diagonal_error < 1e-10
     assert rep.schur_min_eig == pytest.approx(_d2phi(game, td, 0.0), rel=2e-3)
     assert rep.schur_min_eig > 0
     json.dumps(rep.to_dict())  # results.json can hold it
