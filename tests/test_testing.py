@@ -7,6 +7,7 @@ check fails with a message that names the component and that way.
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -57,7 +58,25 @@ class StatsNotSaved(MLPForecaster):
         return super()._forecast(history - self.mean)
 
 
+class UnseededInit(MLPForecaster):
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        with torch.no_grad():  # a private generator seeded from the OS: not reproducible by torch.manual_seed
+            self.net.layers[0].bias.copy_(torch.randn(self.net.layers[0].bias.shape, generator=torch.Generator()
+                                                      .manual_seed(int.from_bytes(os.urandom(4), "little"))))
+
+
+class InPlace(MLPForecaster):
+    def predict(self, history):
+        out = super().predict(history)
+        history.mul_(1.0 + 1e-3)  # e.g. a normalisation done in place
+        return out
+
+
 @pytest.mark.parametrize("broken, match", [
+    (UnseededInit, r"check_forecaster\(UnseededInit\) \[determinism and rows\]: two builds after the same"),
+    # caught first by the keyword call, which sees the history changed by the call before it
+    (InPlace, r"check_forecaster\(InPlace\) \[keys and shapes\]: the keyword call"),
     (MixesRows, r"check_forecaster\(MixesRows\) \[determinism and rows\]: a row's forecast must not depend"),
     (NoNaNCheck, r"check_forecaster\(NoNaNCheck\) \[bad input\]: a history with NaN: should raise InvalidInputError"),
     (IgnoresHistory, r"check_forecaster\(IgnoresHistory\) \[gradients\]: the forecast must depend"),

@@ -110,6 +110,17 @@ def generator(seed: int = 0) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
+def same_init(c: Check, seed: int = 1234) -> bool:
+    """Whether two builds after ``torch.manual_seed(seed)`` have equal state (the caller's RNG is kept)."""
+    states = []
+    for _ in range(2):
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            states.append(c.build().state_dict())
+    a, b = states
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
 def randomise(module: torch.nn.Module, scale: float = 3.0, seed: int = 7) -> None:
     """Large random weights (the parameters' values, not their shapes, change)."""
     gen = generator(seed)

@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from robustgame import keys
 from robustgame.errors import InvalidInputError, ShapeError
 from robustgame.registry import spec
-from robustgame.testing._common import Check, guarded, generator, randomise
+from robustgame.testing._common import Check, generator, guarded, randomise, same_init
 
 __all__ = ["check_forecaster", "check_adversary", "check_prior"]
 
@@ -59,6 +59,11 @@ def check_forecaster(forecaster: str | Callable[..., Any], *, history_len: int =
 
     c.section("determinism and rows")
     c.require(torch.equal(f.predict(h), f.predict(h)), "two calls on the same history differ")
+    c.require(same_init(c), "two builds after the same torch.manual_seed differ (a resumed run must rebuild the "
+              "same module before loading its parameters)")
+    td = TensorDict({keys.HISTORY: h.clone()}, batch_size=[5])
+    f(td)
+    c.require(torch.equal(td.get(keys.HISTORY), h), "the forward pass changed the history in place")
     f64 = c.build().double()
     h64 = h.double()
     full = f64.predict(h64)
@@ -171,6 +176,11 @@ def check_adversary(adversary: str | Callable[..., Any], *, history_len: int = 6
         c.require(all((g == 0).all() for g in grads), "a gradient flows from unattacked channels to the parameters")
     c.close(m(history=h), m.attack(h), "the keyword call a(history=h) must return a.attack(h)")
     c.require(torch.equal(m.attack(h), m.attack(h)), "two calls on the same history differ")
+    hc = h.clone()
+    m.attack(hc)
+    c.require(torch.equal(hc, h), "attack changed the history in place")
+    c.require(same_init(c), "two builds after the same torch.manual_seed differ (a resumed run must rebuild the "
+              "same module before loading its parameters)")
 
     c.section("bound")
     std = torch.linspace(0.1, 10.0, P)
