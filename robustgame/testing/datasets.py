@@ -3,17 +3,28 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from typing import Any, Callable
 
 import torch
 
 from robustgame import keys
 from robustgame.errors import ConfigError
+from robustgame.registry import spec
 from robustgame.testing._common import Check, guarded
 
 __all__ = ["check_dataset"]
 
 REQUIRED_SPLITS = ("train", "test", "ood", "extra")
+
+
+def _accepts(c: Check, arg: str) -> bool:
+    factory = spec("dataset", c.component).factory if isinstance(c.component, str) else c.component
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == arg or p.kind is p.VAR_KEYWORD for p in params)
 
 
 @guarded
@@ -24,7 +35,7 @@ def check_dataset(dataset: str | Callable[..., Any], **kwargs: Any) -> None:
     ``info`` is a ``DatasetInfo`` whose names match its sizes; the splits include
     ``train, test, ood, extra``; each is a TensorDict ``[N]`` of exactly ``history [N, H, p]``,
     ``future [N, F, q]``, ``x0 [N, n]`` in float64 on the CPU; ``split`` returns a copy; the
-    same arguments give the same data; the normaliser's history mean is the training split's;
+    same arguments give the same data (generated again, not read from a disk cache); the normaliser's history mean is the training split's;
     an unknown split is a ``ConfigError``.
 
     Raises:
@@ -82,7 +93,8 @@ def check_dataset(dataset: str | Callable[..., Any], **kwargs: Any) -> None:
               tuple(norm.future_std.shape) == (info.out_channels,), "normaliser statistics have the wrong sizes")
     c.close(norm.history_mean.double(), tr.get(keys.HISTORY).reshape(-1, info.in_channels).mean(0),
             "the normaliser's history_mean must be the training split's per-channel mean")
-    again = c.build()
+    # a second instance, generated afresh rather than read from the first one's disk cache
+    again = c.build(cache=False) if _accepts(c, "cache") else c.build()
     for split in ("train", "test"):
         c.require(torch.equal(again.split(split).get(keys.HISTORY), ds.split(split).get(keys.HISTORY)),
                   f"the same arguments must give the same {split!r} split")
