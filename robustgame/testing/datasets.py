@@ -35,8 +35,8 @@ def check_dataset(dataset: str | Callable[..., Any], **kwargs: Any) -> None:
     ``info`` is a ``DatasetInfo`` whose names match its sizes; the splits include
     ``train, test, ood, extra``; each is a TensorDict ``[N]`` of exactly ``history [N, H, p]``,
     ``future [N, F, q]``, ``x0 [N, n]`` in float64 on the CPU; ``split`` returns a copy; the
-    same arguments give the same data (generated again, not read from a disk cache); the normaliser's history mean is the training split's;
-    an unknown split is a ``ConfigError``.
+    same arguments give the same data (generated again, not read from a disk cache); the
+    normaliser's history mean is the training split's; an unknown split is a ``ConfigError``.
 
     Raises:
         AssertionError: naming the dataset and what failed.
