@@ -76,6 +76,26 @@ game:
   tol: null              # always play all iterations (gradient norms are logged and checked after)
   scale_by_std: true     # norms of J in units of the training data's std
 
+pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
+  iterations: 300          # forecaster Adam steps from the pre-trained forecaster
+  lr: 1.0e-3
+  steps: 7               # K projected sign-gradient ascent steps on J per outer step, random start
+  step_size: null        # 2.5 * bound / K (Madry et al.)
+  restarts: 1
+  batch_size: null       # full batch
+
+attack:                  # the `attack` condition: a fresh per-sample attack on each frozen forecaster
+  steps: 50              # box |delta| <= adversary.bound * sigma_H, -lambda_a |delta|^2 inside
+  restarts: 2            # per norm; every sample keeps the worst case over the ensemble
+  norms: [sign, l2]
+  step_size: null
+
+selection:               # keep the game iterate that is best on validation data (never the test set)
+  data: {split: extra, dataset: {seed: 1000, n_extra: 250}}   # a fresh draw of the training distribution
+  every: 25
+  attack_steps: 10       # validation score = clean cost + cost under a 10-step attack
+  patience: null
+
 pretrain:                # MSE on the original training set; every scheme starts here
   epochs: 300            # 600 Adam steps on 500 series (the paper-size run: 100 epochs = 1600 steps)
   lr: 1.0e-3
@@ -87,13 +107,18 @@ finetune:                # MSE fine-tuning of the baselines on their own trainin
   batch_size: 256
 
 schemes:
-  run: [original, data_added, random, robust]
+  run: [original, data_added, random, robust, robust_pgd, oracle]
   n_added: null          # = n_train: Data Added, Random and Robust each add 4000 examples
   noise_std: 1.0         # Random: unit-variance noise on the normalised histories (SPEC §4)
   noise_channels: all
+  oracle: {split: ood, dataset: {seed: 1001, n_ood: 1000}}   # headroom: trained on the shifted distribution
 
 evaluation:
-  conditions: [original, ood, adversarial, real]
+  conditions: [original, ood, adversarial, attack, real]
+  extra:                 # named extra test sets, scored and compared like the others
+    noisier: {split: ood, dataset: {sigma_ood: 0.1, seed: 123}}   # twice the OoD noise
+    heavier_ma: {split: test, dataset: {beta_range: [1.0, 1.5], seed: 124}}   # stronger MA(1) shocks than training
+
   include_perturbation_penalty: false
   ci: t
   alternative: two-sided

@@ -31,6 +31,10 @@ adversary:
   name: mlp
   hidden_size: 128
   num_layers: 2
+  # The threat model (SPEC §6): |delta| <= 0.3 sigma_H per channel, on the other car's four channels
+  # (the dataset's adversary_channels). Unbounded, a fresh attacker with lambda_a = 10 drove J to ~1e13:
+  # the best response does not exist, so neither does an equilibrium.
+  bound: 0.3
 
 controller:
   # The ego car as a double integrator per axis, x = [px, py, vx, vy], u = [ax, ay], dt = 0.1 s,
@@ -75,6 +79,26 @@ game:
   tol: null
   scale_by_std: true     # norms of J in units of the training data's per-channel std
 
+pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
+  iterations: 700          # forecaster Adam steps from the pre-trained forecaster
+  lr: 1.0e-3
+  steps: 7               # K projected sign-gradient ascent steps on J per outer step, random start
+  step_size: null        # 2.5 * bound / K (Madry et al.)
+  restarts: 1
+  batch_size: null       # full batch
+
+attack:                  # the `attack` condition: a fresh per-sample attack on each frozen forecaster
+  steps: 50              # box |delta| <= adversary.bound * sigma_H, -lambda_a |delta|^2 inside
+  restarts: 2            # per norm; every sample keeps the worst case over the ensemble
+  norms: [sign, l2]
+  step_size: null
+
+selection:               # keep the game iterate that is best on validation data (never the test set)
+  data: {split: extra, dataset: {seed: 1000, n_extra: 100}}   # a fresh draw of the training distribution
+  every: 25
+  attack_steps: 10       # validation score = clean cost + cost under a 10-step attack
+  patience: null
+
 pretrain:
   epochs: 300
   lr: 1.0e-3
@@ -86,13 +110,13 @@ finetune:
   batch_size: 64
 
 schemes:
-  run: [original, data_added, random, robust]
+  run: [original, data_added, random, robust, robust_pgd]
   n_added: null          # = n_train: each of Data Added, Random, Robust adds 500 examples
   noise_std: 1.0
   noise_channels: all    # SPEC: noise on every history channel ("adversary" would match the adversary's)
 
 evaluation:
-  conditions: [original, ood, adversarial]
+  conditions: [original, ood, adversarial, attack]
   include_perturbation_penalty: false
   ci: t
   alternative: two-sided

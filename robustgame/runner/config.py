@@ -7,7 +7,7 @@ sections (``pretrain``, ``finetune``, ``game``, ``schemes``, ``evaluation``, ``e
 ``checkpoint``) are dataclasses below, so a typo anywhere is an error that suggests the right
 key, and a wrong component name suggests the registered one::
 
-    cfg = load_config("configs/arima.yaml", ["game.iterations=100", "forecaster.hidden=32"])
+    cfg = load_config("configs/arima.yaml", ["game.iterations=100", "forecaster.hidden_size=32"])
 
 Overrides are ``key.sub=value`` with the value parsed as YAML by a safe loader (so ``1e-3``,
 ``[1, 2]``, ``null`` and ``true`` mean what they do in the file; :func:`safe_load` also reads

@@ -23,6 +23,7 @@ folder (:class:`~robustgame.runner.rundir.RunDir`) is held with a lock for the r
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from contextlib import contextmanager
@@ -41,6 +42,8 @@ from robustgame.runner.phases.equilibrium import Equilibrium
 from robustgame.runner.phases.evaluate import Evaluate
 from robustgame.runner.phases.game import RobustGame, RobustPGD
 from robustgame.runner.phases.training import Finetune, Pretrain
+from robustgame.runner.preflight import preflight
+from robustgame.runner.progress import no_progress
 from robustgame.runner.phases.report import write_report
 from robustgame.runner.rundir import RunDir
 
@@ -145,20 +148,6 @@ def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict
     return new, [f"{k}: {get(old_d, k)!r} -> {get(new_d, k)!r}" for k in changed]
 
 
-def _check_saved_config(rd: RunDir, saved: ExperimentConfig, state: dict[str, Any]) -> None:
-    """Refuse to resume when ``config.yaml`` no longer says what the checkpoint's run used (an
-    edit by hand would make the report claim settings that were never used)."""
-    stored = state.get("config")
-    if not isinstance(stored, str):
-        return
-    used = yaml.safe_load(stored)
-    if used != saved.to_dict():
-        diffs = _diff(saved.to_dict(), used)
-        raise ConfigError(f"{rd.config_path} differs from the configuration the checkpoint's run used: "
-                          f"{'; '.join(d.replace('(saved)', '(used)').replace('(given)', '(in config.yaml)') for d in diffs[:6])}. "
-                          f"Restore config.yaml, or start a new run with --out elsewhere")
-
-
 def _execute(ctx: RunContext, phases: list) -> None:
     for phase in phases:
         if phase.name in ctx.state["done"]:
@@ -216,15 +205,11 @@ def run_experiment(
         changes: list[str] = []
         state: dict[str, Any] | None = None
         if resume:
-            if not rd.checkpoint_path.is_file() or not rd.config_path.is_file():
-                raise ConfigError(f"cannot resume: {out} has no {CHECKPOINT} and config.yaml; start the run without "
-                                  f"--resume")
-            saved = config_from_dict(rd.read_config())
-            state = rd.load_checkpoint()
+            data, state = rd.check_resume()  # refuses a config.yaml edited since the checkpoint
+            saved = config_from_dict(data)
             if state.get("version") != _FORMAT_VERSION:
                 raise ConfigError(f"{rd.checkpoint_path} was written by another version of the runner (format "
                                   f"{state.get('version')}, this one reads {_FORMAT_VERSION}); start a new run")
-            _check_saved_config(rd, saved, state)
             if config is not None and config.to_dict() != saved.to_dict():
                 diffs = _diff(config.to_dict(), saved.to_dict())
                 raise ConfigError(f"the configuration differs from the one {out} was started with: "
@@ -237,7 +222,9 @@ def run_experiment(
             if config is None:
                 raise ConfigError("a configuration is needed to start a run (only --resume can do without one)")
             rd.check_new(force=force)
-        return _run(rd, config, state, changes, progress, stop_after)
+        preflight(config)  # every component built on stand-in data: a bad argument fails in well under a second
+        with contextlib.nullcontext() if progress else no_progress():  # the datasets' bars too
+            return _run(rd, config, state, changes, progress, stop_after)
 
 
 def _run(rd: RunDir, config: ExperimentConfig, state: dict[str, Any] | None, changes: list[str], progress: bool,
@@ -250,9 +237,10 @@ def _run(rd: RunDir, config: ExperimentConfig, state: dict[str, Any] | None, cha
     with _file_log(rd.log_path):
         if state is not None:
             log.info("resuming %s (done: %s)", out, ", ".join(state["done"]) or "nothing")
-            if changes:
-                rd.write_config(config.to_dict())
+            if changes:  # the checkpoint first: check_resume compares config.yaml with it
                 state["config"] = yaml.safe_dump(config.to_dict())
+                rd.save_checkpoint(state)
+                rd.write_config(config.to_dict())
                 log.info("resumed with changed settings: %s", "; ".join(changes))
         else:
             state = _new_state(config)

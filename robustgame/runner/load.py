@@ -23,7 +23,7 @@ from typing import Any
 
 import torch
 
-from robustgame.errors import ConfigError, CorruptFileError
+from robustgame.errors import ConfigError, CorruptFileError, UnknownComponentError
 
 __all__ = ["Run", "load_run", "load_forecaster", "export_forecaster"]
 
@@ -77,14 +77,14 @@ class Run:
         models = self._models()
         if scheme not in models:
             trained = sorted(k for k in models if k != "adversary")
-            raise KeyError(f"run {self.path} has no forecaster {scheme!r}; it has {trained}")
+            raise UnknownComponentError(f"run {self.path} has no forecaster {scheme!r}; it has {trained}")
         return self.experiment.forecaster(models[scheme], eval_mode=True)
 
     def adversary(self) -> torch.nn.Module:
         """The final network adversary of the ``robust`` game, in eval mode."""
         models = self._models()
         if "adversary" not in models:
-            raise KeyError(f"run {self.path} trained no network adversary (schemes: {self.config.schemes.run})")
+            raise UnknownComponentError(f"run {self.path} trained no network adversary (schemes: {self.config.schemes.run})")
         return self.experiment.adversary(models["adversary"], eval_mode=True)
 
     def controller(self):
@@ -153,7 +153,7 @@ def export_forecaster(run_dir: str | Path, scheme: str, path: str | Path) -> Pat
     src = RunDir(run_dir).model_path(scheme)
     if not src.is_file():
         run = Run(run_dir)
-        raise KeyError(f"run {run.path} has no saved forecaster {scheme!r} (models/{scheme}.pt); schemes: "
+        raise UnknownComponentError(f"run {run.path} has no saved forecaster {scheme!r} (models/{scheme}.pt); schemes: "
                        f"{run.config.schemes.run}")
     load_forecaster(src)  # refuse to export something that does not load
     out = Path(path)

@@ -19,7 +19,6 @@ CONDITION runs over the configured conditions, then the ``evaluation.extra`` set
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any, Mapping
@@ -27,10 +26,10 @@ from typing import Any, Mapping
 from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
 from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE
 from robustgame.runner import stats
+from robustgame.runner.rundir import RESULT_KEYS, RunDir
 
 __all__ = ["compare", "build_results", "format_table", "load_results", "RESULT_KEYS"]
 
-RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s")
 
 
 def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
@@ -196,8 +195,5 @@ def format_table(results: Mapping[str, Any]) -> str:
 
 
 def load_results(out_dir: str | Path) -> dict[str, Any]:
-    """Read ``results.json`` of a finished run."""
-    path = Path(out_dir) / "results.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist: is {out_dir} the --out directory of a finished run?")
-    return json.loads(path.read_text())
+    """Read ``results.json`` of a finished run (named errors: see :meth:`RunDir.read_results`)."""
+    return RunDir(out_dir).read_results()

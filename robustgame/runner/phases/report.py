@@ -83,7 +83,8 @@ def _save_model(rd: RunDir, scheme: str, obj: dict) -> None:
 
 def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict) -> None:
     cfg, data = exp.cfg, exp.data
-    base = data.splits["ood"] if "ood" in data.splits else data.splits["test"]
+    which = "ood" if "ood" in data.splits else "test"
+    base = data.splits[which]
     K = min(cfg.evaluation.n_trajectories, base.batch_size[0])
     g = torch.Generator().manual_seed(seed_for(cfg.seed, "trajectory-examples"))
     idx = torch.randperm(base.batch_size[0], generator=g)[:K].to(base.device)
@@ -100,4 +101,4 @@ def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict) -> None:
             costs[s] = exp.controller.control_cost(u, x0, future).detach().cpu().double().numpy()
     names = list(getattr(data.info, "channel_names", []) or [])
     plots.plot_trajectories(td.get(keys.HISTORY).cpu().double().numpy(), future.cpu().double().numpy(), fc, costs,
-                            rd / "trajectories.png", names, title=f"{cfg.name}: OoD examples")
+                            rd / "trajectories.png", names, title=f"{cfg.name}: {'OoD' if which == 'ood' else 'test'} examples")
