@@ -33,8 +33,9 @@ class PGDAdversary(PerSampleAdversary):
     halved: the ascent is monotone and settles on interior maximisers, where fixed sign steps
     oscillate by α, while a vertex maximiser (no sign change) is reached at full speed.
     Without it (Madry's fixed steps) the best iterate seen is kept. Over restarts each sample
-    keeps its best point. A call costs ``restarts · (steps + 1)`` evaluations of 𝒥,
-    ``restarts · steps`` of them with a backward pass.
+    keeps its best point, and δ = 0 is always a candidate, so the result never scores below no
+    attack. A call costs ``restarts · (steps + 1)`` evaluations of 𝒥 (one more with random
+    starts, at δ = 0), ``restarts · steps`` of them with a backward pass.
 
     Args:
         bound: b (required), in normalised units, a scalar or one per attacked channel.
@@ -110,6 +111,10 @@ class PGDAdversary(PerSampleAdversary):
         live = rows.reshape(-1, 1, 1).to(zeros)  # 0 on rows that stay clean: their z never moves
         best_z, best_v = zeros.clone(), torch.full(zeros.shape[:1], -torch.inf, dtype=zeros.dtype,
                                                    device=zeros.device)
+        if self.random_start:  # δ = 0 is a candidate too: the attack never scores below no attack
+            with torch.no_grad():
+                v0 = objective(zeros).detach()
+            best_v = torch.where(torch.isfinite(v0), v0, best_v)
         for r in range(self.restarts):
             z = self._start(zeros, b, self.random_start or r > 0) * live
             v, g = self.value_and_grad(objective, z)

@@ -154,6 +154,15 @@ def test_restarts_keep_each_samples_best_and_the_seed_reproduces() -> None:
     torch.testing.assert_close(_pgd(steps=20, restarts=R, seed=1).maximize(cost, td), many, rtol=0, atol=0)
 
 
+def test_the_attack_never_scores_below_no_attack() -> None:
+    """One random-start step cannot reach the maximiser δ = 0 of −‖δ‖²; δ = 0 is a candidate anyway."""
+    td = _td()
+    h = td["history"]
+    cost = lambda x: -(x - h).pow(2).sum(dim=(1, 2))  # noqa: E731
+    adv = _pgd(steps=1, adaptive=False).maximize(cost, td)
+    assert torch.equal(adv, h)
+
+
 def test_no_parameter_gradient_is_accumulated() -> None:
     fore, ctrl, td = _lq_problem()
     game = GameCost(fore, _pgd_1ch(0.3), ctrl, lambda_f=1.0, lambda_a=6.0)
