@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Mapping
 
+import torch
 from torch import Tensor, nn
 
 from robustgame.errors import ConfigError, ShapeError
@@ -138,6 +139,11 @@ class PriorBase(nn.Module):
         raise PriorMismatchError(f"{name}: the history has p = {p} channels and the future q = {q}, and nothing "
                                  f"says which history channel each future channel continues; pass dataset_info "
                                  f"with ego_channels (or channel names)")
+
+    def register_channels(self, name: str, channels: list[int]) -> None:
+        """Keep history channel indices as a (non-persistent) long buffer, so that selecting them
+        with ``index_select`` on a GPU needs no host-to-device copy per call."""
+        self.register_buffer(name, torch.tensor(channels, dtype=torch.long), persistent=False)
 
     def future_names(self) -> list[str]:
         """Names of the q future channels (from the context, else those of their source channels)."""

@@ -73,19 +73,20 @@ class ConstantVelocity(PriorBase):
                 raise PriorMismatchError(f"constant_velocity: velocity channel {v!r} is not a history channel "
                                          f"{names}")
         self.dt = float(c.dt)
-        self.src = self.source_channels()
+        src = self.source_channels()
         vel_src, moving = [], []
         for j, name in enumerate(self.future_names()):
             cands = [velocities[name]] if velocities and name in velocities else velocity_name_candidates(name)
-            found = next((names.index(v) for v in cands if v in names and names.index(v) != self.src[j]), None)
-            vel_src.append(self.src[j] if found is None else found)
+            found = next((names.index(v) for v in cands if v in names and names.index(v) != src[j]), None)
+            vel_src.append(src[j] if found is None else found)
             moving.append(found is not None)
         if not any(moving):
             raise PriorMismatchError(f"constant_velocity: no future channel {self.future_names()} is a position "
                                      f"with a velocity channel among the history channels {names} (expected e.g. "
                                      f"'ego_px' with 'ego_vx'); pass velocities={{position: velocity}} or use "
                                      f"persistence")
-        self.vel_src = vel_src
+        self.register_channels("src", src)
+        self.register_channels("vel_src", vel_src)
         self.moving = [self.future_names()[j] for j in range(out_channels) if moving[j]]
         # step k·dt for positions, 0 for channels that hold: [F, q]
         steps = self.dt * torch.arange(1, horizon + 1, dtype=torch.float64)[:, None] * torch.tensor(moving)
@@ -93,7 +94,8 @@ class ConstantVelocity(PriorBase):
 
     def _prior(self, history: Tensor) -> Tensor:
         last = history[:, -1]  # [N, p]
-        return last[:, None, self.src] + self.steps.to(history.dtype) * last[:, None, self.vel_src]
+        pos, vel = last.index_select(-1, self.src), last.index_select(-1, self.vel_src)  # [N, q] each
+        return pos[:, None] + self.steps.to(history.dtype) * vel[:, None]
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, dt={self.dt}, moving={self.moving}"

@@ -25,10 +25,10 @@ class Persistence(PriorBase):
     def __init__(self, history_len: int, in_channels: int, horizon: int, out_channels: int, *,
                  dataset_info: Any = None) -> None:
         super().__init__(history_len, in_channels, horizon, out_channels, dataset_info=dataset_info)
-        self.src = self.source_channels()
+        self.register_channels("src", self.source_channels())
 
     def _prior(self, history: Tensor) -> Tensor:
-        return history[:, -1:, self.src].expand(-1, self.horizon, -1)
+        return history[:, -1:].index_select(-1, self.src).expand(-1, self.horizon, -1)
 
 
 def line_fit_weights(window: int, horizon: int, dtype: torch.dtype = torch.float64) -> Tensor:
@@ -57,12 +57,12 @@ class LinearTrend(PriorBase):
             raise ConfigError(f"linear_trend window must be an integer in [2, history_len = {history_len}] "
                               f"(two points make a line), got {window!r}")
         self.window = window
-        self.src = self.source_channels()
+        self.register_channels("src", self.source_channels())
         # float64 until the module is cast; derived from (window, horizon), so not in the state_dict
         self.register_buffer("weights", line_fit_weights(window, horizon), persistent=False)
 
     def _prior(self, history: Tensor) -> Tensor:
-        recent = history[:, -self.window:, self.src]  # [N, k, q]
+        recent = history[:, -self.window:].index_select(-1, self.src)  # [N, k, q]
         return torch.einsum("fk,nkq->nfq", self.weights.to(history.dtype), recent)
 
     def extra_repr(self) -> str:
