@@ -22,8 +22,10 @@ from _independent import Recompute, perturb, tolerance
 
 #: schemes and conditions the runner knows but the tiny configuration could not run, with why
 LEFT_OUT: dict[str, str] = {}
-#: tiny sizes for the per-sample inner maximisation and the attack, applied where the runner has them
-SHRINK = ("pgd.iterations=4", "attack.steps=10", "attack.restarts=1")
+#: settings applied where the runner has them: tiny sizes for the per-sample inner maximisation
+#: and the attack, and a named extra test set (a noisier OoD draw)
+OPTIONAL = ("pgd.iterations=4", "attack.steps=10", "attack.restarts=1",
+            "evaluation.extra={noisier: {split: ood, dataset: {sigma_ood: 0.1, seed: 123}}}")
 
 
 def _everything(tiny):
@@ -35,12 +37,12 @@ def _everything(tiny):
     base = tiny()
     run = {"schemes.run": list(base.schemes.run), "evaluation.conditions": list(base.evaluation.conditions)}
     shrink = []
-    for item in SHRINK:
+    for item in OPTIONAL:
         try:
             tiny(item)
             shrink.append(item)
-        except ConfigError:
-            pass
+        except ConfigError as exc:
+            LEFT_OUT[item] = str(exc)
 
     def make():
         return tiny(*(f"{k}=[{', '.join(v)}]" for k, v in run.items()), "equilibrium.enabled=false", *shrink)
@@ -193,7 +195,7 @@ def test_the_attack_condition_is_an_attack(rc):
 
 def test_every_scheme_and_condition_of_the_runner_is_covered(rc):
     if LEFT_OUT:
-        pytest.skip("not run at the tiny size without further settings: "
+        pytest.skip("not covered by the tiny run (its configuration refused them): "
                     + "; ".join(f"{k}: {v}" for k, v in LEFT_OUT.items()))
 
 
