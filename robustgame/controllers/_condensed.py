@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from robustgame.controllers.problem import MPCProblem
+from robustgame.controllers.problem import MPCProblem, prediction_matrices
 
 __all__ = ["CondensedQP", "IllConditionedWarning", "CONDITION_LIMIT"]
 
@@ -112,17 +112,8 @@ class CondensedQP:
     def _build(cls, p: MPCProblem, K: Tensor | None) -> "CondensedQP":
         n, m, q, F = p.n, p.m, p.q, p.horizon
         A, B, E = p.A, p.B, p.E
-        Acl = A if K is None else A + B @ K
-        powers = [torch.eye(n, dtype=torch.float64)]
-        for _ in range(F):
-            powers.append(Acl @ powers[-1])
-        Phi = torch.cat(powers[1:], 0)
-        Gamma = torch.zeros(F * n, F * m, dtype=torch.float64)
-        Psi = torch.zeros(F * n, F * q, dtype=torch.float64)
-        for t in range(1, F + 1):  # block row of x_t
-            for k in range(t):  # z_k and r_{k+1} act on x_{k+1}, then Acl^{t-1-k}
-                Gamma[(t - 1) * n : t * n, k * m : (k + 1) * m] = powers[t - 1 - k] @ B
-                Psi[(t - 1) * n : t * n, k * q : (k + 1) * q] = powers[t - 1 - k] @ E
+        # z_k and r_{k+1} act on x_{k+1} through B and E, then through the (closed) loop Acl^{t-1-k}
+        Phi, Gamma, Psi = prediction_matrices(A if K is None else A + B @ K, B, E, F)
         Cbar = torch.block_diag(*([p.C] * F))
         Qbar = torch.block_diag(*([p.Q] * (F - 1) + [p.Qf]))
         Rbar = torch.block_diag(*([p.R] * F))

@@ -215,6 +215,9 @@ class NativeQP:
         A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
         self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
+        # the unconstrained solution z = Zx x0 + Zr Rf and its states X = Xx x0 + Xr Rf (shared gains)
+        self.Zx, self.Zr = -(Hinv @ cq.Gx), -(Hinv @ cq.Gr)
+        self.Xx, self.Xr = cq.Phi + cq.Gamma @ self.Zx, cq.Psi + cq.Gamma @ self.Zr
         self.stabilised = cq.K is not None  # z = V of u = Kx + v (see _condensed), not U
         if self.stabilised:
             self.Mu, self.Ux, self.Ur = (t.to(dtype=dtype, device=device) for t in (cq.Mu, cq.Ux, cq.Ur))
@@ -223,7 +226,8 @@ class NativeQP:
 
         self.dtype, self.device = dtype, device
         for name in (
-            "H", "Hinv", "Gx", "Gr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo", "raw_hi", "raw_ox",
+            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Xx", "Xr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo",
+            "raw_hi", "raw_ox",
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
             setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
@@ -276,7 +280,8 @@ class NativeQP:
         out = torch.zeros(U.shape[0], dtype=torch.bool, device=U.device)
         for v, (lo, hi, scale) in ((U, self.u_box), (X, self.x_box)):
             if scale is not None:
-                out |= ((v - hi).amax(1) > tol * scale) | ((lo - v).amax(1) > tol * scale)
+                # v is inside [lo − tol·scale, hi + tol·scale] exactly where clamping leaves it unchanged
+                out |= (v.clamp(lo - tol * scale, hi + tol * scale) != v).any(1)
         return out
 
     def controls(self, x0: Tensor, ref: Tensor, z: Tensor) -> Tensor:

@@ -191,20 +191,20 @@ class NativeMPC(ControllerBase):
         ref = reference.to(cdt).flatten(1)
         # the unconstrained plan (on the autograd tape when a gradient is wanted): it is the solution
         # of every row where it meets all bounds, and only the other rows are searched
-        g = qp.linear_term(x0c, ref)
-        z = -(g @ qp.Hinv)
-        free = qp.free_states(x0c, ref)
-        X = free + z @ qp.Gamma.T
+        # (the shared gains of the closed form: as cheap as lq_tracking for the whole batch)
+        z = x0c @ qp.Zx.T + ref @ qp.Zr.T
+        X = x0c @ qp.Xx.T + ref @ qp.Xr.T
         U = qp.controls(x0c, ref, z)
         with torch.no_grad():
-            found = self._search(qp, x0c.detach(), ref.detach(), g.detach(), z.detach(), U.detach(), X.detach())
+            found = self._search(qp, x0c.detach(), ref.detach(), z.detach(), U.detach(), X.detach())
         self.last_stats = found.stats
         idx = found.rows
         if idx.numel():
             if torch.is_grad_enabled() and (x0c.requires_grad or ref.requires_grad):
                 # the active set's KKT solve again, with the search's factor, now on the autograd tape
                 lo, hi = qp.bounds(x0c[idx], ref[idx])
-                za, _, _, _ = qp.solve_active(g[idx], lo, hi, found.aset, found.factor)
+                g = qp.linear_term(x0c[idx], ref[idx])
+                za, _, _, _ = qp.solve_active(g, lo, hi, found.aset, found.factor)
                 if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
                     za = torch.where(found.straight[:, None], za + (found.z[idx] - za).detach(), za)
                 if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
@@ -214,23 +214,23 @@ class NativeMPC(ControllerBase):
                     za = za.index_copy(0, pos, qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt)))
             else:
                 za = found.z[idx]
-            X = X.index_copy(0, idx, free[idx] + za @ qp.Gamma.T)
+            X = X.index_copy(0, idx, qp.free_states(x0c[idx], ref[idx]) + za @ qp.Gamma.T)
             U = U.index_copy(0, idx, qp.controls(x0c[idx], ref[idx], za))
         x = torch.cat([x0c.unsqueeze(1), X.reshape(N, self.problem.horizon, self.problem.n)], 1)
         return x.to(out_dtype), U.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
 
-    def _search(self, qp: NativeQP, x0: Tensor, ref: Tensor, g: Tensor, z: Tensor, U: Tensor, X: Tensor) -> _Found:
+    def _search(self, qp: NativeQP, x0: Tensor, ref: Tensor, z: Tensor, U: Tensor, X: Tensor) -> _Found:
         """Rows whose unconstrained plan (z, controls U, states X) breaks a bound get an active set."""
         N = x0.shape[0]
         tol = self._tol(qp.dtype)
         stats = SolveStats(rows=N)
-        none = torch.zeros(0, dtype=torch.long, device=g.device)
+        none = torch.zeros(0, dtype=torch.long, device=z.device)
         empty = ActiveSet(z.new_zeros(0, qp.p, dtype=torch.bool), z.new_zeros(0, qp.p, dtype=torch.bool))
         if N == 0 or not qp.has_bounds:
             return _Found(z, none, empty, None, stats)
         todo = qp.violated(U, X, tol).nonzero().flatten()
         warm = self._warm
-        usable = self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == g.device
+        usable = self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == z.device
         stats.warm_started = bool(usable)
         stats.searched_rows = int(todo.numel())
         if not todo.numel():
@@ -241,7 +241,7 @@ class NativeMPC(ControllerBase):
         self._check_trivially_infeasible(qp, x0[todo], ref[todo], lt, ht, tol, todo)
         if qp.p == 0:  # only bounds that no control can move, and they hold
             return _Found(z, none, empty, None, stats)
-        gt = g[todo]
+        gt = qp.linear_term(x0[todo], ref[todo])
         if usable:
             aset0 = warm.rows(todo)
         else:
@@ -252,7 +252,7 @@ class NativeMPC(ControllerBase):
         stats.pdas_iterations += it
 
         bad = (~conv).nonzero().flatten()  # positions in todo
-        straight = torch.zeros(todo.numel(), dtype=torch.bool, device=g.device)
+        straight = torch.zeros(todo.numel(), dtype=torch.bool, device=z.device)
         qp_rows = none
         if bad.numel():
             stats.retried_rows = int(bad.numel())

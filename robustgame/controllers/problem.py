@@ -33,7 +33,7 @@ from torch import Tensor
 
 from robustgame.errors import InvalidInputError, ShapeError
 
-__all__ = ["MPCProblem", "FIELDS", "as_matrix"]
+__all__ = ["MPCProblem", "FIELDS", "as_matrix", "prediction_matrices"]
 
 #: the problem's fields, in the order of :meth:`MPCProblem.create` (and of every controller)
 FIELDS = ("A", "B", "Q", "R", "horizon", "u_min", "u_max", "x_min", "x_max", "Qf", "C", "E")
@@ -226,6 +226,8 @@ class MPCProblem:
         if reference.shape[0] != x0.shape[0]:
             raise ShapeError(f"x0 has {x0.shape[0]} rows but {reference_name} has {reference.shape[0]}")
         for t, name in ((x0, "x0"), (reference, reference_name)):
+            if t.numel() == 0 or bool(torch.isfinite(t).all()):  # the common case: one reduction
+                continue
             bad = (~torch.isfinite(t)).flatten(1).any(dim=1).nonzero().flatten()
             if bad.numel():
                 raise InvalidInputError(
@@ -254,10 +256,19 @@ class MPCProblem:
 
     # -- the cost ---------------------------------------------------------------------
     def rollout(self, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:
-        """States ``[N, F+1, n]`` reached from x0 ``[N, n]`` with controls u ``[N, F, m]``.
+        """States ``[N, T+1, n]`` reached from x0 ``[N, n]`` with controls u ``[N, T, m]``.
 
-        ``exogenous`` ``[N, F, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}).
+        ``exogenous`` ``[N, T, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}). For T = F
+        the states are three matrix products with the prediction matrices ``X = Φ x0 + Γ U + Ψ Rf``
+        (cached per dtype and device), not a loop over time steps.
         """
+        N, T = u.shape[0], u.shape[1]
+        if T == self.horizon and T > 1:
+            Phi, Gamma, Psi, has_E = self._predictions(u.dtype, u.device)
+            X = x0 @ Phi.T + u.reshape(N, -1) @ Gamma.T
+            if exogenous is not None and has_E:
+                X = X + exogenous.reshape(N, -1) @ Psi.T
+            return torch.cat([x0.unsqueeze(1), X.reshape(N, T, self.n)], 1)
         A, B, E = (M.to(u) for M in (self.A, self.B, self.E))
         xs = [x0]
         x = x0
@@ -267,6 +278,15 @@ class MPCProblem:
                 x = x + exogenous[:, t] @ E.T
             xs.append(x)
         return torch.stack(xs, dim=1)
+
+    def _predictions(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor, bool]:
+        cache = self.__dict__.setdefault("_prediction_cache", {})
+        key = (dtype, device)
+        if key not in cache:
+            f64 = self.to(dtype=torch.float64, device="cpu")
+            Phi, Gamma, Psi = prediction_matrices(f64.A, f64.B, f64.E, self.horizon)
+            cache[key] = (*(M.to(dtype=dtype, device=device) for M in (Phi, Gamma, Psi)), bool((self.E != 0).any()))
+        return cache[key]
 
     def cost(self, x: Tensor, u: Tensor, reference: Tensor) -> Tensor:
         """Per-sample tracking cost ``[N]`` of states ``[N, F+1, n]`` and controls ``[N, F, m]``."""
@@ -280,6 +300,23 @@ class MPCProblem:
     def control_cost(self, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
         """J^C(u; x0, s_F) ``[N]``: roll u out against the true future and score it."""
         return self.cost(self.rollout(x0, u, future), u, future)
+
+
+def prediction_matrices(A: Tensor, B: Tensor, E: Tensor, F: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``(Φ [F·n, n], Γ [F·n, F·m], Ψ [F·n, F·q])`` with ``[x_1; ..; x_F] = Φ x0 + Γ U + Ψ Rf`` for
+    ``x_{t+1} = A x_t + B u_t + E r_{t+1}``."""
+    n, m, q = A.shape[0], B.shape[1], E.shape[1]
+    powers = [torch.eye(n, dtype=A.dtype, device=A.device)]
+    for _ in range(F):
+        powers.append(A @ powers[-1])
+    Phi = torch.cat(powers[1:], 0)
+    Gamma = A.new_zeros(F * n, F * m)
+    Psi = A.new_zeros(F * n, F * q)
+    for t in range(1, F + 1):  # block row of x_t
+        for k in range(t):  # u_k and r_{k+1} act on x_{k+1}, then A^{t-1-k}
+            Gamma[(t - 1) * n : t * n, k * m : (k + 1) * m] = powers[t - 1 - k] @ B
+            Psi[(t - 1) * n : t * n, k * q : (k + 1) * q] = powers[t - 1 - k] @ E
+    return Phi, Gamma, Psi
 
 
 def _rows(idx: Tensor, limit: int = 10) -> str:
