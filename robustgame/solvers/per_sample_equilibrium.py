@@ -60,6 +60,11 @@ class PerSampleMinimaxReport:
             player's hold on every sample).
         num_active, num_free: coordinates, over all samples, at a bound with an outward
             gradient, and the others.
+        num_kinks: non-stationary samples where 𝒥_i, moved a little along its projected
+            gradient, falls (at two step lengths): there the gradient is not a derivative (a
+            kink: a ReLU, a controller constraint switching), so the smooth test does not apply
+            and the point may be a nonsmooth maximum; the other non-stationary samples can still
+            rise, so the attack stopped early there.
         grad_norm_max: the largest per-sample ‖projected ∇z_i 𝒥_i‖ (the max player's
             first-order residual).
         hess_max_eig: the largest top eigenvalue of the blocks A_i^FF, per-sample units (None
@@ -91,6 +96,7 @@ class PerSampleMinimaxReport:
     max_second_order: bool
     num_active: int
     num_free: int
+    num_kinks: int
     grad_norm_max: float
     hess_max_eig: float | None
     hess_min_eig: float
@@ -139,6 +145,28 @@ def _masked(A: Tensor, free: Tensor, fill: Tensor) -> Tensor:
     keep = free.unsqueeze(-1) & free.unsqueeze(-2)
     M = torch.where(keep, A, torch.zeros((), dtype=A.dtype, device=A.device))
     return M + torch.diag_embed((~free).to(A.dtype) * fill.unsqueeze(-1))
+
+
+def _kinks(game_cost, tensordict, history, idx, adv, cost_true, z, b, pg, pg_norm, stationary):
+    """Per sample: the slope of 𝒥_i along its projected gradient (step ε = √eps·b̄, in the dtype),
+    and whether the sample is on a kink: 𝒥_i falls along that ascent direction (at ε and 100 ε),
+    which a differentiable function cannot do for small steps."""
+    n = z.shape[0]
+    slope = torch.full((n,), float("nan"), dtype=torch.float64, device=z.device)
+    if bool(stationary.all()):
+        return torch.zeros(n, dtype=torch.bool, device=z.device), slope
+
+    def cost(zz: Tensor) -> Tensor:
+        with torch.no_grad():
+            h = history.index_copy(0, idx, adv.compose(history[idx], zz))
+            return game_cost.terms(tensordict, h, cost_true)["total"][idx].to(torch.float64)
+
+    direction = pg / pg_norm.clamp_min(torch.finfo(pg.dtype).tiny).reshape(-1, 1, 1)
+    base = cost(z)
+    eps = float(torch.finfo(z.dtype).eps) ** 0.5 * b.mean().item()
+    slopes = [(cost(torch.maximum(torch.minimum(z + e * direction, b), -b)) - base) / e for e in (eps, 100 * eps)]
+    kink = ~stationary & (slopes[0] <= 0) & (slopes[1] <= 0)
+    return kink, slopes[0]
 
 
 def check_per_sample_minimax(
@@ -262,6 +290,7 @@ def check_per_sample_minimax(
     stationary = pg_norm <= pg_tol
     active = ((upper & (g_z > grad_atol)) | (lower & (g_z < -grad_atol))).flatten(1)
     free = ~active
+    kink, slope = _kinks(game_cost, tensordict, history, idx, adv, cost_true, zd, b, pg, pg_norm, stationary)
     pf = torch.cat([p.detach().reshape(-1) for p in fmin]).norm().item()
     gnf = g_f.norm().item()
     min_tol = grad_atol + grad_rtol * pf
@@ -352,13 +381,24 @@ def check_per_sample_minimax(
         failures.append(f"the forecaster is not stationary: ‖∇θf 𝒥‖ = {gnf:.3g} > {min_tol:.3g}")
     bad = (~stationary).nonzero().flatten()
     order = bad[torch.argsort(pg_norm[bad] - pg_tol[bad], descending=True)][:max_listed]
-    stat_fail = [{"sample": rows_of[i], "projected_grad_norm": pg_norm[i].item(), "tolerance": pg_tol[i].item()}
-                 for i in order.tolist()]
-    if bad.numel():
-        w = stat_fail[0]
-        failures.append(f"the perturbation is not a stationary point of 𝒥_i in its box on {bad.numel()} of {n} "
-                        f"samples (worst: sample {w['sample']}, ‖projected ∇‖ = {w['projected_grad_norm']:.3g} > "
-                        f"{w['tolerance']:.3g}); attack with more steps or restarts")
+    stat_fail = [{"sample": rows_of[i], "projected_grad_norm": pg_norm[i].item(), "tolerance": pg_tol[i].item(),
+                  "slope": slope[i].item(), "kink": bool(kink[i])} for i in order.tolist()]
+    for on_kink in (False, True):
+        group = bad[kink[bad] == on_kink]
+        if not group.numel():
+            continue
+        i = group[torch.argmax(pg_norm[group] - pg_tol[group])].item()
+        if on_kink:
+            failures.append(
+                f"on {group.numel()} of {n} samples the perturbation sits on a kink of 𝒥_i (a ReLU, or a controller "
+                f"constraint switching): 𝒥_i falls along its projected gradient (worst: sample {rows_of[i]}, slope "
+                f"{slope[i].item():.3g} against ‖projected ∇‖ = {pg_norm[i].item():.3g}), so the smooth first-order "
+                f"test does not apply there; it may be a nonsmooth maximum")
+        else:
+            failures.append(
+                f"the perturbation is not a stationary point of 𝒥_i in its box on {group.numel()} of {n} samples "
+                f"(worst: sample {rows_of[i]}, ‖projected ∇‖ = {pg_norm[i].item():.3g} > {pg_tol[i].item():.3g}); "
+                f"attack with more steps or restarts")
     bad = (~curvature_ok).nonzero().flatten()
     order = bad[torch.argsort(top[bad], descending=True)][:max_listed]
     curv_fail = [{"sample": rows_of[i], "hess_max_eig": top[i].item(),
@@ -389,6 +429,7 @@ def check_per_sample_minimax(
                     "bound_rtol": bound_rtol, "lanczos_tol": lanczos_tol, "lanczos_max_iter": lanczos_max_iter,
                     "probe_rtol": probe_rtol, "fd_eps": orc.fd_h if orc.method == "finite_difference" else None},
         hvp_count=orc.count, seconds=time.perf_counter() - t0, notes=notes,
-        per_sample={"sample": idx, "projected_grad_norm": pg_norm, "hess_max_eig": torch.where(has_free, top, -torch.inf),
+        num_kinks=int(kink.sum()),
+        per_sample={"sample": idx, "projected_grad_norm": pg_norm, "kink": kink, "slope": slope, "hess_max_eig": torch.where(has_free, top, -torch.inf),
                     "num_free": n_free, "stationary": stationary, "curvature_ok": curvature_ok},
     )

@@ -118,6 +118,7 @@ def test_names_the_samples_whose_perturbation_is_not_a_best_response() -> None:
     assert not rep.max_first_order and not rep.is_local_minimax
     assert {f["sample"] for f in rep.max_stationarity_failures} == {2, 5}
     assert any("2 of 8 samples" in f for f in rep.failures)
+    assert not rep.per_sample["kink"].any() and rep.num_kinks == 0  # smooth there: the attack stopped early
     # at δ = 0 (inside the box) the projected gradient is ∂𝒥_i/∂δ_i itself (σ = 1 here)
     h = wrong.clone().requires_grad_(True)
     grad = torch.autograd.grad(game.terms(td, h)["total"].sum(), h)[0]
@@ -218,3 +219,44 @@ def test_a_float32_game_is_checked_on_a_float64_copy() -> None:
     assert rep.is_local_minimax and rep.method == "double_backward"
     assert rep.schur_min_eig == pytest.approx(ref.schur_min_eig, rel=1e-5)
     assert game32.forecaster.t.dtype == torch.float32  # the given game is untouched
+
+
+class _Kinked(_Shift):
+    """``_Shift`` plus 3·|history_0|: 𝒥_i has a kink where the first history value crosses 0."""
+
+    def forward(self, td):
+        td = super().forward(td)
+        x0 = td.get(keys.HISTORY)[:, 0, 0]
+        return td.set(keys.FORECAST, td.get(keys.FORECAST) + 3.0 * x0.abs().reshape(-1, 1, 1))
+
+
+def test_tells_a_kink_from_an_attack_that_stopped_early() -> None:
+    """δ_0 = −h_0 puts every sample on the kink of |·|, the other coordinates at their best
+    response given that (plain projected ascent here). There autograd's gradient is not a
+    derivative: a sample is named a kink exactly where 𝒥_i falls along it, and the others,
+    which can still rise, are named as attacks that stopped early."""
+    td = _data()
+    td["history"][:, 0, 0] = 0.2 * torch.sign(td["history"][:, 0, 0])  # inside the box: |−h_0| < 0.375
+    ctrl = make("controller", "lq_tracking", A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=F)
+    game = GameCost(_Kinked(0.0), _pgd(), ctrl, lambda_f=1.0, lambda_a=4.0)
+    h = td["history"]
+    d = torch.zeros_like(h)
+    free = torch.ones_like(h, dtype=torch.bool)
+    free[:, 0, 0] = False
+    for _ in range(1000):
+        x = (h + d).requires_grad_(True)
+        g = torch.autograd.grad(game.terms(td, x)["total"].sum(), x)[0]
+        d = torch.where(free, (d + 0.02 * g).clamp(-BOUND, BOUND), d)
+    h_adv = h + d
+    h_adv[:, 0, 0] = 0.0  # exactly on the kink
+    x = h_adv.clone().requires_grad_(True)
+    g0 = torch.autograd.grad(game.terms(td, x)["total"].sum(), x)[0][:, 0, 0]
+    step = torch.zeros_like(h)
+    step[:, 0, 0] = 1e-6 * g0.sign()
+    with torch.no_grad():
+        falls = game.terms(td, h_adv + step)["total"] < game.terms(td, h_adv)["total"]
+    rep = check_per_sample_minimax(game, td, history_adv=h_adv)
+    assert not rep.per_sample["stationary"].any()
+    assert rep.per_sample["kink"].tolist() == falls.tolist()
+    assert 0 < rep.num_kinks < 8
+    assert any("kink" in f for f in rep.failures) and any("attack with more steps" in f for f in rep.failures)
