@@ -382,6 +382,27 @@ class NativeQP:
             y = y + y_fix
         return z, y, factor, failed
 
+    def active_set_of(self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, rel: float = 1e-7) -> tuple[ActiveSet, Tensor]:
+        """The active set that a known solution z ``[M, nz]`` (another solver's) holds, and a ``[M]``
+        flag of rows where that set's KKT solve reproduces z (to 1e-6 relative).
+
+        Bounds within ``rel · (1 + max|finite bound|)`` of tight are held; with soft bounds, rows
+        beyond their bound are saturated. On the flagged rows, :meth:`solve_active` on this set is
+        the exact (and twice differentiable) solution map of every backend.
+        """
+        Az = z @ self.A.T
+        tight = rel * self.scales(z, lo, hi)[0][:, None]
+        upper = ((hi - Az).abs() <= tight) & torch.isfinite(hi)
+        lower = ((Az - lo).abs() <= tight) & torch.isfinite(lo) & ~upper
+        if self.has_soft:
+            usat, lsat = (Az - hi > tight) & self.soft_rows, (lo - Az > tight) & self.soft_rows
+            aset = ActiveSet(upper & ~usat, lower & ~lsat, usat, lsat)
+        else:
+            aset = ActiveSet(upper, lower)
+        zn, _, _, failed = self.solve_active(g, lo, hi, aset)
+        ok = ~failed & ((zn - z).abs().amax(1) <= 1e-6 * (1 + z.abs().amax(1)))
+        return aset, ok
+
     # -- KKT check ----------------------------------------------------------------------------
     def scales(self, g: Tensor, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
         """Per-row scales ``[M]`` of the KKT residuals: ``1 + max|finite bound|`` and ``1 + max|g|``."""

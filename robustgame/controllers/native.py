@@ -324,17 +324,7 @@ class NativeMPC(ControllerBase):
         )
         zb = qp.decision(x0[rows], ref[rows], u_fb.reshape(rows.numel(), -1).to(qp.dtype))
         zt[bad] = zb
-        lb, hb = lo[bad], hi[bad]
-        Az = zb @ qp.A.T
-        tight = 1e-7 * qp.scales(zb, lb, hb)[0][:, None]
-        upper = ((hb - Az).abs() <= tight) & torch.isfinite(hb)
-        lower = ((Az - lb).abs() <= tight) & torch.isfinite(lb) & ~upper
-        sat = (torch.zeros_like(upper), torch.zeros_like(upper)) if aset.upper_sat is not None else (None, None)
-        guess = ActiveSet(upper, lower, *sat)
-        ok = torch.zeros(rows.numel(), dtype=torch.bool, device=zb.device)
-        if not qp.has_soft:
-            zn, _, _, failed = qp.solve_active(qp.linear_term(x0[rows], ref[rows]), lb, hb, guess)
-            ok = ~failed & ((zn - zb).abs().amax(1) <= 1e-6 * (1 + zb.abs().amax(1)))
+        guess, ok = qp.active_set_of(qp.linear_term(x0[rows], ref[rows]), lo[bad], hi[bad], zb)
         aset.set_rows(bad, guess)
         straight[bad] = ok
         return rows[~ok]

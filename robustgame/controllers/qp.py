@@ -1,4 +1,4 @@
-"""``mpc_qp``: the constrained MPC through qpsolvers (PIQP by default), with a KKT backward."""
+"""``mpc_qp``: the constrained MPC through qpsolvers (PIQP by default), with the exact active-set backward."""
 
 from __future__ import annotations
 
@@ -63,8 +63,12 @@ class MPCQP(ControllerBase):
 
     The problem is condensed to a QP in the stacked controls (one shared Hessian and
     constraint matrix; see :mod:`robustgame.controllers._condensed`). Each row is solved by
-    ``solver`` and then polished to the exact active-set solution; the backward pass solves
-    the KKT system on that active set (:mod:`robustgame.controllers._kkt`), which is exact.
+    ``solver`` and then polished to the exact active-set solution (:mod:`robustgame.controllers._kkt`).
+    The gradient is that of the solution map of the polished point's active set, written in
+    torch by the core that ``mpc_native`` uses (:meth:`NativeQP.solve_active
+    <robustgame.controllers._native_qp.NativeQP.solve_active>`): exact and twice
+    differentiable. Rows where that set does not reproduce the point (not seen in the tests)
+    get the numpy KKT backward of :class:`~robustgame.controllers._kkt.QPFunction` instead.
     Computed in float64 row by row on the CPU; returned in the input dtype. With PIQP, its
     dense solver is set up once per batch and only c and h are updated per row (same
     settings as through qpsolvers, without the per-call set-up); other solvers go through
@@ -127,6 +131,7 @@ class MPCQP(ControllerBase):
         options = {**_DEFAULT_OPTIONS.get(solver, {}), **(solver_options or {})}
         self.shared = SharedQP(P, G, feas, solver=solver, solver_options=options)
         self.last_info: dict[str, Tensor] = {}
+        self._core = None  # the torch active-set core of the backward, built on first use
 
     def qp_data(self, x0: Tensor, ref_flat: Tensor) -> tuple[Tensor, Tensor]:
         """The rows' ``(c [N, nz], h [N, p])`` in float64, differentiable in x0 and the reference."""
@@ -142,6 +147,28 @@ class MPCQP(ControllerBase):
 
     def _solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
         return self.solve_rows(x0, reference)
+
+    def _exact_map(self, x0: Tensor, ref: Tensor, zU: Tensor, c: Tensor, h: Tensor, sols: list) -> Tensor:
+        """The polished solution ``zU`` ``[N, nz]`` as the value of the exact solution map of its active
+        set, written in torch (the core ``mpc_native`` uses: twice differentiable). Rows where that
+        set does not reproduce the point get the numpy KKT backward of :class:`QPFunction`."""
+        if self._core is None:
+            from robustgame.controllers._native_qp import NativeQP
+
+            soft = self.state_penalty if self.soft_state_bounds else None
+            self._core = NativeQP(self.problem, torch.float64, torch.device("cpu"), soft_penalty=soft)
+        core = self._core
+        g = core.linear_term(x0, ref)
+        lo, hi = core.bounds(x0, ref)
+        with torch.no_grad():
+            aset, ok = core.active_set_of(g.detach(), lo.detach(), hi.detach(), zU)
+        za, _, _, _ = core.solve_active(g, lo, hi, aset)
+        out = za + (zU - za).detach()  # the polished value, the exact map's derivatives
+        if not bool(ok.all()):
+            bad = (~ok).nonzero().flatten()
+            z_fb = QPFunction.apply(c[bad], h[bad], [sols[i] for i in bad.tolist()])
+            out = out.index_copy(0, bad, z_fb[:, : zU.shape[1]])
+        return out
 
     def solve_rows(
         self, x0: Tensor, reference: Tensor, row_ids: Sequence[int] | None = None
@@ -166,10 +193,13 @@ class MPCQP(ControllerBase):
                     else "; try another solver (solver=...) or looser solver_options"
                 )
                 raise err(f"mpc_qp: {what} for batch row(s) {_rows(bad)}{hint}")
-        z = QPFunction.apply(c, h, sols)
         nU = self.qp.num_vars
-        U = self.qp.controls(x0_, ref, z[:, :nU])
-        x = self.qp.states(x0_, ref, z[:, :nU])
+        z = torch.from_numpy(np.stack([s.z for s in sols])) if sols else torch.zeros(0, self.shared.nz, dtype=torch.float64)
+        zU = z[:, :nU]
+        if N and torch.is_grad_enabled() and (x0_.requires_grad or ref.requires_grad):
+            zU = self._exact_map(x0_, ref, zU, c, h, sols)
+        U = self.qp.controls(x0_, ref, zU)
+        x = self.qp.states(x0_, ref, zU)
         self.last_info = {
             "num_active": torch.tensor([int((s.active < self._num_bound_rows).sum()) for s in sols]),
             "polished": torch.tensor([s.polished for s in sols]),

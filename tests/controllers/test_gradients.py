@@ -84,3 +84,19 @@ def test_check_fails_when_rows_are_coupled(lib) -> None:
     x0, ref = case.draw(3, seed=13)
     x0 = x0 + torch.arange(3, dtype=torch.float64)[:, None]
     assert not check_gradients(coupled, x0, ref).passed
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_mpc_qp_backward_is_the_native_core_and_twice_differentiable(lib, case, soft: bool) -> None:
+    """mpc_qp's backward is the torch active-set map mpc_native uses: the same gradient and the same
+    Hessian-vector product (its numpy KKT backward was first-order only)."""
+    x0, ref = case.draw(12, 4)
+    out = []
+    for name in ("mpc_qp", "mpc_native"):
+        r = ref.clone().requires_grad_(True)
+        _, u = lib.make_for_case(name, case, soft_state_bounds=soft).solve(x0, r)
+        (g,) = torch.autograd.grad((u**2).sum() + u.sum(), r, create_graph=True)
+        (hv,) = torch.autograd.grad((g * torch.linspace(0, 1, g.numel(), dtype=g.dtype).reshape(g.shape)).sum(), r)
+        out.append((g.detach(), hv))
+    torch.testing.assert_close(out[0][0], out[1][0], atol=1e-9, rtol=0)
+    torch.testing.assert_close(out[0][1], out[1][1], atol=1e-9, rtol=0)
