@@ -51,15 +51,21 @@ class NativeMPC(ControllerBase):
     to x_{t+1} = A x_t + B u_t + E r_{t+1}, u_min ≤ u_t ≤ u_max (t = 0..F−1) and
     x_min ≤ x_t ≤ x_max (t = 1..F). Returns x ``[N, F+1, n]`` (``x[:, 0] = x0``) and u ``[N, F, m]``.
 
-    **Method.** The QP is condensed over the stacked controls; its Hessian and constraint rows
-    are the same for every batch row, so they are factored once (per dtype and device) and
-    cached. An active set is found with batched tensor iterations under ``no_grad`` — the
-    previous call's active set when ``warm_start`` and the batch size match, else a short ADMM
-    run — and made exact by primal-dual active-set iterations, each of which solves the
-    equality-constrained KKT system of the current active set exactly (a Cholesky factor per
-    row of a gathered block of the shared dual Hessian). Rows that do not converge get a long
-    ADMM run and more active-set iterations; rows that still fail raise. There is no Python
-    loop over instances.
+    **Method.** The QP is condensed over the stacked controls (pre-stabilised when the open loop
+    makes it ill-conditioned; see :mod:`robustgame.controllers._condensed`); its Hessian and
+    constraint rows are the same for every batch row, so they are factored once (per dtype and
+    device) and cached. First the unconstrained plan of every row comes from the shared gains
+    (two matrix products, as in ``lq_tracking``); it is the solution of every row where it meets
+    all bounds, and only the other rows are searched. Their active set is found with batched
+    tensor iterations under ``no_grad`` — the previous call's active set when ``warm_start``
+    and the batch size match, else a short ADMM run — and made exact by primal-dual
+    active-set iterations, each of which solves the equality-constrained KKT system of the
+    current active set exactly (a Cholesky factor per row of a gathered block of the shared
+    dual Hessian). Rows that do not converge get a long ADMM run and more active-set
+    iterations; rows that still miss ``kkt_tol`` are re-solved by PIQP (``mpc_qp``) with a
+    :class:`~robustgame.controllers.base.SolverFallbackWarning` that counts them (also
+    ``stats_dict()["fallback_rows"]``); only a failure of that fallback too raises. There is no
+    Python loop over instances.
 
     **Exactness.** Every returned row satisfies its KKT conditions — primal feasibility,
     multiplier signs, complementarity and stationarity, of the condensed QP — to ``kkt_tol``
@@ -117,10 +123,15 @@ class NativeMPC(ControllerBase):
         last_stats: a :class:`~robustgame.controllers._native_qp.SolveStats` of the last solve
             (share of rows with an active bound, iterations, fallback rows, worst KKT residual).
 
+    Threads: the work per call is many small tensor operations. With more than one torch
+    thread on a machine whose cores are shared, every operation waits for a busy core, and
+    calls became 10–30× slower (``benchmarks/results/game.md``); use ``torch.set_num_threads(1)``
+    (the runner's ``threads``) unless the cores are yours alone.
+
     Raises:
         InfeasibleProblemError: rows with no feasible plan (named), e.g. state bounds that the
-            control bounds cannot meet.
-        SolverFailedError: rows whose KKT conditions could not be met (named).
+            control bounds cannot meet (found early, or by the PIQP fallback).
+        SolverFailedError: rows that neither this solver nor its PIQP fallback could solve (named).
     """
 
     def __init__(
