@@ -258,17 +258,10 @@ class MPCProblem:
     def rollout(self, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:
         """States ``[N, T+1, n]`` reached from x0 ``[N, n]`` with controls u ``[N, T, m]``.
 
-        ``exogenous`` ``[N, T, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}). For T = F
-        the states are three matrix products with the prediction matrices ``X = Φ x0 + Γ U + Ψ Rf``
-        (cached per dtype and device), not a loop over time steps.
+        ``exogenous`` ``[N, T, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}). A loop over
+        time steps: three matrix products with :func:`prediction_matrices` would be about twice as
+        fast at N = 8000, but it rounds differently in float32 and so changes a seeded run's numbers.
         """
-        N, T = u.shape[0], u.shape[1]
-        if T == self.horizon and T > 1:
-            Phi, Gamma, Psi, has_E = self._predictions(u.dtype, u.device)
-            X = x0 @ Phi.T + u.reshape(N, -1) @ Gamma.T
-            if exogenous is not None and has_E:
-                X = X + exogenous.reshape(N, -1) @ Psi.T
-            return torch.cat([x0.unsqueeze(1), X.reshape(N, T, self.n)], 1)
         A, B, E = (M.to(u) for M in (self.A, self.B, self.E))
         xs = [x0]
         x = x0
@@ -278,15 +271,6 @@ class MPCProblem:
                 x = x + exogenous[:, t] @ E.T
             xs.append(x)
         return torch.stack(xs, dim=1)
-
-    def _predictions(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor, bool]:
-        cache = self.__dict__.setdefault("_prediction_cache", {})
-        key = (dtype, device)
-        if key not in cache:
-            f64 = self.to(dtype=torch.float64, device="cpu")
-            Phi, Gamma, Psi = prediction_matrices(f64.A, f64.B, f64.E, self.horizon)
-            cache[key] = (*(M.to(dtype=dtype, device=device) for M in (Phi, Gamma, Psi)), bool((self.E != 0).any()))
-        return cache[key]
 
     def cost(self, x: Tensor, u: Tensor, reference: Tensor) -> Tensor:
         """Per-sample tracking cost ``[N]`` of states ``[N, F+1, n]`` and controls ``[N, F, m]``."""
