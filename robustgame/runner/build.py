@@ -129,6 +129,32 @@ def load_data(cfg: ExperimentConfig, need: tuple[str, ...]) -> ExperimentData:
     return ExperimentData(splits, ds.info, ds.normalizer, real, ds)
 
 
+def data_refs(cfg: ExperimentConfig) -> dict[str, DataRef]:
+    """Every :class:`DataRef` a configuration uses, by the configuration key that sets it."""
+    refs = {f"evaluation.extra.{k}": v for k, v in cfg.evaluation.extra.items()}
+    if cfg.selection.data is not None:
+        refs["selection.data"] = cfg.selection.data
+    if cfg.schemes.oracle is not None and "oracle" in cfg.schemes.run:
+        refs["schemes.oracle"] = cfg.schemes.oracle
+    return refs
+
+
+def check_data_refs(cfg: ExperimentConfig) -> None:
+    """Refuse, before any work, a :class:`DataRef` whose dataset arguments the dataset does not take.
+
+    Raises:
+        ConfigError: naming the configuration key and suggesting the right argument.
+    """
+    accepted = spec("dataset", cfg.dataset.name).parameters()
+    if accepted is None:
+        return
+    from robustgame.registry import check_config_keys
+
+    for where, ref in data_refs(cfg).items():
+        allowed = [a for a in accepted if a != "dtype"]
+        check_config_keys(ref.dataset, allowed, f"{where}.dataset (arguments of dataset {cfg.dataset.name!r})")
+
+
 def load_data_ref(cfg: ExperimentConfig, ref: DataRef, where: str, main: ExperimentData) -> TensorDict:
     """The split ``ref`` names (a split of the run's dataset, made with ``ref.dataset``'s argument
     overrides), checked against the main dataset's sizes, on the run's device and dtype.
@@ -165,8 +191,13 @@ def _forecaster_derived(data: ExperimentData, name: str) -> dict[str, Any]:
                    out_channels=info.out_channels, history_mean=data.stat("history_mean"),
                    history_std=data.stat("history_std"), future_mean=data.stat("future_mean"),
                    future_std=data.stat("future_std"))
-    params = spec("forecaster", name).parameters()
-    if params is not None and "dataset_info" in params:  # forecasters with a physical prior need dt, channels
+    # forecasters with a physical prior need dt and the channel names; only those that name the
+    # argument get it (a plugin taking **kwargs would pass it on to a network that does not)
+    try:
+        named = inspect.signature(spec("forecaster", name).factory).parameters
+    except (TypeError, ValueError):
+        named = {}
+    if "dataset_info" in named:
         derived["dataset_info"] = info
     return derived
 

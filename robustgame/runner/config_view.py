@@ -26,6 +26,10 @@ def _fmt(v: Any) -> str:
     """A value as the override parser reads it back (JSON is YAML flow style)."""
     if v is _NO_DEFAULT:
         return "(required)"
+    if dataclasses.is_dataclass(v) or isinstance(v, dict):  # nested sections (DataRef, extra sets): plain data
+        from robustgame.runner.config import _to_plain
+
+        v = _to_plain(v)
     if isinstance(v, tuple):
         v = list(v)
     if isinstance(v, float) and v == v and v not in (float("inf"), float("-inf")):

@@ -34,7 +34,7 @@ import torch
 import yaml
 
 from robustgame.errors import ConfigError
-from robustgame.runner.build import Experiment
+from robustgame.runner.build import Experiment, check_data_refs
 from robustgame.runner.config import BASELINES, ExperimentConfig, config_from_dict, load_config
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
 from robustgame.runner.phases.base import RunContext, RunInterrupted, StopFlag, log
@@ -222,6 +222,7 @@ def run_experiment(
             if config is None:
                 raise ConfigError("a configuration is needed to start a run (only --resume can do without one)")
             rd.check_new(force=force)
+        check_data_refs(config)
         preflight(config)  # every component built on stand-in data: a bad argument fails in well under a second
         with contextlib.nullcontext() if progress else no_progress():  # the datasets' bars too
             return _run(rd, config, state, changes, progress, stop_after)

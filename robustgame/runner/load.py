@@ -87,6 +87,17 @@ class Run:
             raise UnknownComponentError(f"run {self.path} trained no network adversary (schemes: {self.config.schemes.run})")
         return self.experiment.adversary(models["adversary"], eval_mode=True)
 
+    def histories(self, condition: str, scheme: str) -> torch.Tensor:
+        """The perturbed test histories ``[N, H, p]`` that ``scheme`` was scored on under an
+        attacked ``condition`` (``adversarial``: the robust game's final adversary; ``attack``:
+        the fresh attack on this scheme's forecaster)."""
+        saved = self._state.get("attacked_histories") or {}
+        if condition not in saved.get(scheme, {}):
+            have = sorted({c for s in saved.values() for c in s})
+            raise UnknownComponentError(f"run {self.path} saved no perturbed histories of {scheme!r} under "
+                                        f"{condition!r}; attacked conditions: {have}")
+        return saved[scheme][condition]
+
     def controller(self):
         """The run's controller."""
         return self.experiment.controller

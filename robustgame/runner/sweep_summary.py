@@ -28,7 +28,7 @@ import numpy as np
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import TooFewSamplesWarning
 from robustgame.runner import stats
-from robustgame.runner.config import BASELINES
+from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
@@ -68,7 +68,7 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
     if not res:
         return out
     schemes = list(res[0]["schemes"])
-    conds = list(res[0]["schemes"]["robust"])
+    conds = list(next(iter(res[0]["schemes"].values())))
     table: dict[str, dict[str, Any]] = {}
     for s in schemes:
         table[s] = {}
@@ -77,25 +77,42 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
             m, (lo, hi) = stats.mean_ci(per_seed, "t")
             table[s][c] = {"mean": m, "ci95": [lo, hi], "per_seed": per_seed}
     out["schemes"] = table
+    by_robust = {r: _robust_vs_baselines(r, table, res, conds, alpha, alternative)
+                 for r in ROBUST_SCHEMES if r in table}
+    out["robust_schemes"] = by_robust
+    if by_robust:  # the first robust scheme's comparisons also at the top level, as before
+        out.update(next(iter(by_robust.values())))
+    nash = [r.get("equilibrium", {}).get("is_local_nash") for r in res]
+    known = [bool(v) for v in nash if isinstance(v, bool)]
+    out["local_nash"] = {"count": int(sum(known)), "n": len(known)}
+    return out
+
+
+def _run_p(r: Mapping[str, Any], robust: str, b: str, c: str) -> float | None:
+    """A run's own paired Wilcoxon p of ``robust`` vs ``b`` on ``c``."""
+    comp = (r.get("comparisons") or {}).get(robust)
+    if comp is not None:
+        return comp[b][c]["wilcoxon_p"]
+    return r["wilcoxon_p"][b][c] if robust == "robust" else None
+
+
+def _robust_vs_baselines(robust: str, table, res, conds, alpha: float, alternative: str) -> dict[str, Any]:
     imp, imp_seed, share, across = {}, {}, {}, {}
     floor = min_attainable_p(len(res), alternative)
     for b in [b for b in BASELINES if b in table]:
         imp[b], imp_seed[b], share[b], across[b] = {}, {}, {}, {}
         for c in conds:
-            rm, bm = table["robust"][c]["per_seed"], table[b][c]["per_seed"]
-            imp[b][c] = _finite_or_none(stats.improvement_pct(table["robust"][c]["mean"], table[b][c]["mean"]))
+            rm, bm = table[robust][c]["per_seed"], table[b][c]["per_seed"]
+            imp[b][c] = _finite_or_none(stats.improvement_pct(table[robust][c]["mean"], table[b][c]["mean"]))
             imp_seed[b][c] = [_finite_or_none(stats.improvement_pct(r, q)) for r, q in zip(rm, bm)]
-            wins = [bool(r_ < q_ and r["wilcoxon_p"][b][c] is not None and r["wilcoxon_p"][b][c] < alpha)
-                    for r_, q_, r in zip(rm, bm, res)]
+            pvals = [_run_p(r, robust, b, c) for r in res]
+            wins = [bool(r_ < q_ and p is not None and p < alpha) for r_, q_, p in zip(rm, bm, pvals)]
             share[b][c] = {"share": sum(wins) / len(wins), "count": int(sum(wins)), "n": len(wins)}
             p = stats.wilcoxon_p(rm, bm, alternative) if len(res) >= 2 else None
             across[b][c] = {"p": p, "n": len(res), "min_attainable_p": floor, "underpowered": floor >= alpha,
                             "robust_lower_in": int(sum(r_ < q_ for r_, q_ in zip(rm, bm)))}
-    out.update(improvement_pct=imp, improvement_pct_per_seed=imp_seed, significant_share=share, across_seeds=across)
-    nash = [r.get("equilibrium", {}).get("is_local_nash") for r in res]
-    known = [bool(v) for v in nash if isinstance(v, bool)]
-    out["local_nash"] = {"count": int(sum(known)), "n": len(known)}
-    return out
+    return {"improvement_pct": imp, "improvement_pct_per_seed": imp_seed, "significant_share": share,
+            "across_seeds": across}
 
 
 def summarize(plan, alpha: float = 0.05) -> dict[str, Any]:
@@ -183,18 +200,24 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             lines += ["", f"With {n_min} seeds the across-seed test is underpowered: the smallest p it can give is "
                           f"{floor:.3g} (every seed on one side), so it cannot reach p < {a}; read the per-seed "
                           f"shares, or sweep ≥ 6 seeds (floor 0.031) — ≥ 8 for a test with real power."]
-        conds = list(pts[0]["schemes"]["robust"])
-        lines += ["", "| grid point | Robust vs | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds) + " |",
-                  "|---|---" + "|---" * len(conds) + "|"]
-        for p in pts:
-            for b in p["improvement_pct"]:
-                cells = []
-                for c in conds:
-                    sh, ac = p["significant_share"][b][c], p["across_seeds"][b][c]
-                    cells.append(f"{_fmt(p['improvement_pct'][b][c])} % · sig {sh['count']}/{sh['n']} · "
-                                 f"p {_fmt_p(ac['p'])}")
-                lines.append(f"| {_label(p['values'])} (n={p['n_seeds']}) | {SCHEME_STYLE.get(b, (b,))[0]} | "
-                             + " | ".join(cells) + " |")
+        conds = list(next(iter(pts[0]["schemes"].values())))
+        robusts = [r for r in ROBUST_SCHEMES if any(r in (p.get("robust_schemes") or {}) for p in pts)]
+        for r in robusts:
+            rname = SCHEME_STYLE.get(r, (r,))[0]
+            lines += ["", f"| grid point | {rname} vs | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds)
+                      + " |", "|---|---" + "|---" * len(conds) + "|"]
+            for p in pts:
+                q = (p.get("robust_schemes") or {}).get(r)
+                if q is None:
+                    continue
+                for b in q["improvement_pct"]:
+                    cells = []
+                    for c in conds:
+                        sh, ac = q["significant_share"][b][c], q["across_seeds"][b][c]
+                        cells.append(f"{_fmt(q['improvement_pct'][b][c])} % · sig {sh['count']}/{sh['n']} · "
+                                     f"p {_fmt_p(ac['p'])}")
+                    lines.append(f"| {_label(p['values'])} (n={p['n_seeds']}) | {SCHEME_STYLE.get(b, (b,))[0]} | "
+                                 + " | ".join(cells) + " |")
         lines += ["", "Mean over seeds of each run's mean per-sample cost, with the 95 % Student-t interval across "
                       "seeds (lower is better):", "",
                   "| grid point | scheme | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds) + " |",

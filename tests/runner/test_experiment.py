@@ -18,8 +18,9 @@ from robustgame.runner.schemes import added_rows, scheme_training_set
 from robustgame.runner.train import ADV_MASK
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-SCHEMES = {"original", "data_added", "random", "robust"}
-CONDITIONS = {"original", "ood", "adversarial", "real"}
+SCHEMES = {"original", "data_added", "random", "robust", "robust_pgd", "oracle"}  # configs/arima_quick.yaml's
+CONDITIONS = {"original", "ood", "adversarial", "attack", "real", "noisier", "heavier_ma"}
+BASELINES = {"original", "data_added", "random"}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == results
     assert set(on_disk) == {"config", "schemes", "improvement_pct", "wilcoxon_p", "comparisons", "headroom",
-                            "equilibrium", "selection", "environment", "timing_s"}
+                            "equilibrium", "equilibrium_pgd", "selection", "environment", "timing_s"}
     assert on_disk["comparisons"]["robust"]["original"]["ood"]["wilcoxon_p"] == on_disk["wilcoxon_p"]["original"]["ood"]
     assert set(on_disk["schemes"]) == SCHEMES
     for scheme, conds in on_disk["schemes"].items():
@@ -56,7 +57,7 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
             assert _finite(entry["mean"]) and lo <= entry["mean"] <= hi
             assert entry["mean"] == pytest.approx(float(np.mean(entry["per_sample"])))
     for table in ("improvement_pct", "wilcoxon_p"):
-        assert set(on_disk[table]) == SCHEMES - {"robust"}
+        assert set(on_disk[table]) == BASELINES
         for b, row in on_disk[table].items():
             assert set(row) == CONDITIONS and all(_finite(v) for v in row.values())
     assert all(0.0 < p <= 1.0 for row in on_disk["wilcoxon_p"].values() for p in row.values())
@@ -138,7 +139,7 @@ def test_scheme_training_sets_have_the_same_number_of_added_examples(tiny):
     exp = Experiment.build(cfg, ("train", "extra"))
     data = exp.data
     n = data.splits["train"].batch_size[0]
-    sets = {s: scheme_training_set(s, exp) for s in SCHEMES if s != "oracle"}
+    sets = {s: scheme_training_set(s, exp) for s in SCHEMES - {"oracle"}}
     assert sets["original"].batch_size[0] == n
     assert {sets[s].batch_size[0] for s in ("data_added", "random", "robust")} == {2 * n}
     for s in ("data_added", "random", "robust"):  # the originals come first, unchanged

@@ -66,13 +66,13 @@ class Equilibrium:
         from robustgame.solvers.equilibrium import check_per_sample_minimax
 
         f = exp.forecaster(ctx.state["models"]["robust_pgd"], eval_mode=True)
-        pc = cfg.pgd
-        pgd = exp.inner_max(steps=max(pc.steps, 20), restarts=pc.restarts, norm="sign", step_size=pc.step_size,
-                            seed=seed_for(cfg.seed, "equilibrium-pgd"))
+        # the best response must be found to stationarity for the second-order test to mean
+        # anything: a much stronger attack than training's, in float64
+        pgd = exp.inner_max(steps=300, restarts=2, norm="sign", seed=seed_for(cfg.seed, "equilibrium-pgd"))
         sub, k = self._subsample(ctx, _training_set(exp, "robust_pgd"))
         torch.manual_seed(seed_for(cfg.seed, "equilibrium-pgd"))
         try:
-            rep = check_per_sample_minimax(exp.game_cost(f, pgd), sub)
+            rep = check_per_sample_minimax(exp.game_cost(f, pgd), sub, dtype=torch.float64)
         except Exception as exc:
             log.exception("the per-sample equilibrium check failed")
             return {"error": f"{type(exc).__name__}: {exc}", "n_samples": k}

@@ -8,6 +8,7 @@ scheme's own frozen forecaster, on the original test set, under the run's threat
 
 from __future__ import annotations
 
+import torch
 from tensordict import TensorDict
 
 from robustgame import keys
@@ -81,11 +82,15 @@ class Evaluate:
             shared = shared_conditions(exp, adversary)
             kw = cost_kwargs(exp)
             out: dict[str, dict[str, list[float]]] = {}
+            attacked: dict[str, dict[str, torch.Tensor]] = {}  # the perturbed histories, for load_run
             for scheme in progress_bar(cfg.schemes.run, desc="evaluate", disable=not ctx.progress, leave=False):
                 f = exp.forecaster(ctx.state["models"][scheme], eval_mode=True)
-                out[scheme] = {}
+                out[scheme], attacked[scheme] = {}, {}
                 for cond, td in condition_inputs(exp, scheme, f, shared).items():
+                    if keys.HISTORY_ADV in td.keys():
+                        attacked[scheme][cond] = td.get(keys.HISTORY_ADV).detach().cpu()
                     res = per_sample_costs(f, exp.controller, td, **kw)
                     out[scheme][cond] = [float(v) for v in res["cost"].tolist()]
                     log.info("[evaluate] %s on %s: mean %.6g", scheme, cond, float(res["cost"].mean()))
             ctx.state["evaluation"] = out
+            ctx.state["attacked_histories"] = attacked
