@@ -27,7 +27,7 @@ def _fmt(v: Any) -> str:
     if v is _NO_DEFAULT:
         return "(required)"
     if dataclasses.is_dataclass(v) or isinstance(v, dict):  # nested sections (DataRef, extra sets): plain data
-        from robustgame.runner.config import _to_plain
+        from robustgame.runner.sections import to_plain as _to_plain
 
         v = _to_plain(v)
     if isinstance(v, tuple):

@@ -35,7 +35,8 @@ TINY = [
     "forecaster.hidden_size=16", "adversary.hidden_size=16",
     "pretrain.epochs=3", "pretrain.batch_size=16", "finetune.epochs=2", "finetune.batch_size=16",
     "game.iterations=4", "evaluation.n_trajectories=1", "evaluation.conditions=[original,ood,adversarial]",
-    "equilibrium.enabled=false",
+    "equilibrium.enabled=false", "schemes.run=[original,data_added,random,robust]", "evaluation.extra={}",
+    "selection.data=null",
 ]
 GRID = ["game.lambda_f=1,4"]
 BASELINES = ("original", "data_added", "random")

@@ -1,0 +1,306 @@
+"""A sweep's plan: seeds × grid points, each run's folder and configuration, and its state on disk.
+
+:func:`plan_sweep` turns ``--seeds``/``--grid`` into a :class:`SweepPlan`, saved as
+``DIR/sweep.yaml`` so a restarted sweep finds the same runs (:func:`load_plan`); the runs are
+executed by :mod:`robustgame.runner.sweep`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import yaml
+
+from robustgame.errors import ConfigError, RobustGameError, RunLockedError
+from robustgame.runner.config import ExperimentConfig, apply_overrides, config_from_dict, read_config_file, safe_load
+from robustgame.runner.rundir import RunDir
+
+__all__ = ["SweepRun", "SweepPlan", "parse_seeds", "parse_grid", "plan_sweep", "load_plan", "run_state",
+           "is_finished", "PLAN_FILE"]
+
+PLAN_FILE = "sweep.yaml"
+_PLAN_FILE = PLAN_FILE
+
+
+# -- parsing the command line's --seeds and --grid ---------------------------------------
+def parse_seeds(text: str | int | Iterable[int]) -> list[int]:
+    """``"0-9"``, ``"0,3,7"``, ``"0-4,10"`` (or an int, or integers) -> sorted distinct seeds."""
+    if isinstance(text, int):
+        return [text]
+    if not isinstance(text, str):
+        seeds = sorted({int(s) for s in text})
+        if not seeds:
+            raise ConfigError("no seeds given; pass e.g. --seeds 0-4")
+        return seeds
+    seeds: set[int] = set()
+    for part in text.replace(" ", "").split(","):
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not m:
+            raise ConfigError(f"--seeds: {part!r} is not a seed or a range; write e.g. 0-9 or 0,3,7 or 0-4,10")
+        lo, hi = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
+        if hi < lo:
+            raise ConfigError(f"--seeds: the range {part!r} is empty (write low-high, e.g. 0-9)")
+        seeds.update(range(lo, hi + 1))
+    return sorted(seeds)
+
+
+def _split_top_level(raw: str) -> list[str]:
+    """Split on commas that are not inside [...] or {...} (so list values survive)."""
+    parts, depth, cur = [], 0, []
+    for ch in raw:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+        else:
+            cur.append(ch)
+    parts.append("".join(cur))
+    return parts
+
+
+def parse_grid(items: Sequence[str] | Mapping[str, Sequence[Any]]) -> dict[str, list[Any]]:
+    """``["game.lambda_f=1,2,5", "controller.u_min=[-1],[-2]"]`` -> ``{key: [values]}``.
+
+    Values are parsed by the runner's own YAML reader (:func:`~robustgame.runner.config.safe_load`,
+    so ``1e-3`` is a number, as in a configuration file); commas inside brackets belong to the
+    value. A mapping is checked and returned as lists.
+    """
+    if isinstance(items, Mapping):
+        grid = {str(k): list(v) if isinstance(v, (list, tuple)) else [v] for k, v in items.items()}
+    else:
+        grid = {}
+        for item in items:
+            if "=" not in item:
+                raise ConfigError(f"--grid item {item!r} must look like key.sub=v1,v2,... (e.g. game.lambda_f=1,2,5)")
+            key, raw = item.split("=", 1)
+            key = key.strip()
+            if key in grid:
+                raise ConfigError(f"--grid names {key!r} twice; give all its values in one item: {key}=v1,v2,...")
+            values = []
+            for part in _split_top_level(raw):
+                if not part.strip():
+                    raise ConfigError(f"--grid item {item!r} has an empty value; write {key}=v1,v2,...")
+                try:
+                    values.append(safe_load(part))
+                except yaml.YAMLError as exc:
+                    raise ConfigError(f"--grid item {item!r}: {part!r} is not valid YAML ({exc})") from None
+            grid[key] = values
+    for key, values in grid.items():
+        if not key or not all(key.split(".")):
+            raise ConfigError(f"--grid key {key!r} has an empty part; write key.sub=v1,v2")
+        if key == "seed":
+            raise ConfigError("sweep seeds with --seeds, not --grid seed=...")
+        if not values:
+            raise ConfigError(f"--grid {key}: no values")
+        if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
+            raise ConfigError(f"--grid {key}: a value is given twice ({values})")
+    return grid
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v)) if abs(v) < 1e15 else repr(v)
+    if isinstance(v, (list, tuple)):
+        return "x".join(_fmt_value(x) for x in v)
+    return str(v)
+
+
+def _point_name(values: Mapping[str, Any]) -> str:
+    """A folder name for a grid point: ``game.lambda_f=1__game.lambda_a=2`` (safe characters only)."""
+    if not values:
+        return "base"
+    parts = [f"{k}={_fmt_value(v)}" for k, v in values.items()]
+    return re.sub(r"[^A-Za-z0-9._=+-]", "_", "__".join(parts))
+
+
+# -- the plan -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SweepRun:
+    """One runner call: a grid point and a seed.
+
+    Attributes:
+        point: the grid point's folder name (see :func:`plan_sweep`).
+        values: the point's ``{key: value}``.
+        seed: the run's ``seed``.
+        out_dir: ``DIR/runs/<point>/seed<k>``.
+        config: the validated configuration as plain data (what ``results.json`` records).
+    """
+
+    point: str
+    values: dict[str, Any]
+    seed: int
+    out_dir: Path
+    config: dict[str, Any] = field(repr=False)
+
+    @property
+    def label(self) -> str:
+        return f"{self.point}/seed{self.seed}"
+
+
+@dataclass
+class SweepPlan:
+    """The runs of a sweep (grid points × seeds) and where they go.
+
+    Attributes:
+        out: the sweep's directory.
+        config_path: the base configuration file (``None`` if given as data).
+        overrides: overrides applied to every run, before the grid's.
+        grid: ``{key: [values]}``, in the order given (the first key is the heat map's rows).
+        seeds: the seeds.
+        runs: every run, grid points in product order, seeds innermost.
+        base: the configuration data with ``overrides`` applied, before the grid and the
+            seed (saved in ``sweep.yaml``, so :func:`load_plan` does not need the file again).
+    """
+
+    out: Path
+    config_path: str | None
+    overrides: list[str]
+    grid: dict[str, list[Any]]
+    seeds: list[int]
+    runs: list[SweepRun]
+    base: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def points(self) -> list[tuple[str, dict[str, Any]]]:
+        seen: dict[str, dict[str, Any]] = {}
+        for r in self.runs:
+            seen.setdefault(r.point, r.values)
+        return list(seen.items())
+
+    @property
+    def base_config(self) -> dict[str, Any]:
+        return self.runs[0].config if self.runs else {}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"config_path": self.config_path, "overrides": list(self.overrides), "grid": self.grid,
+                "seeds": list(self.seeds), "points": [p for p, _ in self.points],
+                "n_runs": len(self.runs), "base": self.base}
+
+
+def _plain(cfg: ExperimentConfig) -> dict[str, Any]:
+    # through JSON, as results.json stores it, so configurations compare equal after a round trip
+    return json.loads(json.dumps(cfg.to_dict()))
+
+
+def _as_override(value: Any) -> str:
+    """A grid value as the text of an override that reads back equal (``.inf`` for infinity,
+    which JSON cannot write)."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=1 << 30)
+    return text.removesuffix("\n...\n").strip()
+
+
+def plan_sweep(
+    config: str | Path | Mapping[str, Any],
+    seeds: str | Iterable[int],
+    grid: Sequence[str] | Mapping[str, Sequence[Any]],
+    out: str | Path,
+    overrides: Sequence[str] = (),
+) -> SweepPlan:
+    """Every grid point × seed as a validated configuration (errors surface here, before any run).
+
+    Args:
+        config: a YAML configuration file, or its contents as a mapping.
+        seeds: see :func:`parse_seeds`; each run's top-level ``seed`` (which also seeds the
+            dataset unless the dataset section sets its own ``seed``).
+        grid: see :func:`parse_grid`; the sweep runs the Cartesian product of the values.
+        out: the sweep's directory.
+        overrides: ``key.sub=value`` applied to every run before the grid's values.
+
+    Raises:
+        ConfigError: a bad seed list, grid, override or resulting configuration (with the
+            grid point that produced it).
+    """
+    seed_list = parse_seeds(seeds)
+    grid_d = parse_grid(grid)
+    overrides = list(overrides)
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        if key == "seed":
+            raise ConfigError("the sweep sets each run's seed from --seeds; remove the seed=... override")
+        if key in grid_d:
+            raise ConfigError(f"{key} is both swept (--grid) and overridden ({item}); keep one")
+    if isinstance(config, Mapping):
+        data, config_path = dict(config), None
+    else:  # the reader `robustgame run` uses (YAML 1.2 floats, no aliases, named errors)
+        data, config_path = read_config_file(config), str(config)
+    base = apply_overrides(data, overrides)
+    out = Path(out).absolute()  # workers need not share this process's working directory
+    keys = list(grid_d)
+    runs: list[SweepRun] = []
+    names: dict[str, int] = {}
+    for combo in itertools.product(*(grid_d[k] for k in keys)):
+        values = dict(zip(keys, combo))
+        name = _point_name(values)
+        if name in names:  # two values that differ only in characters the folder name drops
+            names[name] += 1
+            name = f"{name}__{names[name]}"
+        else:
+            names[name] = 0
+        point_data = apply_overrides(base, [f"{k}={_as_override(v)}" for k, v in values.items()])
+        for seed in seed_list:
+            d = dict(point_data)
+            d["seed"] = seed
+            try:
+                cfg = config_from_dict(d)
+            except ConfigError as exc:
+                raise ConfigError(f"grid point {name}, seed {seed}: {exc}") from None
+            runs.append(SweepRun(name, values, seed, out / "runs" / name / f"seed{seed}", _plain(cfg)))
+    return SweepPlan(out, config_path, overrides, grid_d, seed_list, runs, json.loads(json.dumps(base)))
+
+
+def load_plan(out: str | Path) -> SweepPlan:
+    """The plan of the sweep in ``out``, from its ``sweep.yaml`` (configuration, overrides,
+    grid and seeds as they were started), so a sweep continues even after its configuration
+    file has changed or moved."""
+    path = Path(out) / _PLAN_FILE
+    if not path.is_file():
+        raise ConfigError(f"{path} does not exist: is {out} the --out directory of a sweep? "
+                          f"(to start one, give a configuration file, --seeds and --grid)")
+    saved = read_config_file(path)
+    if not isinstance(saved.get("base"), Mapping):
+        raise ConfigError(f"{path} does not hold a sweep's plan (no 'base' configuration); start it again "
+                          f"with its configuration file")
+    plan = plan_sweep(saved["base"], saved["seeds"], saved["grid"], out)
+    plan.config_path, plan.overrides = saved.get("config_path"), list(saved.get("overrides") or [])
+    return plan
+
+
+# -- the state of one run on disk ------------------------------------------------------------
+def run_state(out_dir: str | Path, config: Mapping[str, Any] | None = None) -> str:
+    """What a run folder holds: ``"finished"``, ``"failed"``, ``"resumable"`` or ``"new"``
+    (see :meth:`RunDir.state <robustgame.runner.rundir.RunDir.state>`).
+
+    Raises:
+        RunFolderError: the folder holds a run of another configuration (a different sweep in
+            the same ``DIR``): choose another ``--out``, or delete the folder.
+    """
+    return RunDir(out_dir).state(config)
+
+
+def is_finished(out_dir: str | Path, config: Mapping[str, Any] | None = None) -> bool:
+    """Whether ``out_dir`` holds a complete ``results.json`` (of ``config``, if given)."""
+    try:
+        return run_state(out_dir, config) == "finished"
+    except RobustGameError:
+        return False
+
+
+def _clear(out: Path) -> None:
+    """Remove what an unusable earlier attempt left (a failure, a half-started run); never the
+    folder of a run that a live process holds."""
+    holder = RunDir(out).holder()
+    if holder is not None:
+        raise RunLockedError(f"{out} is in use by {holder}; is another sweep running in the same DIR?")
+    if out.is_dir():
+        shutil.rmtree(out)
+
+
