@@ -93,18 +93,17 @@ pretrained = copy.deepcopy(forecaster)
 # As in the paper's Robust scheme, the game is played on the original training set plus
 # copies of its histories that the adversary may perturb (the same number of added examples
 # as a Data Added or Random baseline gets); the original rows stay clean.
-# :class:`~robustgame.runner.train.MaskedAdversary` applies the adversary only to the rows
-# flagged in ``adv_mask``. The truth's plan depends on neither player, so its cost is
+# :class:`~robustgame.costs.GameCost` applies the adversary only to the rows flagged in
+# ``adv_mask`` (the others keep their clean history and pay no penalty). The truth's plan depends on neither player, so its cost is
 # computed once and stored under ``("game", "control_true_plan")``, where
 # :class:`~robustgame.costs.GameCost` reuses it.
-from robustgame.runner.train import ADV_MASK, MaskedAdversary  # noqa: E402
 
 robust_set = torch.cat([train, train.clone()])
-robust_set[ADV_MASK] = torch.arange(2 * N) >= N
+robust_set[keys.ADV_MASK] = torch.arange(2 * N) >= N
 with torch.no_grad():
     _, u_true = controller.solve(robust_set[keys.X0], robust_set[keys.FUTURE])
     robust_set[keys.COST_TRUE_PLAN] = controller.control_cost(u_true, robust_set[keys.X0], robust_set[keys.FUTURE])
-game = rg.GameCost(forecaster, MaskedAdversary(adversary), controller, lambda_f=2.0, lambda_a=2.0, **scales)
+game = rg.GameCost(forecaster, adversary, controller, lambda_f=2.0, lambda_a=2.0, **scales)
 
 # %%
 # The forecaster minimises 𝒥, the adversary maximises it. A solver is used like a torch

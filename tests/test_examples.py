@@ -131,7 +131,7 @@ def test_02_custom_forecaster_is_registered_and_trained(run_example):
         robust_set = g["robust_set"]
         with torch.no_grad():
             out = g["game"](robust_set)
-        clean = ~robust_set[g["ADV_MASK"]]
+        clean = ~robust_set[keys.ADV_MASK]
         assert torch.equal(out[keys.HISTORY_ADV][clean], robust_set[keys.HISTORY][clean])
         assert (out[keys.HISTORY_ADV][~clean] != robust_set[keys.HISTORY][~clean]).any()
         # the reported clean OoD cost of the robust forecaster, recomputed with a NumPy rollout

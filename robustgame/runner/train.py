@@ -24,38 +24,13 @@ from robustgame.errors import InvalidInputError
 from robustgame.runner.config import GameConfig, InnerMaxConfig, TrainConfig
 from robustgame.runner.selection import Selection
 
-__all__ = ["ADV_MASK", "MaskedAdversary", "MSETrainer", "GameTrainer", "InnerMaxTrainer", "true_plan_costs",
+__all__ = ["ADV_MASK", "MSETrainer", "GameTrainer", "InnerMaxTrainer", "true_plan_costs",
            "forecast_mse"]
 
-#: Per-row flag ``[N]`` (bool) of the Robust scheme's training set: True for the rows the
-#: adversary perturbs (the added examples), False for the original rows, which it leaves clean.
-ADV_MASK = "adv_mask"
-
-
-class MaskedAdversary(TensorDictModuleBase):
-    """Apply an adversary only to the rows flagged in ``adv_mask`` (all rows if absent).
-
-    The Robust scheme trains on the original set plus ``n_added`` adversarially perturbed
-    copies of training histories; this wrapper lets one :class:`~robustgame.costs.GameCost`
-    evaluate 𝒥 on that union, with s_H^adv = s_H (no penalty) on the original rows.
-    """
-
-    def __init__(self, adversary: TensorDictModuleBase, mask_key: str = ADV_MASK) -> None:
-        super().__init__()
-        self.adversary = adversary
-        self.mask_key = mask_key
-        self.in_keys = list(adversary.in_keys) + [mask_key]
-        self.out_keys = list(adversary.out_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        history_key = self.adversary.in_keys[0]
-        history = tensordict.get(history_key)
-        perturbed = self.adversary(tensordict.clone(recurse=False)).get(self.adversary.out_keys[0])
-        mask = tensordict.get(self.mask_key, None)
-        if mask is not None:
-            perturbed = torch.where(mask.reshape(-1, *([1] * (history.ndim - 1))), perturbed, history)
-        tensordict.set(self.out_keys[0], perturbed)
-        return tensordict
+#: Per-row flag ``[N]`` (bool) of the robust schemes' training sets: True for the rows the
+#: adversary perturbs (the added examples), False for the original rows, which
+#: :class:`~robustgame.costs.GameCost` leaves clean whatever the adversary.
+ADV_MASK = keys.ADV_MASK
 
 
 def forecast_mse(forecaster: TensorDictModuleBase, td: TensorDictBase, future_std: torch.Tensor) -> torch.Tensor:
@@ -159,7 +134,7 @@ class GameTrainer:
     fall below ``cfg.tol``.
 
     Args:
-        game_cost: 𝒥 (its adversary should be a :class:`MaskedAdversary`).
+        game_cost: 𝒥 with the network adversary (rows with ``adv_mask`` False stay clean).
         solver: a registered game solver over the forecaster's and adversary's parameters.
         data: the Robust training set ``[N]`` with ``adv_mask`` and the precomputed
             ``("game", "control_true_plan")``.

@@ -7,8 +7,6 @@ the adversary may perturb) is registered for the module and run end to end at a 
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 
 import numpy as np
 import pytest
@@ -105,18 +103,7 @@ def test_the_multichannel_costs_match_an_independent_recomputation(rc):
     assert (np.abs(a - o) > 10 * tolerance(o)).any()
 
 
-# -- MaskedAdversary (the wrapper that lets the game perturb only the added rows) -----------------
-def _find(name: str):
-    """The runner's class ``name``, wherever in robustgame.runner it lives now."""
-    import robustgame.runner as pkg
-
-    for mod in pkgutil.iter_modules(pkg.__path__, pkg.__name__ + "."):
-        obj = getattr(importlib.import_module(mod.name), name, None)
-        if obj is not None:
-            return obj
-    pytest.fail(f"robustgame.runner has no {name}; update this test to its successor")
-
-
+# -- the row mask: the robust schemes perturb only the added rows (GameCost's adv_mask) --------
 class _AddOne(TensorDictModuleBase):
     """history_adv = history + 1 on every row and channel."""
 
@@ -128,29 +115,34 @@ class _AddOne(TensorDictModuleBase):
         return td
 
 
-def test_masked_adversary_perturbs_only_the_flagged_rows():
-    masked_cls = _find("MaskedAdversary")
-    wrapped = masked_cls(_AddOne())
+def _game(adversary, H=4, p=3):
+    forecaster = rg.make("forecaster", "mlp", history_len=H, in_channels=p, horizon=H, out_channels=1, hidden_size=8)
+    controller = rg.make("controller", "lq_tracking", A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=H)
+    return rg.GameCost(forecaster, adversary, controller, lambda_f=1.0, lambda_a=1.0)
+
+
+def test_the_game_perturbs_only_the_flagged_rows():
     history = torch.randn(5, 4, 3)
     history[0, 0, 0] = -0.0  # a copy, not x + 0, keeps the sign of zero
     flags = torch.tensor([False, True, False, True, True])
-    td = TensorDict({"history": history.clone(), "adv_mask": flags}, batch_size=[5])
-    out = wrapped(td).get("history_adv")
-    assert torch.equal(out[flags], history[flags] + 1.0), "a flagged row was not perturbed"
-    assert torch.equal(out[~flags], history[~flags]), "a row without the adv_mask flag was perturbed"
-    assert torch.signbit(out[0, 0, 0])
-    assert torch.equal(td.get("history"), history)  # the input history is not changed in place
+    batch = {"history": history.clone(), "future": torch.randn(5, 4, 1), "x0": torch.ones(5, 1)}
+    out = _game(_AddOne())(TensorDict({**batch, "adv_mask": flags}, batch_size=[5]))
+    h = out.get("history_adv")
+    assert torch.equal(h[flags], history[flags] + 1.0), "a flagged row was not perturbed"
+    assert torch.equal(h[~flags], history[~flags]), "a row without the adv_mask flag was perturbed"
+    assert torch.signbit(h[0, 0, 0])
+    pen = out.get(("game", "perturbation_penalty"))
+    assert (pen[~flags] == 0).all() and (pen[flags] < 0).all()
     # without flags, every row is perturbed
-    td = TensorDict({"history": history.clone()}, batch_size=[5])
-    assert torch.equal(wrapped(td).get("history_adv"), history + 1.0)
+    out = _game(_AddOne())(TensorDict(batch, batch_size=[5]))
+    assert torch.equal(out.get("history_adv"), history + 1.0)
     # and with a registered adversary: the flagged rows get exactly what the adversary gives them
     torch.manual_seed(0)
     adv = rg.make("adversary", "mlp", history_len=4, in_channels=3, channel_mask=[2], hidden_size=8)
     with torch.no_grad():
-        for p in adv.parameters():
-            p.add_(0.1 * torch.randn_like(p))
-    td = TensorDict({"history": history.clone(), "adv_mask": flags}, batch_size=[5])
-    got = masked_cls(adv)(td).get("history_adv")
+        for prm in adv.parameters():
+            prm.add_(0.1 * torch.randn_like(prm))
+    got = _game(adv)(TensorDict({**batch, "adv_mask": flags}, batch_size=[5])).get("history_adv")
     want = perturb(adv, history)
     assert not torch.equal(want, history)
     assert torch.equal(got[flags], want[flags]) and torch.equal(got[~flags], history[~flags])

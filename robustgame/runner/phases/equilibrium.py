@@ -16,7 +16,6 @@ from robustgame import keys
 from robustgame.runner.build import seed_for
 from robustgame.runner.phases.base import RunContext, log
 from robustgame.runner.phases.game import _training_set
-from robustgame.runner.train import MaskedAdversary
 
 __all__ = ["Equilibrium"]
 
@@ -44,7 +43,7 @@ class Equilibrium:
 
         f = exp.forecaster(ctx.state["models"]["robust"], eval_mode=True)
         adversary = exp.adversary(ctx.state["models"]["adversary"], eval_mode=True)
-        game_cost = exp.game_cost(f, MaskedAdversary(adversary))
+        game_cost = exp.game_cost(f, adversary)
         sub, k = self._subsample(ctx, _training_set(exp, "robust"))
         torch.manual_seed(seed_for(cfg.seed, "equilibrium"))
 

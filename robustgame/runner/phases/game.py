@@ -15,7 +15,7 @@ from robustgame.runner.evaluate import attack_histories, per_sample_costs, prepa
 from robustgame.runner.phases.base import RunContext
 from robustgame.runner.schemes import scheme_training_set
 from robustgame.runner.selection import Selection
-from robustgame.runner.train import GameTrainer, InnerMaxTrainer, MaskedAdversary, true_plan_costs
+from robustgame.runner.train import GameTrainer, InnerMaxTrainer, true_plan_costs
 
 __all__ = ["RobustGame", "RobustPGD", "validation_score", "UnboundedAdversaryWarning"]
 
@@ -103,7 +103,7 @@ class RobustGame:
                           UnboundedAdversaryWarning, stacklevel=2)
         f = exp.forecaster(ctx.state["models"]["pretrained"])
         adversary = exp.adversary()
-        game_cost = exp.game_cost(f, MaskedAdversary(adversary))
+        game_cost = exp.game_cost(f, adversary)
         solver = build_solver(exp.cfg, f, adversary)
         trainer = GameTrainer(game_cost, solver, _training_set(exp, self.name), exp.cfg.game,
                               seed_for(exp.cfg.seed, "robust-batches"))
