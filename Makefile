@@ -6,7 +6,7 @@ PIP    := $(PY) -m pip
 # torch is pinned to the CPU build through constraints.txt (pyproject.toml keeps a range for users)
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench docs clean
+.PHONY: install demo test test-slow bench reproduce docs clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,15 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/mpc.py
+	$(PY) benchmarks/game.py
+
+# Both paper experiments, every scheme (the paper's four, robust_pgd, oracle), seeds 0-4, on
+# Ray on this machine; each sweep writes runs/<name>/summary.md (docs/reproduction.md quotes them)
+SEEDS ?= 0-4
+reproduce: $(STAMP)
+	$(PY) -m robustgame.cli sweep configs/arima.yaml --seeds $(SEEDS) --out runs/reproduce_arima --cpus-per-task 1
+	$(PY) -m robustgame.cli sweep configs/lane_change.yaml --seeds $(SEEDS) --out runs/reproduce_lane_change --cpus-per-task 1
+	$(PY) -m robustgame.cli sweep configs/lane_change_residual.yaml --seeds $(SEEDS) --out runs/reproduce_lane_change_residual --cpus-per-task 1
 
 docs: $(STAMP)
 	$(PIP) install --quiet -c constraints.txt -e ".[dev,sweep,docs]"

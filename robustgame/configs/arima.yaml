@@ -81,7 +81,8 @@ pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster agai
   steps: 7               # K projected sign-gradient ascent steps on J per outer step, random start
   step_size: null        # 2.5 * bound / K (Madry et al.)
   restarts: 1
-  batch_size: null       # full batch
+  batch_size: 1000       # rows per outer step (of 8000): a compute choice made before any result was seen;
+                         # each step then costs what a full-batch step of arima_quick does
 
 attack:                  # the `attack` condition: a fresh per-sample attack on each frozen forecaster
   steps: 50              # box |delta| <= adversary.bound * sigma_H, -lambda_a |delta|^2 inside

@@ -284,7 +284,10 @@ class ExperimentConfig:
         seed: seeds torch, NumPy and Python's ``random``, and the dataset unless it sets its own.
         device: torch device of the models and data.
         dtype: ``float32`` or ``float64`` for data and models.
-        threads: ``torch.set_num_threads`` (``None``: torch's default).
+        threads: ``torch.set_num_threads`` for the run (default 1; ``None``: torch's default, one
+            per core). One thread, because on a shared 2-core machine a second thread makes every
+            small operation wait for a busy core: ``mpc_native`` at N = 1000 took 54 ms with one
+            thread and 2 s (up to 7 s) with two (``benchmarks/results/game.md``).
         dataset, forecaster, adversary, controller, solver: registered components.
         real: optional separate dataset for the ``real`` test condition (its ``"test"`` split,
             else its first); without it, ``real`` is the main dataset's ``"real"`` split.
@@ -301,7 +304,7 @@ class ExperimentConfig:
     seed: int = 0
     device: str = "cpu"
     dtype: Literal["float32", "float64"] = "float32"
-    threads: int | None = None
+    threads: int | None = 1
     real: Component | None = None
     pretrain: TrainConfig = field(default_factory=TrainConfig)
     finetune: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20))

@@ -129,23 +129,12 @@ class MSETrainer:
         self.log = {k: list(v) for k, v in state["log"].items()}
 
 
-class GameTrainer:
-    """The robust game: ``cfg.iterations`` solver steps on 𝒥, or fewer if both gradient norms
-    fall below ``cfg.tol``.
+class _OuterLoop:
+    """What both game trainers share: the step count, the log, model selection, and the
+    checkpoint of the players (:meth:`players`) plus each trainer's own state (:meth:`_state`)."""
 
-    Args:
-        game_cost: 𝒥 with the network adversary (rows with ``adv_mask`` False stay clean).
-        solver: a registered game solver over the forecaster's and adversary's parameters.
-        data: the Robust training set ``[N]`` with ``adv_mask`` and the precomputed
-            ``("game", "control_true_plan")``.
-        cfg: the game section.
-        seed: seeds the minibatch generator (unused for full-batch play).
-    """
-
-    def __init__(self, game_cost: GameCost, solver, data: TensorDict, cfg: GameConfig, seed: int,
-                 selection: Selection | None = None) -> None:
+    def __init__(self, game_cost: GameCost, data: TensorDict, cfg, seed: int, selection: Selection | None) -> None:
         self.game_cost = game_cost
-        self.solver = solver
         self.data = data
         self.cfg = cfg
         self.generator = torch.Generator().manual_seed(seed)
@@ -154,6 +143,10 @@ class GameTrainer:
         self.stopped_at: int | None = None
         self.selection = selection
         self.log: dict[str, list[float]] = {}
+
+    def players(self) -> dict[str, torch.nn.Module]:
+        """The modules that train (and that selection keeps)."""
+        return {"forecaster": self.game_cost.forecaster}
 
     @property
     def total(self) -> int:
@@ -169,6 +162,69 @@ class GameTrainer:
 
     def _batch(self) -> TensorDict:
         return _draw_batch(self.data, self.cfg.batch_size, self.generator)
+
+    def _record(self, row: dict[str, float], what: str) -> dict[str, float]:
+        _check_finite(row.get("game_cost", 0.0), what, self.iteration)
+        for k in set(self.log) | set(row):
+            self.log.setdefault(k, [float("nan")] * (self.iteration - 1)).append(row.get(k, float("nan")))
+        _select(self, row)
+        return row
+
+    def snapshot(self) -> dict[str, Any]:
+        """The players' parameters now (what model selection keeps of an iterate)."""
+        return {name: m.state_dict() for name, m in self.players().items()}
+
+    def finalize(self) -> None:
+        """Load the iterate that model selection chose (no-op without selection)."""
+        if self.selection is not None and self.selection.best_state is not None:
+            for name, m in self.players().items():
+                m.load_state_dict(self.selection.best_state[name])
+
+    def _state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_state(self, state: dict[str, Any]) -> None:
+        pass
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"iteration": self.iteration, "converged_at": self.converged_at, "stopped_at": self.stopped_at,
+                **self.snapshot(), "generator": self.generator.get_state(), "log": self.log,
+                "selection": None if self.selection is None else self.selection.state_dict(), **self._state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.converged_at = None if state.get("converged_at") is None else int(state["converged_at"])
+        self.stopped_at = None if state.get("stopped_at") is None else int(state["stopped_at"])
+        for name, m in self.players().items():
+            m.load_state_dict(state[name])
+        self.generator.set_state(state["generator"])
+        self.log = {k: list(v) for k, v in state["log"].items()}
+        if self.selection is not None and state.get("selection") is not None:
+            self.selection.load_state_dict(state["selection"])
+        self._load_state(state)
+
+
+class GameTrainer(_OuterLoop):
+    """The robust game: ``cfg.iterations`` solver steps on 𝒥, or fewer if both gradient norms
+    fall below ``cfg.tol`` (or model selection stops it).
+
+    Args:
+        game_cost: 𝒥 with the network adversary (rows with ``adv_mask`` False stay clean).
+        solver: a registered game solver over the forecaster's and adversary's parameters.
+        data: the Robust training set ``[N]`` with ``adv_mask`` and the precomputed
+            ``("game", "control_true_plan")``.
+        cfg: the game section.
+        seed: seeds the minibatch generator (unused for full-batch play).
+        selection: optional model selection on validation data.
+    """
+
+    def __init__(self, game_cost: GameCost, solver, data: TensorDict, cfg: GameConfig, seed: int,
+                 selection: Selection | None = None) -> None:
+        super().__init__(game_cost, data, cfg, seed, selection)
+        self.solver = solver
+
+    def players(self) -> dict[str, torch.nn.Module]:
+        return {"forecaster": self.game_cost.forecaster, "adversary": self.game_cost.adversary}
 
     def step(self) -> dict[str, float]:
         """One solver step; returns the solver's log (𝒥, both gradient norms, ...)."""
@@ -190,48 +246,20 @@ class GameTrainer:
             for k, v in stats().items():
                 if k in ("active_share", "fallback_rows", "pdas_iterations") and _is_number(v):
                     row[f"controller_{k}"] = float(v)
-        _check_finite(row.get("game_cost", 0.0), "the game cost 𝒥", self.iteration)
-        for k in set(self.log) | set(row):
-            self.log.setdefault(k, [float("nan")] * (self.iteration - 1)).append(row.get(k, float("nan")))
         tol = self.cfg.tol
         if (tol is not None and self.iteration >= self.cfg.min_iterations
                 and row.get("grad_norm_min", math.inf) < tol and row.get("grad_norm_max", math.inf) < tol):
             self.converged_at = self.iteration
-        _select(self, row)
-        return row
+        return self._record(row, "the game cost 𝒥")
 
-    def snapshot(self) -> dict[str, Any]:
-        """The players' parameters now (what model selection keeps of an iterate)."""
-        return {"forecaster": self.game_cost.forecaster.state_dict(),
-                "adversary": self.game_cost.adversary.state_dict()}
+    def _state(self) -> dict[str, Any]:
+        return {"solver": self.solver.state_dict()}
 
-    def finalize(self) -> None:
-        """Load the iterate that model selection chose (no-op without selection)."""
-        if self.selection is not None and self.selection.best_state is not None:
-            self.game_cost.forecaster.load_state_dict(self.selection.best_state["forecaster"])
-            self.game_cost.adversary.load_state_dict(self.selection.best_state["adversary"])
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"iteration": self.iteration, "converged_at": self.converged_at, "stopped_at": self.stopped_at,
-                "forecaster": self.game_cost.forecaster.state_dict(),
-                "adversary": self.game_cost.adversary.state_dict(),
-                "solver": self.solver.state_dict(), "generator": self.generator.get_state(), "log": self.log,
-                "selection": None if self.selection is None else self.selection.state_dict()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.iteration = int(state["iteration"])
-        self.converged_at = None if state["converged_at"] is None else int(state["converged_at"])
-        self.stopped_at = None if state.get("stopped_at") is None else int(state["stopped_at"])
-        self.game_cost.forecaster.load_state_dict(state["forecaster"])
-        self.game_cost.adversary.load_state_dict(state["adversary"])
+    def _load_state(self, state: dict[str, Any]) -> None:
         self.solver.load_state_dict(state["solver"])
-        self.generator.set_state(state["generator"])
-        self.log = {k: list(v) for k, v in state["log"].items()}
-        if self.selection is not None and state.get("selection") is not None:
-            self.selection.load_state_dict(state["selection"])
 
 
-class InnerMaxTrainer:
+class InnerMaxTrainer(_OuterLoop):
     """The forecaster against the per-sample inner maximisation (the ``robust_pgd`` scheme).
 
     Each step: draw the batch; ``game_cost`` (whose adversary is a per-sample maximiser)
@@ -249,35 +277,15 @@ class InnerMaxTrainer:
 
     def __init__(self, game_cost: GameCost, data: TensorDict, cfg: InnerMaxConfig, seed: int,
                  selection: Selection | None = None) -> None:
-        self.game_cost = game_cost
-        self.data = data
-        self.cfg = cfg
+        super().__init__(game_cost, data, cfg, seed, selection)
         self.optimizer = torch.optim.Adam(game_cost.forecaster.parameters(), lr=cfg.lr)
-        self.generator = torch.Generator().manual_seed(seed)
-        self.iteration = 0
-        self.stopped_at: int | None = None
-        self.converged_at: int | None = None
-        self.selection = selection
-        self.log: dict[str, list[float]] = {}
-
-    @property
-    def total(self) -> int:
-        return self.cfg.iterations
-
-    @property
-    def position(self) -> int:
-        return self.iteration
-
-    @property
-    def done(self) -> bool:
-        return self.iteration >= self.total or self.stopped_at is not None
 
     def step(self) -> dict[str, float]:
-        """One outer step; returns 𝒥 at δ*, the forecaster's gradient norm and the share of
-        attacked values on the box's boundary."""
+        """One outer step; returns 𝒥 at δ*, the forecaster's gradient norm, the regret and the
+        perturbation penalty."""
         forecaster = self.game_cost.forecaster
         forecaster.train()
-        batch = _draw_batch(self.data, self.cfg.batch_size, self.generator)
+        batch = self._batch()
         t0 = time.perf_counter()
         out = self.game_cost(batch)
         loss = out.get(keys.LOSS_GAME)
@@ -290,39 +298,18 @@ class InnerMaxTrainer:
                "regret": float(out.get(keys.REGRET).detach().mean()),
                "perturbation_penalty": float(out.get(keys.PERTURBATION_PENALTY).detach().mean()),
                "step_time_s": time.perf_counter() - t0}
-        _check_finite(row["game_cost"], "the game cost 𝒥 at the inner maximiser", self.iteration)
-        for k in set(self.log) | set(row):
-            self.log.setdefault(k, [float("nan")] * (self.iteration - 1)).append(row.get(k, float("nan")))
-        _select(self, row)
-        return row
+        return self._record(row, "the game cost 𝒥 at the inner maximiser")
 
-    def snapshot(self) -> dict[str, Any]:
-        return {"forecaster": self.game_cost.forecaster.state_dict()}
-
-    def finalize(self) -> None:
-        if self.selection is not None and self.selection.best_state is not None:
-            self.game_cost.forecaster.load_state_dict(self.selection.best_state["forecaster"])
-
-    def state_dict(self) -> dict[str, Any]:
+    def _state(self) -> dict[str, Any]:
         inner = getattr(self.game_cost.adversary, "generator", None)  # the maximiser's random starts
-        return {"iteration": self.iteration, "stopped_at": self.stopped_at,
-                "forecaster": self.game_cost.forecaster.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "generator": self.generator.get_state(), "log": self.log,
-                "inner_generator": None if inner is None else inner.get_state(),
-                "selection": None if self.selection is None else self.selection.state_dict()}
+        return {"optimizer": self.optimizer.state_dict(),
+                "inner_generator": None if inner is None else inner.get_state()}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.iteration = int(state["iteration"])
-        self.stopped_at = None if state.get("stopped_at") is None else int(state["stopped_at"])
-        self.game_cost.forecaster.load_state_dict(state["forecaster"])
+    def _load_state(self, state: dict[str, Any]) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
-        self.generator.set_state(state["generator"])
-        self.log = {k: list(v) for k, v in state["log"].items()}
         inner = getattr(self.game_cost.adversary, "generator", None)
         if inner is not None and state.get("inner_generator") is not None:
             inner.set_state(state["inner_generator"])
-        if self.selection is not None and state.get("selection") is not None:
-            self.selection.load_state_dict(state["selection"])
 
 
 def _draw_batch(data: TensorDict, batch_size: int | None, generator: torch.Generator) -> TensorDict:
