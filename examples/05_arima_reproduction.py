@@ -3,10 +3,11 @@ A quick ARIMA reproduction
 ==========================
 
 The runner carries out the paper's whole procedure from one configuration: pre-train a
-forecaster with MSE, train the four schemes (Original, Data Added, Random, Robust) with the
-same number of added examples, evaluate each on the Original, OoD, Synthetic Adversarial
-(and real-series) test sets, compare Robust with each baseline (improvement of the mean and a
-paired Wilcoxon signed-rank test), and check the equilibrium the game reached.
+forecaster with MSE, train the paper's four schemes (Original, Data Added, Random, Robust) and
+Robust (PGD), the forecaster trained against a per-sample inner maximisation, with the same
+number of added examples; evaluate each on the Original, OoD, Synthetic Adversarial and fresh
+attack test sets; compare both robust schemes with each baseline (improvement of the mean and a
+paired Wilcoxon signed-rank test), and check the equilibria they reached.
 
 ``robustgame run configs/arima_quick.yaml --out runs/arima_quick`` does this from the command
 line (``make demo``). Here the same happens through the Python API, at a much smaller size so
@@ -40,12 +41,15 @@ CONFIG = Path(robustgame.__file__).resolve().parents[1] / "configs" / "arima_qui
 if TINY:
     overrides = ["dataset.n_train=32", "dataset.n_test=16", "dataset.n_ood=16", "dataset.n_extra=32",
                  "forecaster.hidden_size=8", "adversary.hidden_size=8", "pretrain.epochs=3",
-                 "finetune.epochs=2", "game.iterations=3", "equilibrium.enabled=false",
-                 "real=null", "evaluation.conditions=[original, ood, adversarial]"]
+                 "finetune.epochs=2", "game.iterations=3", "pgd.iterations=3", "attack.steps=5",
+                 "attack.restarts=1", "equilibrium.enabled=false", "selection.data=null"]
 else:
     overrides = ["dataset.n_train=256", "dataset.n_test=128", "dataset.n_ood=128", "dataset.n_extra=256",
                  "forecaster.hidden_size=32", "adversary.hidden_size=32", "pretrain.epochs=60",
-                 "finetune.epochs=20", "game.iterations=60", "equilibrium.n_samples=64"]
+                 "finetune.epochs=20", "game.iterations=60", "pgd.iterations=60", "attack.steps=20",
+                 "equilibrium.n_samples=64", "selection.data={split: extra, dataset: {seed: 1000, n_extra: 64}}"]
+overrides += ["schemes.run=[original, data_added, random, robust, robust_pgd]", "real=null",
+              "evaluation.conditions=[original, ood, adversarial, attack]", "evaluation.extra={}"]
 cfg = load_config(CONFIG, overrides)
 print(f"{cfg.name}: {cfg.dataset.name} {cfg.dataset.args}")
 print(f"forecaster {cfg.forecaster.name}, adversary {cfg.adversary.name}, controller {cfg.controller.name}, "
@@ -83,6 +87,10 @@ random_ood = np.array(schemes["random"]["ood"]["per_sample"])
 p_scipy = stats.wilcoxon(robust_ood, random_ood).pvalue
 print(f"Robust vs Random on OoD: {results['improvement_pct']['random']['ood']:+.2f} %, "
       f"p = {results['wilcoxon_p']['random']['ood']:.3g} (scipy again: {p_scipy:.3g})")
+pgd = results["comparisons"]["robust_pgd"]
+print("Robust (PGD) vs each baseline under the fresh attack: "
+      + ", ".join(f"{b} {pgd[b]['attack']['improvement_pct']:+.1f} % (p = {pgd[b]['attack']['wilcoxon_p']:.2g})"
+                  for b in pgd))
 
 # %%
 # The figure of the paper's Fig. 3
@@ -95,7 +103,8 @@ for k, (scheme, row) in enumerate(schemes.items()):
     means = np.array([row[c]["mean"] for c in conditions])
     lo = means - np.array([row[c]["ci95"][0] for c in conditions])
     hi = np.array([row[c]["ci95"][1] for c in conditions]) - means
-    ax.bar(np.arange(len(conditions)) + (k - 1.5) * width, means, width, yerr=[lo, hi], capsize=3, label=scheme)
+    offset = (k - (len(schemes) - 1) / 2) * width
+    ax.bar(np.arange(len(conditions)) + offset, means, width, yerr=[lo, hi], capsize=3, label=scheme)
 ax.set_xticks(range(len(conditions)), conditions)
 ax.set(ylabel="mean overall cost", yscale="log", title="cost per scheme and test condition (95 % CI)")
 ax.legend(fontsize=8)

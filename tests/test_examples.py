@@ -190,9 +190,9 @@ def test_05_runner_results_are_consistent(run_example):
     results, out_dir = g["results"], g["out_dir"]
     for name in ("results.json", "table.md", "costs.png", "trajectories.png", "training.png"):
         assert (out_dir / name).is_file(), name
-    assert set(results["schemes"]) == {"original", "data_added", "random", "robust"}
+    assert set(results["schemes"]) == {"original", "data_added", "random", "robust", "robust_pgd"}
     for scheme, row in results["schemes"].items():
-        assert set(row) == {"original", "ood", "adversarial"}
+        assert set(row) == {"original", "ood", "adversarial", "attack"}
         for cond, entry in row.items():
             a = np.asarray(entry["per_sample"])
             assert len(a) == 16 and np.isfinite(a).all()
@@ -207,6 +207,13 @@ def test_05_runner_results_are_consistent(run_example):
             p = 1.0 if np.all(r == b) else stats.wilcoxon(r, b).pvalue
             assert results["wilcoxon_p"][base][cond] == pytest.approx(p, rel=1e-9)
     assert g["p_scipy"] == pytest.approx(results["wilcoxon_p"]["random"]["ood"], rel=1e-9)
+    # the fresh attack raises every scheme's cost above its clean one
+    for scheme, row in results["schemes"].items():
+        assert row["attack"]["mean"] > row["original"]["mean"], scheme
+    pgd = results["comparisons"]["robust_pgd"]
+    r = np.asarray(results["schemes"]["robust_pgd"]["attack"]["per_sample"])
+    b = np.asarray(results["schemes"]["original"]["attack"]["per_sample"])
+    assert pgd["original"]["attack"]["wilcoxon_p"] == pytest.approx(stats.wilcoxon(r, b).pvalue, rel=1e-9)
 
 
 def test_06_lane_change_plans_are_consistent(run_example):
