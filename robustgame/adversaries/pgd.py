@@ -46,8 +46,8 @@ class PGDAdversary(PerSampleAdversary):
         norm: ``"sign"`` (default) or ``"l2"``.
         adaptive: step control as described above (default True).
         seed: seeds the generator of the random starts (the sequence continues across calls).
-        (history_len, in_channels, channel_mask, history_mean, history_std, in_keys, out_keys:
-        see :class:`~robustgame.adversaries.base.AdversaryBase`)
+        history_len, in_channels, channel_mask, history_mean, history_std, in_keys, out_keys:
+            see :class:`~robustgame.adversaries.base.AdversaryBase`.
 
     Example::
 

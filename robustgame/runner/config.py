@@ -41,20 +41,9 @@ from robustgame.runner.sections import (  # noqa: F401 - the schema, re-exported
 )
 from robustgame.runner.yaml_io import dump_config, read_config_file, safe_load  # noqa: F401 - re-exported
 
+# The schema (ExperimentConfig and its sections, SCHEMES, CONDITIONS, ...) is documented in
+# robustgame.runner.sections and importable from here too.
 __all__ = [
-    "SCHEMES",
-    "BASELINES",
-    "CONDITIONS",
-    "COMPONENT_SECTIONS",
-    "DERIVED_ARGS",
-    "Component",
-    "TrainConfig",
-    "GameConfig",
-    "SchemesConfig",
-    "EvaluationConfig",
-    "EquilibriumConfig",
-    "CheckpointConfig",
-    "ExperimentConfig",
     "load_config",
     "config_from_dict",
     "parse_overrides",
