@@ -26,7 +26,7 @@ from typing import Any, Mapping
 from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
 from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE
 from robustgame.runner import stats
-from robustgame.runner.rundir import RESULT_KEYS, RunDir
+from robustgame.runner.rundir import RESULT_KEYS, RunDir, config_as_json
 
 __all__ = ["compare", "build_results", "format_table", "load_results", "RESULT_KEYS"]
 
@@ -93,24 +93,13 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def _inf_as_text(obj: Any) -> Any:
-    """JSON has no infinities: write ±inf (e.g. a missing bound) as the strings "inf"/"-inf"."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)
-    if isinstance(obj, dict):
-        return {k: _inf_as_text(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_inf_as_text(v) for v in obj]
-    return obj
-
-
 def build_results(config: dict[str, Any], schemes: dict, equilibrium: dict, timing: dict,
                   alternative: str = "two-sided", **extra: Any) -> dict[str, Any]:
     """Assemble ``results.json`` (``config`` with ±inf written as ``"inf"``/``"-inf"``,
     non-finite numbers elsewhere as ``null``); ``extra`` entries (``equilibrium_pgd``,
     ``selection``, ``environment``) are added as given."""
     imp, pv = compare(schemes, alternative)
-    out = {"config": _inf_as_text(config), "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
+    out = {"config": config_as_json(config), "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
            "comparisons": _finite(comparisons(schemes, alternative)), "headroom": _finite(headroom(schemes)),
            "equilibrium": _finite(equilibrium), "timing_s": timing}
     out.update({k: _finite(v) for k, v in extra.items()})

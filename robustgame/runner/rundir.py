@@ -25,6 +25,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import json
+import math
 import os
 import socket
 import tempfile
@@ -37,7 +38,19 @@ from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, Run
 from robustgame.runner import checkpoint
 from robustgame.runner.config import dump_config, read_config_file, safe_load
 
-__all__ = ["RunDir", "RESULT_KEYS"]
+__all__ = ["RunDir", "RESULT_KEYS", "config_as_json"]
+
+
+def config_as_json(obj: Any) -> Any:
+    """A configuration as ``results.json`` stores it: JSON has no infinities, so ±inf (e.g. a
+    missing bound) is written as the strings ``"inf"``/``"-inf"``."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, Mapping):
+        return {k: config_as_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [config_as_json(v) for v in obj]
+    return obj
 
 #: The top-level keys of a complete ``results.json`` (see :mod:`robustgame.runner.report`).
 RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s")
@@ -171,7 +184,7 @@ class RunDir:
             RunFolderError: the folder holds a run of another configuration than ``config``.
         """
         if self.is_finished():
-            if config is not None and self.read_results()["config"] != config:
+            if config is not None and self.read_results()["config"] != config_as_json(config):
                 raise RunFolderError(f"{self.path} holds a finished run of another configuration; a sweep restarted "
                                      f"in the same DIR must use the same configuration and overrides (or use "
                                      f"another --out)")

@@ -241,3 +241,18 @@ def test_resume_refuses_a_config_edited_after_the_checkpoint(tmp_path):
         rd.check_resume()
     with pytest.raises(RunFolderError, match="cannot resume: .* has no"):
         RunDir(tmp_path / "empty").check_resume()
+
+
+def test_a_finished_run_whose_config_has_infinite_bounds_is_recognised_as_this_configurations(tmp_path):
+    """results.json writes ±inf as "inf"/"-inf" (JSON has none): the sweep's comparison must too
+    (a lane-change sweep with x_min: [-.inf, ...] once counted every finished run as failed)."""
+    rd = RunDir(tmp_path)
+    cfg = {"schemes": {"run": ["original", "robust"]}, "evaluation": {"conditions": ["ood"]},
+           "controller": {"name": "mpc_native", "x_min": [float("-inf"), 0.0]}}
+    r = _results()
+    r["config"] = {**cfg, "controller": {"name": "mpc_native", "x_min": ["-inf", 0.0]}}
+    rd.write_json(rd.RESULTS, r)
+    assert rd.state(cfg) == "finished"
+    other = {**cfg, "controller": {"name": "mpc_native", "x_min": [float("-inf"), 1.0]}}
+    with pytest.raises(RunFolderError, match="another configuration"):
+        rd.state(other)
