@@ -29,6 +29,7 @@ import math
 import os
 import socket
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Mapping
@@ -258,10 +259,19 @@ class RunDir:
         return None
 
     def _describe_holder(self) -> str:
+        # the holder writes its pid just after taking the lock: give it a moment to appear
+        for _ in range(50):
+            try:
+                text = self.lock_path.read_text()
+            except OSError:
+                return "another process (its lock file is unreadable)"
+            if text:
+                break
+            time.sleep(0.01)
         try:
-            info = json.loads(self.lock_path.read_text() or "{}")
+            info = json.loads(text or "{}")
             return f"pid {info.get('pid', '?')} on {info.get('host', '?')}"
-        except (OSError, ValueError):
+        except ValueError:
             return "another process (its lock file is unreadable)"
 
     @contextmanager
