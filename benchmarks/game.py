@@ -303,8 +303,8 @@ def main(argv: list[str] | None = None) -> int:
         f"# One outer game step: controller, networks and the rest\n\n"
         f"Made by `{' '.join(['python benchmarks/game.py', *(argv if argv is not None else sys.argv[1:])])}` on "
         f"{started}: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-        f"{args.threads} thread(s), load average {load:.1f} at the start. **Provisional**: measured on a machine shared "
-        f"with other jobs; the lead reruns it on an idle machine. Cells: median (min–max) over {repeats} steps after two "
+        f"{args.threads} thread(s), load average {load:.1f} at the start (each unit is about one core busy with "
+        f"another job; on 2 cores, 1 means one core left). Cells: median (min–max) over {repeats} steps after two "
         f"warm-ups; derived columns are differences of medians (see the module docstring of benchmarks/game.py). "
         f"Float32 players, the controller computes in float64.\n"
     )

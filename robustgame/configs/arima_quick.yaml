@@ -114,7 +114,7 @@ schemes:
   oracle: {split: ood, dataset: {seed: 1001, n_ood: 1000}}   # headroom: trained on the shifted distribution
 
 evaluation:
-  conditions: [original, ood, adversarial, attack, real]
+  conditions: [original, ood, adversarial, attack, real, closed_loop, closed_loop_ood]
   extra:                 # named extra test sets, scored and compared like the others
     noisier: {split: ood, dataset: {sigma_ood: 0.1, seed: 123}}   # twice the OoD noise
     heavier_ma: {split: test, dataset: {beta_range: [1.0, 1.5], seed: 124}}   # stronger MA(1) shocks than training
@@ -123,6 +123,7 @@ evaluation:
   ci: t
   alternative: two-sided
   n_trajectories: 3
+  closed_loop_steps: null # K receding-horizon steps of closed_loop(_ood) episodes (null: F = 25)
 
 equilibrium:
   enabled: true

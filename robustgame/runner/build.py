@@ -145,6 +145,10 @@ def check_data_refs(cfg: ExperimentConfig) -> None:
     Raises:
         ConfigError: naming the configuration key and suggesting the right argument.
     """
+    closed = [c for c in cfg.evaluation.conditions if c.startswith("closed_loop")]
+    if closed and not hasattr(spec("dataset", cfg.dataset.name).factory, "long_split"):
+        raise ConfigError(f"evaluation.conditions has {closed}, but dataset {cfg.dataset.name!r} cannot continue its "
+                          f"series for closed-loop episodes (it has no long_split method); remove the condition(s)")
     accepted = spec("dataset", cfg.dataset.name).parameters()
     if accepted is None:
         return

@@ -26,9 +26,10 @@ BASELINES: tuple[str, ...] = ("original", "data_added", "random")
 ROBUST_SCHEMES: tuple[str, ...] = ("robust", "robust_pgd")
 #: Test conditions: the original test set, the OoD set, the final adversary of ``robust`` on the
 #: original test set (the paper's Synthetic Adversarial), a fresh per-sample attack on each
-#: scheme's frozen forecaster (SPEC §6), and (where configured) windows of real series. Named
+#: scheme's frozen forecaster (SPEC §6), (where configured) windows of real series, and the
+#: closed-loop episodes on continued test and OoD series (:mod:`robustgame.envs`). Named
 #: extra test sets (``evaluation.extra``) come after these.
-CONDITIONS: tuple[str, ...] = ("original", "ood", "adversarial", "attack", "real")
+CONDITIONS: tuple[str, ...] = ("original", "ood", "adversarial", "attack", "real", "closed_loop", "closed_loop_ood")
 
 #: Section name -> registry kind, for the sections that name a component.
 COMPONENT_SECTIONS: dict[str, str] = {
@@ -235,6 +236,12 @@ class EvaluationConfig:
             Robust's costs are lower).
         batch_size: rows per evaluation chunk (memory only; results do not depend on it).
         n_trajectories: OoD examples drawn in ``trajectories.png``.
+        closed_loop_steps: K, receding-horizon steps of the ``closed_loop`` and
+            ``closed_loop_ood`` episodes (``None``: the horizon F). Their per-sample cost is the
+            episode's tracking cost of the *true* series minus that of a perfect forecaster
+            (the closed-loop regret; with bounds it can be slightly negative, since planning on
+            the true future is not the best closed-loop policy); episode i continues test (or
+            OoD) example i.
     """
 
     conditions: list[str] = field(default_factory=lambda: ["original", "ood", "adversarial"])
@@ -245,6 +252,7 @@ class EvaluationConfig:
     alternative: Literal["two-sided", "less", "greater"] = "two-sided"
     batch_size: int = 4096
     n_trajectories: int = 3
+    closed_loop_steps: int | None = None
 
 
 @dataclass

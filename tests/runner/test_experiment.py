@@ -19,7 +19,7 @@ from robustgame.runner.train import ADV_MASK
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 SCHEMES = {"original", "data_added", "random", "robust", "robust_pgd", "oracle"}  # configs/arima_quick.yaml's
-CONDITIONS = {"original", "ood", "adversarial", "attack", "real", "noisier", "heavier_ma"}
+CONDITIONS = {"original", "ood", "adversarial", "attack", "real", "closed_loop", "closed_loop_ood", "noisier", "heavier_ma"}
 BASELINES = {"original", "data_added", "random"}
 
 

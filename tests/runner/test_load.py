@@ -96,3 +96,23 @@ def test_metrics_csv_has_one_row_per_training_step(finished):
     log = run._state["logs"]["robust"]
     np.testing.assert_allclose([float(r["game_cost"]) for r in by_phase["robust"]], log["game_cost"])
     np.testing.assert_allclose([float(r["grad_norm_adversary"]) for r in by_phase["robust"]], log["grad_norm_max"])
+
+
+def test_the_closed_loop_conditions_are_the_envs_episode_costs_above_a_perfect_forecaster(tmp_path, tiny):
+    """closed_loop / closed_loop_ood = robustgame.envs' episode cost of each scheme's forecaster
+    on the continued test (OoD) series, minus the perfect forecaster's (recomputed here)."""
+    from robustgame.envs import TrueFuture, closed_loop_costs, long_series
+
+    out = tmp_path / "run"
+    cfg = tiny("evaluation.conditions=[original, closed_loop, closed_loop_ood]", "evaluation.extra={}",
+               "schemes.run=[original, random]", "equilibrium.enabled=false", "evaluation.closed_loop_steps=4")
+    results = run_experiment(cfg, out, progress=False)
+    run = rg.load_run(out)
+    for cond, split in (("closed_loop", "test"), ("closed_loop_ood", "ood")):
+        series = long_series(run.dataset(), split, 4)
+        assert torch.equal(series["series"][:, :25], run.dataset().split(split)[keys.HISTORY])  # episode i = example i
+        floor = closed_loop_costs(TrueFuture(), run.controller(), series, 4)
+        for scheme in ("original", "random"):
+            want = closed_loop_costs(run.forecaster(scheme), run.controller(), series, 4) - floor
+            np.testing.assert_allclose(results["schemes"][scheme][cond]["per_sample"], want.numpy(), rtol=1e-9, atol=1e-12)
+        assert results["schemes"]["original"][cond]["per_sample"] != results["schemes"]["random"][cond]["per_sample"]

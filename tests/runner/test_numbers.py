@@ -78,7 +78,7 @@ def recomputed(rc):
         for cond in conds:
             if cond == "adversarial":
                 out[scheme, cond] = rc.terms(cond, f, adv)
-            elif cond != "attack" and rc.split(cond) is not None:
+            elif cond not in ("attack", "closed_loop", "closed_loop_ood") and rc.split(cond) is not None:
                 out[scheme, cond] = rc.terms(cond, f)
     return out
 
@@ -90,9 +90,11 @@ def _reported(rc, scheme, cond) -> np.ndarray:
 def test_every_reported_per_sample_cost_matches_an_independent_recomputation(rc, recomputed):
     schemes = rc.results["schemes"]
     conds = set(next(iter(schemes.values())))
-    # the conditions this test must cover (others, e.g. "attack", are checked below)
+    # the conditions this test must cover (others: "attack" below, the closed-loop episodes in
+    # test_load.py against robustgame.envs)
     assert {"original", "ood", "adversarial", "real"} <= conds
-    assert {c for (_, c) in recomputed} >= conds - {"attack"}, "a condition was not recomputed"
+    assert {c for (_, c) in recomputed} >= conds - {"attack", "closed_loop", "closed_loop_ood"}, \
+        "a condition was not recomputed"
     bad = []
     for (scheme, cond), terms in recomputed.items():
         rep = _reported(rc, scheme, cond)

@@ -4,6 +4,9 @@ Conditions (SPEC §4, §6): ``original``, ``ood``, ``real`` and each ``evaluatio
 clean; ``adversarial`` is the final adversary of the ``robust`` game applied to the original
 test set (the same histories for every scheme); ``attack`` is a fresh per-sample attack on each
 scheme's own frozen forecaster, on the original test set, under the run's threat model.
+``closed_loop`` and ``closed_loop_ood`` run each forecaster with the MPC receding-horizon on the
+test (OoD) series continued for K steps (:mod:`robustgame.envs`) and report the episode's cost of
+tracking the true series minus that of a perfect forecaster (the closed-loop regret).
 """
 
 from __future__ import annotations
@@ -18,7 +21,10 @@ from robustgame.runner.phases.base import RunContext, log
 from robustgame.runner.phases.game import cost_kwargs
 from robustgame.runner.progress import progress_bar
 
-__all__ = ["Evaluate", "condition_names", "condition_inputs"]
+__all__ = ["Evaluate", "condition_names", "condition_inputs", "CLOSED_LOOP"]
+
+#: Closed-loop conditions -> the split whose series they continue.
+CLOSED_LOOP = {"closed_loop": "test", "closed_loop_ood": "ood"}
 
 
 def condition_names(cfg) -> list[str]:
@@ -34,7 +40,9 @@ def shared_conditions(exp: Experiment, adversary=None) -> dict[str, TensorDict]:
     sets: dict[str, TensorDict] = {}
     test = prepare_condition(data.splits["test"], exp.controller, None, bs)
     for cond in cfg.evaluation.conditions:
-        if cond in ("original", "attack"):
+        if cond in CLOSED_LOOP:
+            sets[cond] = _closed_loop_series(exp, CLOSED_LOOP[cond])
+        elif cond in ("original", "attack"):
             sets[cond] = test
         elif cond == "ood":
             sets[cond] = prepare_condition(data.splits["ood"], exp.controller, None, bs)
@@ -45,6 +53,30 @@ def shared_conditions(exp: Experiment, adversary=None) -> dict[str, TensorDict]:
     for name, ref in cfg.evaluation.extra.items():
         sets[name] = prepare_condition(exp.data_ref(ref, f"evaluation.extra.{name}"), exp.controller, None, bs)
     return sets
+
+
+def _closed_loop_series(exp: Experiment, split: str) -> TensorDict:
+    """The split's series continued for K closed-loop steps, with the perfect forecaster's
+    episode cost (the floor the reported regret is measured from)."""
+    from robustgame.envs import TrueFuture, closed_loop_costs, long_series
+
+    K = closed_loop_steps(exp)
+    series = long_series(exp.data.dataset, split, K)
+    series.set("floor", closed_loop_costs(TrueFuture(), exp.controller, series, K))
+    return series
+
+
+def closed_loop_steps(exp: Experiment) -> int:
+    k = exp.cfg.evaluation.closed_loop_steps
+    return int(exp.data.info.horizon) if k is None else int(k)
+
+
+def closed_loop_regret(exp: Experiment, forecaster, series: TensorDict) -> torch.Tensor:
+    """Per-episode closed-loop cost ``[N]`` of ``forecaster`` minus the perfect forecaster's."""
+    from robustgame.envs import closed_loop_costs
+
+    costs = closed_loop_costs(forecaster, exp.controller, series.exclude("floor"), closed_loop_steps(exp))
+    return costs - series.get("floor")
 
 
 def attacked_condition(exp: Experiment, forecaster, test: TensorDict, scheme: str) -> TensorDict:
@@ -87,6 +119,9 @@ class Evaluate:
                 f = exp.forecaster(ctx.state["models"][scheme], eval_mode=True)
                 out[scheme], attacked[scheme] = {}, {}
                 for cond, td in condition_inputs(exp, scheme, f, shared).items():
+                    if cond in CLOSED_LOOP:
+                        out[scheme][cond] = [float(v) for v in closed_loop_regret(exp, f, td).tolist()]
+                        continue
                     if keys.HISTORY_ADV in td.keys():
                         attacked[scheme][cond] = td.get(keys.HISTORY_ADV).detach().cpu()
                     res = per_sample_costs(f, exp.controller, td, **kw)
