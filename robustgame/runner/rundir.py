@@ -39,7 +39,18 @@ from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, Run
 from robustgame.runner import checkpoint
 from robustgame.runner.config import dump_config, read_config_file, safe_load
 
-__all__ = ["RunDir", "RESULT_KEYS", "config_as_json"]
+__all__ = ["RunDir", "RESULT_KEYS", "config_as_json", "same_config"]
+
+
+def same_config(stored: Any, current: Any) -> bool:
+    """Whether a finished run's stored configuration is ``current``: equal wherever both have a
+    key; a key only ``current`` has is a setting added to the library after the run was made
+    (its default is what the run did), so it does not make them differ."""
+    if isinstance(stored, Mapping) and isinstance(current, Mapping):
+        if any(k not in current for k in stored):
+            return False
+        return all(same_config(stored[k], current[k]) for k in stored)
+    return stored == current
 
 
 def config_as_json(obj: Any) -> Any:
@@ -185,7 +196,7 @@ class RunDir:
             RunFolderError: the folder holds a run of another configuration than ``config``.
         """
         if self.is_finished():
-            if config is not None and self.read_results()["config"] != config_as_json(config):
+            if config is not None and not same_config(self.read_results()["config"], config_as_json(config)):
                 raise RunFolderError(f"{self.path} holds a finished run of another configuration; a sweep restarted "
                                      f"in the same DIR must use the same configuration and overrides (or use "
                                      f"another --out)")

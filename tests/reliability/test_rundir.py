@@ -256,3 +256,14 @@ def test_a_finished_run_whose_config_has_infinite_bounds_is_recognised_as_this_c
     other = {**cfg, "controller": {"name": "mpc_native", "x_min": [float("-inf"), 1.0]}}
     with pytest.raises(RunFolderError, match="another configuration"):
         rd.state(other)
+
+
+def test_a_setting_added_to_the_library_after_a_run_does_not_make_it_another_configuration(tmp_path):
+    rd = RunDir(tmp_path)
+    r = _results()
+    rd.write_json(rd.RESULTS, r)
+    newer = {**r["config"], "evaluation": {**r["config"]["evaluation"], "closed_loop_steps": None}}
+    assert rd.state(newer) == "finished"
+    changed = {**r["config"], "evaluation": {"conditions": ["original"]}}
+    with pytest.raises(RunFolderError, match="another configuration"):
+        rd.state(changed)
