@@ -110,7 +110,8 @@ class Registry:
         self._specs: dict[str, dict[str, ComponentSpec]] = {kind: {} for kind in KINDS}
         self._want_builtins = load_builtins
         self._want_plugins = load_plugins
-        self._loaded = False
+        self._loaded_kinds: set[str] = set()  # kinds whose built-in package has been imported
+        self._plugins_loaded = False
         self._loading = False
         self._lock = threading.RLock()
         #: entry-point name -> error message, for plugins that failed to load
@@ -165,7 +166,7 @@ class Registry:
     def spec(self, kind: str, name: str) -> ComponentSpec:
         """The :class:`ComponentSpec` of ``(kind, name)``; suggests close names if unknown."""
         self._check_kind(kind)
-        self._ensure_loaded()
+        self._ensure_loaded(kind)
         table = self._specs[kind]
         if name not in table:
             names = sorted(table)
@@ -202,10 +203,10 @@ class Registry:
 
         With ``kind=None``, a dict from each kind to its sorted names.
         """
-        self._ensure_loaded()
         if kind is None:
             return {k: self.available(k, pattern) for k in KINDS}
         self._check_kind(kind)
+        self._ensure_loaded(kind)
         return sorted(n for n in self._specs[kind] if fnmatch.fnmatchcase(n, pattern))
 
     # -- loading ----------------------------------------------------------------------
@@ -217,20 +218,23 @@ class Registry:
                 f"unknown component kind {kind!r}.{hint} Kinds: {', '.join(KINDS)}."
             )
 
-    def _ensure_loaded(self) -> None:
-        if self._loaded or self._loading:
+    def _ensure_loaded(self, kind: str) -> None:
+        """Import ``kind``'s built-in package the first time that kind is asked for (so asking
+        for a controller never imports the datasets' simulators), and the plugins once."""
+        if (kind in self._loaded_kinds and self._plugins_loaded) or self._loading:
             return
         with self._lock:
-            if self._loaded or self._loading:
+            if (kind in self._loaded_kinds and self._plugins_loaded) or self._loading:
                 return
             self._loading = True  # registrations made while loading must not recurse
             try:
-                if self._want_builtins:
-                    for package in _BUILTIN_PACKAGES.values():
-                        _import_submodules(package)
-                if self._want_plugins and os.environ.get("ROBUSTGAME_NO_PLUGINS", "") not in ("1", "true", "yes"):
-                    self.load_plugins()
-                self._loaded = True
+                if self._want_builtins and kind not in self._loaded_kinds:
+                    _import_submodules(_BUILTIN_PACKAGES[kind])
+                self._loaded_kinds.add(kind)
+                if not self._plugins_loaded:
+                    self._plugins_loaded = True
+                    if self._want_plugins and os.environ.get("ROBUSTGAME_NO_PLUGINS", "") not in ("1", "true", "yes"):
+                        self.load_plugins()
             finally:
                 self._loading = False
 

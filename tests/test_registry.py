@@ -184,3 +184,20 @@ def test_example_plugin_installs_and_registers_gru(tmp_path: Path) -> None:
     res = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert "plugin-ok robustgame_example" in res.stdout
+
+
+def test_a_kind_is_loaded_when_first_asked_for_and_no_other():
+    """Asking for a controller imports the controllers, not the datasets (their simulators are
+    heavy) nor the forecasters: the registry loads one kind's package at a time."""
+    import subprocess
+    import sys
+
+    code = ("import sys, robustgame as rg\n"
+            "rg.make('controller', 'lq_tracking', A=[[1.0]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], horizon=3)\n"
+            "loaded = {m.split('.')[1] for m in sys.modules if m.startswith('robustgame.') and m.count('.') >= 1}\n"
+            "print(sorted(loaded))\n"
+            "assert 'datasets' not in loaded and 'forecasters' not in loaded, loaded\n"
+            "assert 'lq_tracking' in rg.available('controller') and 'arima' in rg.available('dataset')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**__import__("os").environ, "ROBUSTGAME_NO_PLUGINS": "1"})
+    assert out.returncode == 0, out.stderr
