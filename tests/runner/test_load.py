@@ -116,3 +116,16 @@ def test_the_closed_loop_conditions_are_the_envs_episode_costs_above_a_perfect_f
             want = closed_loop_costs(run.forecaster(scheme), run.controller(), series, 4) - floor
             np.testing.assert_allclose(results["schemes"][scheme][cond]["per_sample"], want.numpy(), rtol=1e-9, atol=1e-12)
         assert results["schemes"]["original"][cond]["per_sample"] != results["schemes"]["random"][cond]["per_sample"]
+
+
+def test_a_configured_torchrl_logger_gets_every_step(tmp_path, tiny):
+    out = tmp_path / "run"
+    cfg = tiny("logger={type: csv}", "schemes.run=[original, robust]", "evaluation.conditions=[original]",
+               "evaluation.extra={}", "equilibrium.enabled=false")
+    run_experiment(cfg, out, progress=False)
+    files = {p.stem: p for p in (out / "logs").rglob("*.csv")}
+    assert "robust/game_cost" in {f"{p.parent.name}/{p.stem}" for p in files.values()} or "game_cost" in files, files
+    path = next(p for p in (out / "logs").rglob("game_cost.csv"))
+    rows = [line.split(",") for line in path.read_text().split()]
+    log = rg.load_run(out)._state["logs"]["robust"]["game_cost"]
+    np.testing.assert_allclose([float(r[-1]) for r in rows], log, rtol=1e-6)
