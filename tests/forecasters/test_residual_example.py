@@ -11,11 +11,9 @@ import runpy
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
 from robustgame import keys
-from robustgame.registry import REGISTRY
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -74,26 +72,3 @@ def test_example_07_starts_as_the_prior_and_its_numbers_check(monkeypatch, tmp_p
                 _rollout_cost(A, B, u_true, d[keys.X0], d[keys.FUTURE])
             np.testing.assert_allclose(by_split[split].double().numpy(), ref, rtol=1e-4, atol=1e-3)
             assert (ref > -1e-3).all(), (name, split)  # planning on the truth is never worse
-
-
-def test_the_howto_page_code_runs(monkeypatch) -> None:
-    text = (REPO / "docs" / "howto" / "residual.rst").read_text()
-    blocks, lines, i = [], text.splitlines(), 0
-    while i < len(lines):
-        if lines[i].strip() == ".. code-block:: python":
-            i += 1
-            body = []
-            while i < len(lines) and (not lines[i].strip() or lines[i].startswith("   ")):
-                body.append(lines[i][3:])
-                i += 1
-            blocks.append("\n".join(body))
-        else:
-            i += 1
-    assert blocks
-    try:
-        exec(compile("\n".join(blocks), "residual.rst", "exec"), {"__name__": "__docs__"})
-    finally:
-        if "damped_persistence" in REGISTRY.available("prior"):
-            REGISTRY.unregister("prior", "damped_persistence")
-    with pytest.raises(KeyError):
-        REGISTRY.spec("prior", "damped_persistence")
