@@ -36,7 +36,7 @@ SCHEME_STYLE = {
     "oracle": ("Oracle", "black"),
 }
 CONDITION_LABELS = {"original": "Original", "ood": "OoD", "adversarial": "Synthetic Adversarial", "real": "Real series",
-                    "attack": "Fresh attack", "closed_loop": "Closed loop"}
+                    "attack": "Fresh attack", "closed_loop": "Closed loop", "closed_loop_ood": "Closed loop, OoD"}
 #: colours for schemes that SCHEME_STYLE does not know (plugins, new schemes), in order of appearance
 _SPARE_COLOURS = ("tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
 
