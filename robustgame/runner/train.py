@@ -232,8 +232,12 @@ class GameTrainer(_OuterLoop):
         self.game_cost.adversary.train()
         batch = self._batch()
 
+        last: dict[str, torch.Tensor] = {}
+
         def closure() -> torch.Tensor:
-            return self.game_cost(batch).get(keys.LOSS_GAME)
+            out = self.game_cost(batch)
+            last["penalty"] = out.get(keys.PERTURBATION_PENALTY)  # the adversary's size, for the log
+            return out.get(keys.LOSS_GAME)
 
         t0 = time.perf_counter()
         info = self.solver.step(closure)
@@ -241,6 +245,8 @@ class GameTrainer(_OuterLoop):
         self.iteration += 1
         row = {k: float(v) for k, v in dict(info).items() if _is_number(v)}
         row["step_time_s"] = elapsed
+        if "penalty" in last:
+            row["perturbation_penalty"] = float(last["penalty"].detach().mean())
         stats = getattr(self.game_cost.controller, "stats_dict", None)
         if callable(stats):  # what the controller's last solve did (active bounds, fallbacks), for the log
             for k, v in stats().items():

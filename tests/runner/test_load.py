@@ -129,3 +129,13 @@ def test_a_configured_torchrl_logger_gets_every_step(tmp_path, tiny):
     rows = [line.split(",") for line in path.read_text().split()]
     log = rg.load_run(out)._state["logs"]["robust"]["game_cost"]
     np.testing.assert_allclose([float(r[-1]) for r in rows], log, rtol=1e-6)
+
+
+def test_a_growing_perturbation_is_told_from_a_settled_one():
+    from robustgame.runner.phases.game import perturbation_keeps_growing
+
+    settled = [-1.0] * 100
+    growing = [-1.0] * 80 + [-1.0 - 0.5 * k for k in range(20)]  # the penalty is logged negative
+    assert not perturbation_keeps_growing(settled)
+    assert perturbation_keeps_growing(growing)
+    assert not perturbation_keeps_growing([-1.0] * 5)  # too short to tell

@@ -71,6 +71,28 @@ def _selection(exp: Experiment, label: str, forecaster, snapshot) -> Selection |
     return Selection(lambda: score(forecaster), snapshot, sel.every, sel.patience)
 
 
+def perturbation_keeps_growing(penalty: list[float]) -> bool:
+    """Whether the adversary's penalty λa‖δ/σ_H‖² (logged as its negative) is still growing at the
+    end of the game: its mean over the last tenth of the steps more than twice that of the tenth
+    before (a sign that the unbounded best response does not exist)."""
+    n = len(penalty) // 10
+    if n < 1:
+        return False
+    late = -sum(penalty[-n:]) / n
+    before = -sum(penalty[-2 * n:-n]) / n
+    return late > 2.0 * max(before, 1e-12)
+
+
+def _warn_if_growing(ctx: RunContext, penalty: list[float]) -> None:
+    if perturbation_keeps_growing(penalty):
+        msg = ("the unbounded adversary's perturbations were still growing when the game ended (its penalty "
+               f"more than doubled over the last tenth of the steps, to {-penalty[-1]:.4g}): its best response may "
+               "not exist; bound it (adversary.bound)")
+        ctx.note(f"[robust] warning: {msg}")
+        ctx.state["logs"]["robust_perturbation_warning"] = msg
+        warnings.warn(msg, UnboundedAdversaryWarning, stacklevel=2)
+
+
 def _training_set(exp: Experiment, scheme: str):
     td = scheme_training_set(scheme, exp)
     td.set(keys.COST_TRUE_PLAN, true_plan_costs(exp.controller, td, exp.cfg.evaluation.batch_size))
@@ -109,6 +131,8 @@ class RobustGame:
                               seed_for(exp.cfg.seed, "robust-batches"))
         trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
         ctx.run_steps(self.name, trainer)
+        if exp.cfg.adversary.args.get("bound") is None:
+            _warn_if_growing(ctx, trainer.log.get("perturbation_penalty", []))
         trainer.finalize()
         ctx.state["models"]["robust"] = f.state_dict()
         ctx.state["models"]["adversary"] = adversary.state_dict()
