@@ -20,7 +20,7 @@ from tensordict import TensorDict
 
 from robustgame.costs import GameCost
 from robustgame.errors import ConfigError, ShapeError
-from robustgame.registry import make, spec
+from robustgame.registry import check_config_keys, make, spec
 from robustgame.runner.config import DataRef, ExperimentConfig
 from robustgame.runner.derived import inject
 
@@ -149,14 +149,16 @@ def check_data_refs(cfg: ExperimentConfig) -> None:
     if closed and not hasattr(spec("dataset", cfg.dataset.name).factory, "long_split"):
         raise ConfigError(f"evaluation.conditions has {closed}, but dataset {cfg.dataset.name!r} cannot continue its "
                           f"series for closed-loop episodes (it has no long_split method); remove the condition(s)")
-    accepted = spec("dataset", cfg.dataset.name).parameters()
-    if accepted is None:
-        return
-    from robustgame.registry import check_config_keys
-
     for where, ref in data_refs(cfg).items():
-        allowed = [a for a in accepted if a != "dtype"]
-        check_config_keys(ref.dataset, allowed, f"{where}.dataset (arguments of dataset {cfg.dataset.name!r})")
+        _check_ref_args(cfg, ref, where)
+
+
+def _check_ref_args(cfg: ExperimentConfig, ref: DataRef, where: str) -> None:
+    """A :class:`DataRef`'s dataset overrides must be arguments of the dataset (``dtype`` is the run's)."""
+    accepted = spec("dataset", cfg.dataset.name).parameters()
+    if accepted is not None:
+        check_config_keys(ref.dataset, [a for a in accepted if a != "dtype"],
+                          f"{where}.dataset (arguments of dataset {cfg.dataset.name!r})")
 
 
 def load_data_ref(cfg: ExperimentConfig, ref: DataRef, where: str, main: ExperimentData) -> TensorDict:
@@ -167,14 +169,7 @@ def load_data_ref(cfg: ExperimentConfig, ref: DataRef, where: str, main: Experim
         ConfigError: an unknown split or dataset argument (``where`` names the configuration key).
     """
     if ref.dataset:
-        accepted = spec("dataset", cfg.dataset.name).parameters()
-        if accepted is not None:
-            bad = sorted(k for k in ref.dataset if k not in accepted or k == "dtype")
-            if bad:
-                from robustgame.registry import check_config_keys
-
-                check_config_keys({k: None for k in bad}, [a for a in accepted if a != "dtype"],
-                                  f"{where}.dataset (arguments of dataset {cfg.dataset.name!r})")
+        _check_ref_args(cfg, ref, where)
         ds = _make_dataset(cfg, ref.dataset)
     else:
         ds = main.dataset if main.dataset is not None else _make_dataset(cfg)
@@ -237,7 +232,7 @@ def adversary_channels(cfg: ExperimentConfig, data: ExperimentData) -> list[int]
     return None if chans is None else list(chans)
 
 
-def _adversary_args(cfg: ExperimentConfig, data: ExperimentData, name: str, args: dict[str, Any]) -> dict[str, Any]:
+def _adversary_args(cfg: ExperimentConfig, data: ExperimentData, args: dict[str, Any]) -> dict[str, Any]:
     info = data.info
     args = dict(args)
     args["channel_mask"] = adversary_channels(cfg, data)
@@ -249,7 +244,7 @@ def _adversary_args(cfg: ExperimentConfig, data: ExperimentData, name: str, args
 def build_adversary(cfg: ExperimentConfig, data: ExperimentData) -> torch.nn.Module:
     """The configured adversary (near-zero perturbation at initialisation, by contract)."""
     torch.manual_seed(seed_for(cfg.seed, "adversary-init"))
-    a = make("adversary", cfg.adversary.name, **_adversary_args(cfg, data, cfg.adversary.name, cfg.adversary.args))
+    a = make("adversary", cfg.adversary.name, **_adversary_args(cfg, data, cfg.adversary.args))
     return a.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
 
 
@@ -260,7 +255,7 @@ def build_inner_max(cfg: ExperimentConfig, data: ExperimentData, *, steps: int, 
     bound = cfg.adversary.args.get("bound")
     args = {"bound": bound, "steps": steps, "restarts": restarts, "norm": norm, "step_size": step_size,
             "seed": seed}
-    a = make("adversary", "pgd", **_adversary_args(cfg, data, "pgd", args))
+    a = make("adversary", "pgd", **_adversary_args(cfg, data, args))
     return a.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
 
 
@@ -327,21 +322,11 @@ class Experiment:
     # -- models ---------------------------------------------------------------------------
     def forecaster(self, state: dict | None = None, *, eval_mode: bool = False) -> torch.nn.Module:
         """A forecaster as configured (fresh, or with ``state`` loaded)."""
-        f = build_forecaster(self.cfg, self.data)
-        if state is not None:
-            f.load_state_dict(state)
-        if eval_mode:
-            f.eval()
-        return f
+        return _restored(build_forecaster(self.cfg, self.data), state, eval_mode)
 
     def adversary(self, state: dict | None = None, *, eval_mode: bool = False) -> torch.nn.Module:
         """The configured network adversary (fresh, or with ``state`` loaded)."""
-        a = build_adversary(self.cfg, self.data)
-        if state is not None:
-            a.load_state_dict(state)
-        if eval_mode:
-            a.eval()
-        return a
+        return _restored(build_adversary(self.cfg, self.data), state, eval_mode)
 
     def inner_max(self, *, steps: int, restarts: int = 1, norm: str = "sign", step_size: float | None = None,
                   seed: int = 0):
@@ -365,6 +350,12 @@ class Experiment:
         return self._refs[key]
 
 
+def _restored(module: torch.nn.Module, state: dict | None, eval_mode: bool) -> torch.nn.Module:
+    if state is not None:
+        module.load_state_dict(state)
+    return module.eval() if eval_mode else module
+
+
 def needed_splits(cfg: ExperimentConfig) -> tuple[str, ...]:
     """The main dataset's splits a run uses."""
     need = ["train", "test"]
@@ -373,12 +364,3 @@ def needed_splits(cfg: ExperimentConfig) -> tuple[str, ...]:
     if "data_added" in cfg.schemes.run:
         need.append("extra")
     return tuple(need)
-
-
-def signature_accepts(fn, name: str) -> bool:
-    """Whether callable ``fn`` takes a keyword ``name`` (or ``**kwargs``)."""
-    try:
-        params = inspect.signature(fn).parameters.values()
-    except (TypeError, ValueError):
-        return True
-    return any(p.kind is p.VAR_KEYWORD or p.name == name for p in params)

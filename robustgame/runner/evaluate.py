@@ -17,8 +17,6 @@ the game (the training data's stds, by default).
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 from tensordict import TensorDict
 
@@ -26,7 +24,7 @@ from robustgame import keys
 from robustgame.costs import GameCost
 from robustgame.runner.train import true_plan_costs
 
-__all__ = ["prepare_condition", "per_sample_costs", "attack_histories", "forecasts"]
+__all__ = ["prepare_condition", "per_sample_costs", "attack_histories"]
 
 
 @torch.no_grad()
@@ -110,14 +108,3 @@ def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int
             best_total = torch.where(better, total, best_total)
             best_h = torch.where(better.reshape(-1, *([1] * (h.ndim - 1))), h, best_h)
     return best_h
-
-
-@torch.no_grad()
-def forecasts(forecaster, td: TensorDict) -> torch.Tensor:
-    """Clean forecasts ``[N, F, q]`` of a (small) test set, for plots."""
-    forecaster.eval()
-    return forecaster(td.select(*forecaster.in_keys).clone(recurse=False)).get(forecaster.out_keys[0])
-
-
-def as_list(t: torch.Tensor) -> list[Any]:
-    return [float(v) for v in t.reshape(-1).tolist()]

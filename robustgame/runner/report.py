@@ -98,9 +98,12 @@ def build_results(config: dict[str, Any], schemes: dict, equilibrium: dict, timi
     """Assemble ``results.json`` (``config`` with ±inf written as ``"inf"``/``"-inf"``,
     non-finite numbers elsewhere as ``null``); ``extra`` entries (``equilibrium_pgd``,
     ``selection``, ``environment``) are added as given."""
-    imp, pv = compare(schemes, alternative)
+    comps = comparisons(schemes, alternative)
+    primary = comps[next(iter(comps))] if comps else {}  # robust, else robust_pgd (ROBUST_SCHEMES order)
+    imp = {b: {c: v["improvement_pct"] for c, v in row.items()} for b, row in primary.items()}
+    pv = {b: {c: v["wilcoxon_p"] for c, v in row.items()} for b, row in primary.items()}
     out = {"config": config_as_json(config), "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
-           "comparisons": _finite(comparisons(schemes, alternative)), "headroom": _finite(headroom(schemes)),
+           "comparisons": _finite(comps), "headroom": _finite(headroom(schemes)),
            "equilibrium": _finite(equilibrium), "timing_s": timing}
     out.update({k: _finite(v) for k, v in extra.items()})
     return out

@@ -17,12 +17,10 @@ from tensordict import TensorDict
 from robustgame import keys
 from robustgame.errors import ConfigError
 from robustgame.runner.build import Experiment, seed_for
+from robustgame.runner.config import ROBUST_SCHEMES
 from robustgame.runner.train import ADV_MASK
 
-__all__ = ["added_rows", "scheme_training_set", "ADVERSARIAL_SCHEMES"]
-
-#: Schemes whose added rows an adversary perturbs.
-ADVERSARIAL_SCHEMES = ("robust", "robust_pgd")
+__all__ = ["added_rows", "scheme_training_set"]
 
 
 def added_rows(n_train: int, n_added: int, seed: int) -> torch.Tensor:
@@ -59,7 +57,7 @@ def scheme_training_set(scheme: str, exp: Experiment) -> TensorDict:
         g = torch.Generator().manual_seed(rows_seed)  # random_noise draws the rows first, as added_rows does
         return random_noise(train.cpu(), n_added, exp.data.normalizer, g, std=cfg.schemes.noise_std,
                             channels=noise_channels).to(train.device)
-    if scheme in ADVERSARIAL_SCHEMES:
+    if scheme in ROBUST_SCHEMES:  # their added rows are the adversary's
         idx = added_rows(n, n_added, rows_seed).to(train.device)
         out = torch.cat([train, train[idx].clone()], dim=0)
         mask = torch.zeros(out.batch_size[0], dtype=torch.bool, device=out.device)

@@ -15,7 +15,8 @@ import torch
 from robustgame import keys
 from robustgame.runner.build import seed_for
 from robustgame.runner.phases.base import RunContext, log
-from robustgame.runner.phases.game import _training_set
+from robustgame.runner.schemes import scheme_training_set
+from robustgame.runner.train import true_plan_costs
 
 __all__ = ["Equilibrium"]
 
@@ -29,11 +30,16 @@ class Equilibrium:
 
     name = "equilibrium"
 
-    def _subsample(self, ctx: RunContext, td):
+    def _subsample(self, ctx: RunContext, scheme: str):
+        """A seeded subsample of the scheme's training set, with the truth's plan cost solved for
+        its rows only (the whole set's would be thrown away)."""
+        td = scheme_training_set(scheme, ctx.exp)
         n = td.batch_size[0]
         k = n if ctx.cfg.equilibrium.n_samples is None else min(n, ctx.cfg.equilibrium.n_samples)
         g = torch.Generator().manual_seed(seed_for(ctx.cfg.seed, "equilibrium-rows"))
-        return td[torch.randperm(n, generator=g)[:k].to(td.device)], k
+        sub = td[torch.randperm(n, generator=g)[:k].to(td.device)]
+        sub.set(keys.COST_TRUE_PLAN, true_plan_costs(ctx.exp.controller, sub, ctx.cfg.evaluation.batch_size))
+        return sub, k
 
     def _robust(self, ctx: RunContext) -> dict[str, Any]:
         exp, cfg = ctx.exp, ctx.cfg
@@ -44,7 +50,7 @@ class Equilibrium:
         f = exp.forecaster(ctx.state["models"]["robust"], eval_mode=True)
         adversary = exp.adversary(ctx.state["models"]["adversary"], eval_mode=True)
         game_cost = exp.game_cost(f, adversary)
-        sub, k = self._subsample(ctx, _training_set(exp, "robust"))
+        sub, k = self._subsample(ctx, "robust")
         torch.manual_seed(seed_for(cfg.seed, "equilibrium"))
 
         def closure() -> torch.Tensor:
@@ -68,7 +74,7 @@ class Equilibrium:
         # the best response must be found to stationarity for the second-order test to mean
         # anything: a much stronger attack than training's, in float64
         pgd = exp.inner_max(steps=300, restarts=2, norm="sign", seed=seed_for(cfg.seed, "equilibrium-pgd"))
-        sub, k = self._subsample(ctx, _training_set(exp, "robust_pgd"))
+        sub, k = self._subsample(ctx, "robust_pgd")
         torch.manual_seed(seed_for(cfg.seed, "equilibrium-pgd"))
         try:
             rep = check_per_sample_minimax(exp.game_cost(f, pgd), sub, dtype=torch.float64)

@@ -12,6 +12,7 @@ from robustgame.atomic_io import atomic_path
 from robustgame.runner import plots, report, stats
 from robustgame.runner.build import Experiment, forecaster_spec, seed_for
 from robustgame.runner.config import BASELINES
+from robustgame.runner.environment import environment_info
 from robustgame.runner.phases.evaluate import condition_names
 from robustgame.runner.rundir import RunDir
 
@@ -29,14 +30,6 @@ def forecaster_file(exp: Experiment, state_dict: dict, scheme: str) -> dict[str,
             "state_dict": state_dict}
 
 
-def _environment() -> dict[str, Any]:
-    try:
-        from robustgame.runner.environment import environment_info
-    except ImportError:  # pragma: no cover - the module ships with the package
-        return {}
-    return environment_info()
-
-
 def _selection(state: dict) -> dict[str, Any]:
     logs = state["logs"]
     return {s: logs[f"{s}_selection"] for s in ("robust", "robust_pgd") if logs.get(f"{s}_selection")}
@@ -52,7 +45,7 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     schemes = {s: {c: stats.summarize(ev[s][c], method, **kw) for c in conds} for s in cfg.schemes.run}
     timing = {k: float(v) for k, v in state["timing"].items()}
     timing["total"] = float(sum(timing.values()))
-    extra = {"selection": _selection(state), "environment": _environment()}
+    extra = {"selection": _selection(state), "environment": environment_info()}
     if state.get("equilibrium_pgd") is not None:
         extra["equilibrium_pgd"] = state["equilibrium_pgd"]
     results = report.build_results(cfg.to_dict(), schemes, dict(state["equilibrium"] or {}), timing,
