@@ -29,10 +29,11 @@ __all__ = ["prepare_condition", "per_sample_costs", "attack_histories"]
 
 @torch.no_grad()
 def prepare_condition(td: TensorDict, controller, adversary=None, batch_size: int = 4096) -> TensorDict:
-    """A copy of a test set with the truth's plan cost cached and, for the Synthetic
-    Adversarial condition, ``history_adv`` from the (fixed) final adversary."""
+    """A copy of a test set with the truth's plan cost cached (kept if ``td`` has it already) and,
+    for the Synthetic Adversarial condition, ``history_adv`` from the (fixed) final adversary."""
     out = td.clone()
-    out.set(keys.COST_TRUE_PLAN, true_plan_costs(controller, out, batch_size))
+    if out.get(keys.COST_TRUE_PLAN, None) is None:
+        out.set(keys.COST_TRUE_PLAN, true_plan_costs(controller, out, batch_size))
     if adversary is not None:
         adversary.eval()
         parts = []

@@ -38,18 +38,24 @@ def shared_conditions(exp: Experiment, adversary=None) -> dict[str, TensorDict]:
     ``adversarial``). ``attack`` maps to the clean original test set it starts from."""
     cfg, data, bs = exp.cfg, exp.data, exp.cfg.evaluation.batch_size
     sets: dict[str, TensorDict] = {}
-    test = prepare_condition(data.splits["test"], exp.controller, None, bs)
+    test: list[TensorDict] = []  # the original test set, prepared once for every condition built on it
+
+    def prepared_test() -> TensorDict:
+        if not test:
+            test.append(prepare_condition(data.splits["test"], exp.controller, None, bs))
+        return test[0]
+
     for cond in cfg.evaluation.conditions:
         if cond in CLOSED_LOOP:
             sets[cond] = _closed_loop_series(exp, CLOSED_LOOP[cond])
         elif cond in ("original", "attack"):
-            sets[cond] = test
+            sets[cond] = prepared_test()
         elif cond == "ood":
             sets[cond] = prepare_condition(data.splits["ood"], exp.controller, None, bs)
         elif cond == "real":
             sets[cond] = prepare_condition(data.real, exp.controller, None, bs)
-        elif cond == "adversarial":
-            sets[cond] = prepare_condition(data.splits["test"], exp.controller, adversary, bs)
+        elif cond == "adversarial":  # the truth's plan cost is the clean test set's
+            sets[cond] = prepare_condition(prepared_test(), exp.controller, adversary, bs)
     for name, ref in cfg.evaluation.extra.items():
         sets[name] = prepare_condition(exp.data_ref(ref, f"evaluation.extra.{name}"), exp.controller, None, bs)
     return sets
