@@ -35,7 +35,7 @@ from robustgame.errors import ConfigError
 from robustgame.registry import check_config_keys
 from robustgame.runner.derived import DERIVED_ARGS
 from robustgame.runner.sections import (  # noqa: F401 - the schema, re-exported
-    BASELINES, COMPONENT_SECTIONS, CONDITIONS, ROBUST_SCHEMES, SCHEMES, AttackConfig, CheckpointConfig, Component,
+    BASELINES, COMPONENT_SECTIONS, CONDITIONS, INNER_MAX_SCHEMES, ROBUST_SCHEMES, SCHEMES, AttackConfig, CheckpointConfig, Component,
     DataRef, EquilibriumConfig, EvaluationConfig, ExperimentConfig, GameConfig, InnerMaxConfig, SchemesConfig,
     SelectionConfig, TrainConfig, to_plain as _to_plain,
 )
@@ -180,7 +180,8 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
     if "oracle" in cfg.schemes.run and cfg.schemes.oracle is None:
         raise ConfigError("schemes.run has 'oracle' but schemes.oracle names no training set; set e.g. "
                           "schemes.oracle: {split: ood, dataset: {seed: 1000}} (a draw of the shifted distribution)")
-    needs_box = [n for n, on in (("the 'robust_pgd' scheme", "robust_pgd" in cfg.schemes.run),
+    pgd_schemes = [s for s in cfg.schemes.run if s in INNER_MAX_SCHEMES]
+    needs_box = [n for n, on in ((f"the {' and '.join(map(repr, pgd_schemes))} scheme", bool(pgd_schemes)),
                                  ("the 'attack' condition", "attack" in cfg.evaluation.conditions)) if on]
     if needs_box and cfg.adversary.args.get("bound") is None:
         raise ConfigError(f"{' and '.join(needs_box)} need a threat model: set adversary.bound (the box |δ| ≤ "

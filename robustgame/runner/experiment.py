@@ -35,7 +35,7 @@ import yaml
 
 from robustgame.errors import ConfigError
 from robustgame.runner.build import Experiment, check_data_refs
-from robustgame.runner.config import BASELINES, ExperimentConfig, config_from_dict, load_config
+from robustgame.runner.config import BASELINES, INNER_MAX_SCHEMES, ExperimentConfig, config_from_dict, load_config
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
 from robustgame.runner.phases.base import RunContext, RunInterrupted, StopFlag, log
 from robustgame.runner.phases.equilibrium import Equilibrium
@@ -62,8 +62,7 @@ def phases_for(cfg: ExperimentConfig) -> list:
     phases += [Finetune(s) for s in run if s in BASELINES or s == "oracle"]
     if "robust" in run:
         phases.append(RobustGame())
-    if "robust_pgd" in run:
-        phases.append(RobustPGD())
+    phases += [RobustPGD(s) for s in INNER_MAX_SCHEMES if s in run]
     return phases + [Evaluate(), Equilibrium()]
 
 
@@ -100,9 +99,9 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
 #: Settings a resumed run may change (``robustgame run --out DIR --resume key=value``), with the
 #: phase whose work they affect: a change is refused once that phase is done. Everything else
 #: would make the finished phases disagree with the configuration.
-RESUMABLE: dict[str, str | None] = {
+RESUMABLE: dict[str, str | tuple[str, ...] | None] = {
     "game.iterations": "robust", "game.tol": "robust", "game.min_iterations": "robust",
-    "pgd.iterations": "robust_pgd",
+    "pgd.iterations": INNER_MAX_SCHEMES,
     "equilibrium.enabled": "equilibrium", "equilibrium.n_samples": "equilibrium", "equilibrium.options": "equilibrium",
     "checkpoint.every_s": None, "threads": None, "evaluation.batch_size": None, "evaluation.n_trajectories": None,
 }
@@ -130,11 +129,16 @@ def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict
     if bad:
         raise ConfigError(f"a resumed run cannot change {', '.join(bad)} (finished phases depend on it); resumable "
                           f"settings: {', '.join(RESUMABLE)}. Start a new run with --out elsewhere instead")
-    late = [k for k in changed if RESUMABLE[k] is not None and RESUMABLE[k] in state["done"]]
+    def done_phase(key: str) -> str | None:
+        phases = RESUMABLE[key]
+        phases = (phases,) if isinstance(phases, str) else phases or ()
+        return next((p for p in phases if p in state["done"]), None)
+
+    late = [k for k in changed if done_phase(k) is not None]
     if late:
-        raise ConfigError(f"cannot change {', '.join(late)} on resume: phase {RESUMABLE[late[0]]!r} is already done")
+        raise ConfigError(f"cannot change {', '.join(late)} on resume: phase {done_phase(late[0])!r} is already done")
     cur = state.get("current")
-    limits = {"robust": new.game.iterations, "robust_pgd": new.pgd.iterations}
+    limits = {"robust": new.game.iterations, **{s: new.pgd.iterations for s in INNER_MAX_SCHEMES}}
     if cur is not None and cur["phase"] in limits and int(cur["trainer"]["iteration"]) > limits[cur["phase"]]:
         key = "game.iterations" if cur["phase"] == "robust" else "pgd.iterations"
         raise ConfigError(f"phase {cur['phase']!r} already ran {int(cur['trainer']['iteration'])} steps, more than "

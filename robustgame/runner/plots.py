@@ -33,12 +33,13 @@ SCHEME_STYLE = {
     "random": ("Random", "tab:green"),
     "robust": ("Robust", "tab:red"),
     "robust_pgd": ("Robust (PGD)", "tab:purple"),
+    "robust_pgd_added": ("Robust (PGD, added data)", "tab:pink"),
     "oracle": ("Oracle", "black"),
 }
 CONDITION_LABELS = {"original": "Original", "ood": "OoD", "adversarial": "Synthetic Adversarial", "real": "Real series",
                     "attack": "Fresh attack", "closed_loop": "Closed loop", "closed_loop_ood": "Closed loop, OoD"}
 #: colours for schemes that SCHEME_STYLE does not know (plugins, new schemes), in order of appearance
-_SPARE_COLOURS = ("tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
+_SPARE_COLOURS = ("tab:brown", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
 
 
 def scheme_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:

@@ -2,9 +2,10 @@
 
 Every scheme but Original and Oracle trains on the original set plus ``n_added`` more rows:
 Data Added on fresh draws of the training distribution, Random on noisy copies of training
-histories, and the two robust schemes on copies of the *same* training rows, which their
-adversary perturbs (flagged in ``adv_mask``). Oracle trains on a set drawn from the shifted
-distribution (``schemes.oracle``), to measure how much headroom there is.
+histories, ``robust`` and ``robust_pgd`` on copies of the *same* training rows, which their
+adversary perturbs (flagged in ``adv_mask``), and ``robust_pgd_added`` on Data Added's fresh
+draws, which its adversary perturbs (robustness and more data together). Oracle trains on a set
+drawn from the shifted distribution (``schemes.oracle``), to measure how much headroom there is.
 """
 
 from __future__ import annotations
@@ -58,8 +59,11 @@ def scheme_training_set(scheme: str, exp: Experiment) -> TensorDict:
         return random_noise(train.cpu(), n_added, exp.data.normalizer, g, std=cfg.schemes.noise_std,
                             channels=noise_channels).to(train.device)
     if scheme in ROBUST_SCHEMES:  # their added rows are the adversary's
-        idx = added_rows(n, n_added, rows_seed).to(train.device)
-        out = torch.cat([train, train[idx].clone()], dim=0)
+        if scheme == "robust_pgd_added":  # Data Added's rows, attacked
+            out = data_added(train, splits["extra"], n_added)
+        else:
+            idx = added_rows(n, n_added, rows_seed).to(train.device)
+            out = torch.cat([train, train[idx].clone()], dim=0)
         mask = torch.zeros(out.batch_size[0], dtype=torch.bool, device=out.device)
         mask[n:] = True
         out.set(ADV_MASK, mask)

@@ -11,19 +11,22 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-__all__ = ["SCHEMES", "BASELINES", "ROBUST_SCHEMES", "CONDITIONS", "COMPONENT_SECTIONS", "Component", "TrainConfig",
+__all__ = ["SCHEMES", "BASELINES", "ROBUST_SCHEMES", "INNER_MAX_SCHEMES", "CONDITIONS", "COMPONENT_SECTIONS", "Component", "TrainConfig",
            "GameConfig", "SchemesConfig", "DataRef", "InnerMaxConfig", "AttackConfig", "SelectionConfig",
            "EvaluationConfig", "EquilibriumConfig", "CheckpointConfig", "ExperimentConfig", "to_plain"]
 
 
 #: The training schemes: SPEC §4's four in the paper's order, then SPEC §6's ``robust_pgd``
-#: (the forecaster trained against the per-sample inner maximisation) and ``oracle`` (trained on
-#: data from the shifted distribution, to measure headroom).
-SCHEMES: tuple[str, ...] = ("original", "data_added", "random", "robust", "robust_pgd", "oracle")
+#: (the forecaster trained against the per-sample inner maximisation), ``robust_pgd_added`` (the
+#: same, with Data Added's fresh draws as the rows it attacks) and ``oracle`` (trained on data
+#: from the shifted distribution, to measure headroom).
+SCHEMES: tuple[str, ...] = ("original", "data_added", "random", "robust", "robust_pgd", "robust_pgd_added", "oracle")
 #: The schemes the robust schemes are compared against.
 BASELINES: tuple[str, ...] = ("original", "data_added", "random")
 #: The robust schemes: each is compared against every baseline.
-ROBUST_SCHEMES: tuple[str, ...] = ("robust", "robust_pgd")
+ROBUST_SCHEMES: tuple[str, ...] = ("robust", "robust_pgd", "robust_pgd_added")
+#: The robust schemes trained against the per-sample inner maximisation (the ``pgd`` section).
+INNER_MAX_SCHEMES: tuple[str, ...] = ("robust_pgd", "robust_pgd_added")
 #: Test conditions: the original test set, the OoD set, the final adversary of ``robust`` on the
 #: original test set (the paper's Synthetic Adversarial), a fresh per-sample attack on each
 #: scheme's frozen forecaster (SPEC §6), (where configured) windows of real series, and the

@@ -139,7 +139,7 @@ def test_scheme_training_sets_have_the_same_number_of_added_examples(tiny):
     exp = Experiment.build(cfg, ("train", "extra"))
     data = exp.data
     n = data.splits["train"].batch_size[0]
-    sets = {s: scheme_training_set(s, exp) for s in SCHEMES - {"oracle"}}
+    sets = {s: scheme_training_set(s, exp) for s in SCHEMES - {"oracle"} | {"robust_pgd_added"}}
     assert sets["original"].batch_size[0] == n
     assert {sets[s].batch_size[0] for s in ("data_added", "random", "robust")} == {2 * n}
     for s in ("data_added", "random", "robust"):  # the originals come first, unchanged
@@ -150,6 +150,11 @@ def test_scheme_training_sets_have_the_same_number_of_added_examples(tiny):
     idx = added_rows(n, n, 0)
     assert sorted(idx.tolist()) == list(range(n))
     assert sets["robust"][ADV_MASK].tolist() == [False] * n + [True] * n
+    # robust_pgd_added attacks Data Added's fresh rows: the same rows as Data Added, flagged
+    for k in ("history", "future", "x0"):
+        torch.testing.assert_close(sets["robust_pgd_added"][k], sets["data_added"][k])
+    torch.testing.assert_close(sets["robust_pgd_added"]["history"][n:], data.splits["extra"]["history"][:n])
+    assert sets["robust_pgd_added"][ADV_MASK].tolist() == [False] * n + [True] * n
     # Random's noise is unit-variance in normalised units
     z = (sets["random"]["history"][n:] - sets["robust"]["history"][n:]) / data.normalizer.history_std
     assert 0.8 < float(z.std()) < 1.2

@@ -141,21 +141,26 @@ class RobustGame:
 
 class RobustPGD:
     """``robust_pgd``: from the pre-trained forecaster, Adam steps on 𝒥 at the per-sample
-    inner maximiser δ* of the added rows (SPEC §6), with the same λ's, box and added rows."""
+    inner maximiser δ* of the added rows (SPEC §6), with the same λ's, box and added rows.
 
-    name = "robust_pgd"
+    ``RobustPGD("robust_pgd_added")`` is the same training on Data Added's rows: the fresh draws
+    are the rows the inner maximisation attacks (:func:`~robustgame.runner.schemes.scheme_training_set`).
+    """
+
+    def __init__(self, name: str = "robust_pgd") -> None:
+        self.name = name
 
     def run(self, ctx: RunContext) -> None:
         exp = ctx.exp
         pc = exp.cfg.pgd
         f = exp.forecaster(ctx.state["models"]["pretrained"])
         pgd = exp.inner_max(steps=pc.steps, restarts=pc.restarts, norm="sign", step_size=pc.step_size,
-                            seed=seed_for(exp.cfg.seed, "robust_pgd-inner"))
+                            seed=seed_for(exp.cfg.seed, f"{self.name}-inner"))
         game_cost = exp.game_cost(f, pgd)
         trainer = InnerMaxTrainer(game_cost, _training_set(exp, self.name), pc,
-                                  seed_for(exp.cfg.seed, "robust_pgd-batches"))
+                                  seed_for(exp.cfg.seed, f"{self.name}-batches"))
         trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
         ctx.run_steps(self.name, trainer)
         trainer.finalize()
-        ctx.state["models"]["robust_pgd"] = f.state_dict()
+        ctx.state["models"][self.name] = f.state_dict()
         _record(ctx, self.name, trainer)

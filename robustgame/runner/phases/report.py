@@ -11,7 +11,7 @@ from robustgame import keys
 from robustgame.atomic_io import atomic_path
 from robustgame.runner import plots, report, stats
 from robustgame.runner.build import Experiment, forecaster_spec, seed_for
-from robustgame.runner.config import BASELINES
+from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
 from robustgame.runner.environment import environment_info
 from robustgame.runner.phases.evaluate import condition_names
 from robustgame.runner.rundir import RunDir
@@ -32,7 +32,7 @@ def forecaster_file(exp: Experiment, state_dict: dict, scheme: str) -> dict[str,
 
 def _selection(state: dict) -> dict[str, Any]:
     logs = state["logs"]
-    return {s: logs[f"{s}_selection"] for s in ("robust", "robust_pgd") if logs.get(f"{s}_selection")}
+    return {s: logs[f"{s}_selection"] for s in ROBUST_SCHEMES if logs.get(f"{s}_selection")}
 
 
 def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str, Any]:
@@ -84,7 +84,7 @@ def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict) -> None:
     td = base[idx]
     x0, future = td.get(keys.X0), td.get(keys.FUTURE)
     fc, costs = {}, {}
-    shown = [s for s in ("original", "random", "robust", "robust_pgd", "data_added") if s in cfg.schemes.run]
+    shown = [s for s in ("original", "random", "robust", "robust_pgd", "robust_pgd_added", "data_added") if s in cfg.schemes.run]
     with torch.no_grad():
         for s in shown:
             f = exp.forecaster(state["models"][s], eval_mode=True)
