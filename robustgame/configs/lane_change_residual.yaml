@@ -12,7 +12,10 @@
 #  * adversary: bounded, |delta| <= 0.3 sigma_H on the other car's four channels (SPEC §6; the
 #    unbounded lane game is ill-posed: its best response need not exist).
 #  * schemes: also `robust_pgd`, the forecaster trained against the per-sample inner maximisation
-#    over that box (SPEC §6), and the `attack` condition that measures robustness.
+#    over that box (SPEC §6), and the `attack` condition that measures robustness; and
+#    `robust_pgd_added`, the same training with Data Added's 500 fresh trials as the rows it
+#    attacks. The OoD set is a speed shift, and Data Added's edge there is the wider speed range
+#    of its extra trials, which no history perturbation supplies: this scheme has both.
 name: lane_change_residual
 seed: 0
 device: cpu
@@ -115,7 +118,7 @@ finetune:
   batch_size: 64
 
 schemes:
-  run: [original, data_added, random, robust, robust_pgd]
+  run: [original, data_added, random, robust, robust_pgd, robust_pgd_added]
   n_added: null          # = n_train: each of Data Added, Random, Robust adds 500 examples
   noise_std: 1.0
   noise_channels: all    # SPEC: noise on every history channel ("adversary" would match the adversary's)
