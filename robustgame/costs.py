@@ -26,17 +26,103 @@ from robustgame.controllers.base import ControllerBase
 from robustgame.controllers.problem import MPCProblem
 from robustgame.errors import InvalidInputError, ShapeError
 
-__all__ = ["control_cost", "GameCost"]
+__all__ = ["control_cost", "rollout", "GameCost"]
 
 
 def control_cost(problem: MPCProblem | ControllerBase, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
     """J^C(u; x0, s_F) ``[N]``: roll the plan u ``[N, F, m]`` out from x0 ``[N, n]`` through the
     problem's linear dynamics (the true future ``[N, F, q]`` as exogenous input) and score
     stage + terminal tracking of the true future plus control effort.
+
+    The same numbers as :meth:`MPCProblem.control_cost`, bit for bit in value and gradient
+    (for finite inputs; tests/test_costs.py checks it), from a cheaper autograd graph: see
+    :func:`rollout`. It is the game's inner-loop cost, evaluated on every pass of 𝒥. Given a
+    controller whose class defines its own ``control_cost``, that is used instead.
     """
     if isinstance(problem, ControllerBase):
+        if type(problem).control_cost is not ControllerBase.control_cost:  # a controller's own J^C
+            return problem.control_cost(u, x0, future)
         problem = problem.problem
-    return problem.control_cost(u, x0, future)
+    x = rollout(problem, x0, u, future)
+    if problem.q == 1 and problem.m == 1:
+        return _scalar_cost(problem, x, u, future)
+    return problem.cost(x, u, future)
+
+
+def _running_sum(terms: Tensor) -> Tensor:
+    """Σ_t terms[:, t] ``[N]`` of ``terms [N, T]``, added in order from 0 in the terms' dtype:
+    the floats torch's batched matrix product gives for a ``[1, T] @ [T, 1]`` block (its small
+    kernel's loop), and so :meth:`MPCProblem.cost`'s, without 8000 tiny products."""
+    cols = terms.unbind(1)
+    if not cols:
+        return terms.sum(dim=1)  # zeros [N]
+    acc = cols[0]
+    for col in cols[1:]:
+        acc = acc + col
+    return acc
+
+
+def _scalar_cost(problem: MPCProblem, x: Tensor, u: Tensor, reference: Tensor) -> Tensor:
+    """:meth:`MPCProblem.cost` ``[N]`` for one output and one control (q = m = 1), where each of
+    its weighted squares ``e Q e`` is two single products: the same floats, elementwise."""
+    C, Q, Qf, R = (M.to(u) for M in (problem.C, problem.Q, problem.Qf, problem.R))
+    if problem.n == 1:  # C x_t is one product too
+        err = x[:, 1:, 0] * C.reshape(()) - reference.squeeze(-1)  # [N, F]; err[:, t-1] = C x_t − r_t
+    else:
+        err = (x[:, 1:] @ C.T - reference).squeeze(-1)
+    stage = _running_sum((err[:, :-1] * Q.reshape(())) * err[:, :-1])
+    terminal = (err[:, -1] * Qf.reshape(())) * err[:, -1]
+    uu = u.squeeze(-1)
+    effort = _running_sum((uu * R.reshape(())) * uu)
+    return stage + terminal + effort
+
+
+def _is_identity(M: Tensor) -> bool:
+    return M.shape[0] == M.shape[1] and bool(torch.equal(M, torch.eye(M.shape[0], dtype=M.dtype, device=M.device)))
+
+
+def rollout(problem: MPCProblem, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:
+    """States ``[N, F+1, n]`` from x0 ``[N, n]`` and controls u ``[N, F, m]``: the same floats
+    as :meth:`MPCProblem.rollout` (a loop over time steps, in u's dtype), with less work.
+
+    The loop computes ``x ← x Aᵀ + u_t Bᵀ (+ e_t Eᵀ)`` in the same order; what changes is only
+    work whose result is exact anyway:
+
+    * the steps are read with one ``unbind`` (its backward is one stack), not F slices whose
+      backwards each write a full-size ``[N, F, m]`` tensor of zeros (O(F²N) work);
+    * ``x Aᵀ`` is skipped for A = I (x·1 + 0 is x), ``e Eᵀ`` for E = 0 (adding zeros);
+    * with n = m = 1 (resp. n = q = 1) every product is one multiplication, so ``u Bᵀ`` (``e Eᵀ``)
+      is taken for all steps at once, elementwise.
+
+    Float32 sums in another order (a matrix form, a cumulative sum: torch's accumulates in
+    float64) would change a seeded run's numbers, so the loop over time steps stays.
+    """
+    A, B, E = (M.to(u) for M in (problem.A, problem.B, problem.E))
+    n, m, q = A.shape[0], B.shape[1], E.shape[1]
+    skip_a = _is_identity(A)
+    if n == 1 and m == 1:  # one product per element: all steps at once give the same floats
+        bu: Sequence[Tensor] | None = (u * B.reshape(1, 1, 1)).unbind(1)
+        us: Sequence[Tensor] | None = None
+    else:
+        bu, us = None, u.unbind(1)
+    be: Sequence[Tensor] | None = None
+    es: Sequence[Tensor] | None = None
+    if exogenous is not None and bool(E.any()):
+        if n == 1 and q == 1:
+            be = (exogenous * E.reshape(1, 1, 1)).unbind(1)
+        else:
+            es = exogenous.unbind(1)
+    xs = [x0]
+    x = x0
+    for t in range(u.shape[1]):
+        xa = x if skip_a else x @ A.T
+        x = xa + (bu[t] if bu is not None else us[t] @ B.T)
+        if be is not None:
+            x = x + be[t]
+        elif es is not None:
+            x = x + es[t] @ E.T
+        xs.append(x)
+    return torch.stack(xs, dim=1)
 
 
 def _weighted_sq_norm(diff: Tensor, scale: Tensor | None) -> Tensor:
@@ -253,13 +339,13 @@ class GameCost(TensorDictModuleBase):
                 f"got {list(forecast.shape)}"
             )
         _, u_hat = self.controller.solve(x0, forecast)
-        cost_hat = self.controller.control_cost(u_hat, x0, future)
+        cost_hat = control_cost(self.controller, u_hat, x0, future)
         if cost_true is None:
             cost_true = tensordict.get(k.true_plan_cost, None)
         if cost_true is None:
             with torch.no_grad():  # the truth's plan depends on neither player
                 _, u_true = self.controller.solve(x0, future)
-                cost_true = self.controller.control_cost(u_true, x0, future)
+                cost_true = control_cost(self.controller, u_true, x0, future)
         regret = cost_hat - cost_true
         forecast_pen = self.lambda_f * _weighted_sq_norm(future - forecast, self.future_scale)
         perturb_pen = -self.lambda_a * _weighted_sq_norm(history - history_adv, self.history_scale)
@@ -335,7 +421,7 @@ class GameCost(TensorDictModuleBase):
             with torch.no_grad():
                 x0, future = read_input(tensordict, k.x0, self), read_input(tensordict, k.future, self)
                 _, u_true = self.controller.solve(x0, future)
-                cost_true = self.controller.control_cost(u_true, x0, future)
+                cost_true = control_cost(self.controller, u_true, x0, future)
         terms = self.terms(tensordict, self.perturbed_history(tensordict, cost_true), cost_true)
         out = TensorDict(batch_size=[], device=tensordict.device)
         for name, value in terms.items():

@@ -125,6 +125,42 @@ def _controller(F=4):
     return _ClosedFormLQ(A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], Q=[[1.0, 0], [0, 0.5]], R=[[0.1]], horizon=F)
 
 
+PROBLEMS = {
+    "arima": dict(A=1, B=-1, Q=1, R=1, horizon=25),  # the paper's (A = I, E = 0, scalars)
+    "scalar_with_E_C_Qf": dict(A=0.9, B=0.5, Q=2.3, R=0.37, Qf=5.1, C=1.3, E=0.7, horizon=10),
+    "horizon_1": dict(A=1, B=-1, Q=1, R=1, horizon=1),
+    "double_integrator": dict(A=[[1, 0.1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.1], [0, 0, 0, 1]],
+                              B=[[0.005, 0], [0.1, 0], [0, 0.005], [0, 0.1]], Q=np.diag([1, 2, 3, 4]).tolist(),
+                              R=[[0.5, 0.1], [0.1, 0.3]], horizon=8),
+    "identity_A_one_output": dict(A=[[1, 0], [0, 1]], B=[[1], [0.5]], C=[[1, 0.3]], Q=1.7, R=1.3,
+                                  E=[[0], [1]], horizon=10),
+    "general": dict(A=[[0.9, 0.2, 0], [-0.1, 0.8, 0.3], [0, 0.1, 1.1]], B=[[1, 0], [0, 1], [0.5, -0.5]],
+                    Q=np.eye(3).tolist(), R=np.eye(2).tolist(), E=[[0.3, 0, 0], [0, -0.2, 0], [0.1, 0, 0.4]],
+                    horizon=6),
+}
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("name", sorted(PROBLEMS))
+def test_control_cost_is_bit_for_bit_the_problems_own_in_value_and_gradient(name: str, dtype) -> None:
+    # costs.control_cost computes J^C with a cheaper graph (one unbind, skipped exact products,
+    # elementwise scalar terms); a seeded run's numbers stay the same only if every float does
+    p = MPCProblem.create(**PROBLEMS[name])
+    g = torch.Generator().manual_seed(0)
+    N = 300
+    u = torch.randn(N, p.horizon, p.m, generator=g, dtype=dtype).requires_grad_(True)
+    x0 = torch.randn(N, p.n, generator=g, dtype=dtype).requires_grad_(True)
+    future = (3 * torch.randn(N, p.horizon, p.q, generator=g, dtype=dtype)).requires_grad_(True)
+    w = torch.randn(N, generator=g, dtype=dtype)
+    results = []
+    for cost in (p.control_cost(u, x0, future), control_cost(p, u, x0, future)):
+        grads = torch.autograd.grad((w * cost).sum(), [u, x0, future])
+        results.append((cost, *grads))
+    for ref, fast, what in zip(*results, ("J^C", "dJ/du", "dJ/dx0", "dJ/dfuture")):
+        assert ref.dtype == fast.dtype == dtype
+        assert torch.equal(ref, fast), f"{what}: max difference {(ref - fast).abs().max().item()}"
+
+
 def test_every_term_of_the_game_cost_by_hand() -> None:
     td = _batch()
     ctrl = _controller()

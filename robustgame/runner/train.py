@@ -19,7 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from robustgame import keys
-from robustgame.costs import GameCost
+from robustgame.costs import GameCost, control_cost
 from robustgame.errors import InvalidInputError
 from robustgame.runner.config import GameConfig, InnerMaxConfig, TrainConfig
 from robustgame.runner.selection import Selection
@@ -49,7 +49,7 @@ def true_plan_costs(controller, td: TensorDictBase, batch_size: int = 4096) -> t
         chunk = td[start:start + batch_size]
         x0, future = chunk.get(keys.X0), chunk.get(keys.FUTURE)
         _, u = controller.solve(x0, future)
-        out.append(controller.control_cost(u, x0, future))
+        out.append(control_cost(controller, u, x0, future))
     return torch.cat(out)
 
 

@@ -34,6 +34,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
+from robustgame.costs import control_cost
 from robustgame.errors import InvalidInputError
 from robustgame.solvers._hvp import lanczos_extremes
 from robustgame.solvers._oracle import Method, Oracle, json_safe
@@ -257,7 +258,7 @@ def check_per_sample_minimax(
     with torch.no_grad():
         x0, future = tensordict.get(keys.x0), tensordict.get(keys.future)
         _, u_true = game_cost.controller.solve(x0, future)
-        cost_true = game_cost.controller.control_cost(u_true, x0, future)
+        cost_true = control_cost(game_cost.controller, u_true, x0, future)
 
     z0 = adv.to_z(history[idx], history_adv[idx])
     b = adv.box(z0)
