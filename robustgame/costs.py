@@ -43,37 +43,43 @@ def control_cost(problem: MPCProblem | ControllerBase, u: Tensor, x0: Tensor, fu
         if type(problem).control_cost is not ControllerBase.control_cost:  # a controller's own J^C
             return problem.control_cost(u, x0, future)
         problem = problem.problem
-    x = rollout(problem, x0, u, future)
-    if problem.q == 1 and problem.m == 1:
-        return _scalar_cost(problem, x, u, future)
-    return problem.cost(x, u, future)
+    if problem.n == problem.m == problem.q == 1:
+        return _scalar_control_cost(problem, u, x0, future)
+    return problem.cost(rollout(problem, x0, u, future), u, future)
 
 
-def _running_sum(terms: Tensor) -> Tensor:
-    """Σ_t terms[:, t] ``[N]`` of ``terms [N, T]``, added in order from 0 in the terms' dtype:
-    the floats torch's batched matrix product gives for a ``[1, T] @ [T, 1]`` block (its small
-    kernel's loop), and so :meth:`MPCProblem.cost`'s, without 8000 tiny products."""
-    cols = terms.unbind(1)
-    if not cols:
-        return terms.sum(dim=1)  # zeros [N]
-    acc = cols[0]
-    for col in cols[1:]:
-        acc = acc + col
+def _running_sum(rows: Sequence[Tensor]) -> Tensor:
+    """Σ_t rows[t] added in order, from 0, in the rows' dtype: the floats of the batched matrix
+    product ``[1, T] @ [T, 1]`` in :meth:`MPCProblem.cost` (torch's small-matrix kernel adds its
+    products in this order), without 8000 tiny products."""
+    acc = rows[0]
+    for row in rows[1:]:
+        acc = acc + row
     return acc
 
 
-def _scalar_cost(problem: MPCProblem, x: Tensor, u: Tensor, reference: Tensor) -> Tensor:
-    """:meth:`MPCProblem.cost` ``[N]`` for one output and one control (q = m = 1), where each of
-    its weighted squares ``e Q e`` is two single products: the same floats, elementwise."""
-    C, Q, Qf, R = (M.to(u) for M in (problem.C, problem.Q, problem.Qf, problem.R))
-    if problem.n == 1:  # C x_t is one product too
-        err = x[:, 1:, 0] * C.reshape(()) - reference.squeeze(-1)  # [N, F]; err[:, t-1] = C x_t − r_t
-    else:
-        err = (x[:, 1:] @ C.T - reference).squeeze(-1)
-    stage = _running_sum((err[:, :-1] * Q.reshape(())) * err[:, :-1])
-    terminal = (err[:, -1] * Qf.reshape(())) * err[:, -1]
-    uu = u.squeeze(-1)
-    effort = _running_sum((uu * R.reshape(())) * uu)
+def _scalar_control_cost(problem: MPCProblem, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
+    """:meth:`MPCProblem.control_cost` ``[N]`` for n = m = q = 1 (the ARIMA experiment's), where
+    every matrix product is one multiplication: the same floats elementwise, time-major
+    (``[F, N]``, each step's row contiguous) so the loops over time add contiguous rows."""
+    a, b, c, e, q, qf, r = (M.to(u).reshape(()) for M in
+                            (problem.A, problem.B, problem.C, problem.E, problem.Q, problem.Qf, problem.R))
+    N, F = u.shape[0], u.shape[1]
+    ut = u.reshape(N, F).t().contiguous()  # [F, N]
+    ft = future.reshape(N, F).t().contiguous()
+    pushed = (ut * b).unbind(0)  # u_t B
+    exogenous = (ft * e).unbind(0) if bool(problem.E.any()) else None  # E = 0 adds zeros
+    keep = bool(problem.A.reshape(()) == 1)  # x·1 is x
+    x, xs = x0.reshape(N), []
+    for t in range(F):
+        x = (x if keep else x * a) + pushed[t]
+        if exogenous is not None:
+            x = x + exogenous[t]
+        xs.append(x)
+    err = torch.stack(xs) * c - ft  # [F, N]; err[t-1] = C x_t − r_t
+    stage = _running_sum(((err[:-1] * q) * err[:-1]).unbind(0)) if F > 1 else err.new_zeros(N)
+    terminal = (err[-1] * qf) * err[-1]
+    effort = _running_sum(((ut * r) * ut).unbind(0))
     return stage + terminal + effort
 
 
@@ -92,7 +98,8 @@ def rollout(problem: MPCProblem, x0: Tensor, u: Tensor, exogenous: Tensor | None
       backwards each write a full-size ``[N, F, m]`` tensor of zeros (O(F²N) work);
     * ``x Aᵀ`` is skipped for A = I (x·1 + 0 is x), ``e Eᵀ`` for E = 0 (adding zeros);
     * with n = m = 1 (resp. n = q = 1) every product is one multiplication, so ``u Bᵀ`` (``e Eᵀ``)
-      is taken for all steps at once, elementwise.
+      is taken for all steps at once, elementwise (:func:`control_cost` goes further for
+      n = m = q = 1).
 
     Float32 sums in another order (a matrix form, a cumulative sum: torch's accumulates in
     float64) would change a seeded run's numbers, so the loop over time steps stays.
