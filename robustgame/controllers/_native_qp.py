@@ -215,18 +215,21 @@ class NativeQP:
         A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
         self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
-        # the unconstrained solution z = Zx x0 + Zr Rf and its states X = Xx x0 + Xr Rf (shared gains)
+        # the unconstrained solution z = Zx x0 + Zr Rf (shared gains)
         self.Zx, self.Zr = -(Hinv @ cq.Gx), -(Hinv @ cq.Gr)
-        self.Xx, self.Xr = cq.Phi + cq.Gamma @ self.Zx, cq.Psi + cq.Gamma @ self.Zr
         self.stabilised = cq.K is not None  # z = V of u = Kx + v (see _condensed), not U
         if self.stabilised:
             self.Mu, self.Ux, self.Ur = (t.to(dtype=dtype, device=device) for t in (cq.Mu, cq.Ux, cq.Ur))
+        # the unconstrained plan's controls U = Ux0 x0 + Ur0 Rf and states X = Xx x0 + Xr Rf (shared gains;
+        # U = z unless pre-stabilised): a batch's whole plan in two products per input, as lq_tracking's
+        self.Ux0, self.Ur0 = (self.Zx, self.Zr) if not self.stabilised else (cq.Mu @ self.Zx + cq.Ux, cq.Mu @ self.Zr + cq.Ur)
+        self.Xx, self.Xr = cq.Phi + cq.Gamma @ self.Zx, cq.Psi + cq.Gamma @ self.Zr
         # ADMM: ρ per row from the scale of D (constant rows are well balanced at ρ·D_ii ≈ 1)
         self.rho_base = 1.0 / self.D.diagonal().clamp_min(1e-12) if self.p else torch.zeros(0, dtype=f64)
 
         self.dtype, self.device = dtype, device
         for name in (
-            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Xx", "Xr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo",
+            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo",
             "raw_hi", "raw_ox",
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
@@ -235,14 +238,16 @@ class NativeQP:
         self.soft_rows = self.soft_rows.to(device)
         self.rounds = [(a.to(device), b.to(device)) for a, b in self.rounds]
         self.eps = torch.finfo(dtype).eps
-        # the boxes of the stacked controls and states, for the check of the unconstrained plan
+        # the boxes of the stacked controls and states, and the scale of their tolerance (1 + max|finite
+        # bound| of the controls, of the states), for the check of the unconstrained plan
         self.has_bounds = problem.has_bounds
-        self.u_box, self.x_box = (
-            (lo.repeat(self.F).to(dtype=dtype, device=device), hi.repeat(self.F).to(dtype=dtype, device=device),
-             1.0 + float(torch.cat([lo, hi])[torch.isfinite(torch.cat([lo, hi]))].abs().max()))
-            if bool(torch.isfinite(torch.cat([lo, hi])).any()) else (None, None, None)
-            for lo, hi in ((problem.u_min, problem.u_max), (problem.x_min, problem.x_max))
-        )
+        self.boxes = []
+        for lo, hi in ((problem.u_min, problem.u_max), (problem.x_min, problem.x_max)):
+            both = torch.cat([lo, hi])
+            fin = both[torch.isfinite(both)]
+            scale = 1.0 + (float(fin.abs().max()) if fin.numel() else 0.0)
+            self.boxes.append(tuple(t.repeat(self.F).to(dtype=dtype, device=device) for t in (lo, hi)) + (scale,))
+        self._box_tol: dict[float, list[tuple[Tensor, Tensor, bool] | None]] = {}
         self._admm_cache: dict[float, Tensor] = {}
         self._scratch: tuple[Tensor, Tensor] | None = None
 
@@ -270,19 +275,41 @@ class NativeQP:
         v = x0 @ self.const_ox.T + ref @ self.const_or.T
         return torch.maximum((v - self.const_hi).clamp_min(0), (self.const_lo - v).clamp_min(0)).amax(1)
 
-    def free_states(self, x0: Tensor, ref: Tensor) -> Tensor:
-        """``Φ x0 + Ψ Rf`` ``[N, F·n]``: the stacked states reached with z = 0."""
-        return x0 @ self.Phi.T + ref @ self.Psi.T
+    def plan(self, x0: Tensor, ref: Tensor, z: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Stacked controls ``[N, F·m]`` and states ``[N, F·n]`` of decision vectors z ``[N, nz]``, or of
+        the unconstrained solution when z is ``None`` (the shared gains of the closed form)."""
+        if z is None:
+            return x0 @ self.Ux0.T + ref @ self.Ur0.T, x0 @ self.Xx.T + ref @ self.Xr.T
+        return self.controls(x0, ref, z), z @ self.Gamma.T + x0 @ self.Phi.T + ref @ self.Psi.T
 
     def violated(self, U: Tensor, X: Tensor, tol: float) -> Tensor:
         """``[N]`` rows whose stacked controls U ``[N, F·m]`` or states X ``[N, F·n]`` break a bound by
         more than ``tol`` relative to ``1 + max|finite bound|`` (of the controls, of the states)."""
+        if tol not in self._box_tol:
+            self._box_tol[tol] = [self._tolerant_box(lo, hi, tol * scale) for lo, hi, scale in self.boxes]
         out = torch.zeros(U.shape[0], dtype=torch.bool, device=U.device)
-        for v, (lo, hi, scale) in ((U, self.u_box), (X, self.x_box)):
-            if scale is not None:
-                # v is inside [lo − tol·scale, hi + tol·scale] exactly where clamping leaves it unchanged
-                out |= (v.clamp(lo - tol * scale, hi + tol * scale) != v).any(1)
+        for v, box in zip((U, X), self._box_tol[tol]):
+            if box is None:
+                continue
+            # a reduction of a float tensor, not of a boolean one (several times faster); NaN is outside
+            a, b, symmetric = box
+            if symmetric:
+                out |= ~((v - a).abs_().mul_(b).amax(1) <= 1.0)
+            else:
+                out |= ~(torch.maximum(v - b, a - v).amax(1) <= 0.0)
         return out
+
+    @staticmethod
+    def _tolerant_box(lo: Tensor, hi: Tensor, slack: float) -> tuple[Tensor, Tensor, bool] | None:
+        """``(mid, 1/half-width, True)`` of [lo − slack, hi + slack] where no entry is one-sided (an
+        unbounded entry gets 0, 0), else ``(lo − slack, hi + slack, False)``; ``None`` if unbounded."""
+        lo, hi = lo - slack, hi + slack
+        both, none = torch.isfinite(lo) & torch.isfinite(hi), ~torch.isfinite(lo) & ~torch.isfinite(hi)
+        if bool(none.all()):
+            return None
+        if bool((both | none).all()):
+            return torch.where(both, 0.5 * (lo + hi), 0.0), torch.where(both, 2.0 / (hi - lo), 0.0), True
+        return lo, hi, False
 
     def controls(self, x0: Tensor, ref: Tensor, z: Tensor) -> Tensor:
         """Stacked controls ``[N, F·m]`` of the decision vector z (z itself unless pre-stabilised)."""

@@ -92,11 +92,14 @@ def pdas_guess(qp: NativeQP, z: Tensor, y: Tensor, lo: Tensor, hi: Tensor, c: Te
 
 
 def pdas(
-    qp: NativeQP, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float
+    qp: NativeQP, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float,
+    factor: tuple[Tensor, Tensor, Tensor] | None = None,
 ) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int, Tensor]:
     """Primal-dual active-set iterations on every row until each row's KKT residual ≤ tol.
 
-    Works on the shrinking subset of unconverged rows. Returns ``(z, y, active set,
+    Works on the shrinking subset of unconverged rows. ``factor`` (optional): the factor
+    ``(order, valid, L)`` of ``aset`` (e.g. a previous call's, for the same active sets), used
+    by the first iteration instead of factoring again. Returns ``(z, y, active set,
     converged [M] bool, residual [M], iterations, L)``, where ``L`` ``[M, k, k]`` holds each
     converged row's Cholesky factor of its final active set (``blockdiag(L_𝒜, I)``; see
     :func:`final_factor`).
@@ -116,7 +119,7 @@ def pdas(
         sub = work if full else work.rows(todo)
         gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
         sc = scales if full else (scales[0][todo], scales[1][todo])
-        zs, ys, (_, _, L), failed = qp.solve_active(gs, ls, hs, sub)
+        zs, ys, (_, _, L), failed = qp.solve_active(gs, ls, hs, sub, factor if it == 1 else None)
         r, e_hi, e_lo = qp.kkt_residuals(gs, ls, hs, zs, ys, sub, sc)
         r = torch.where(failed | torch.isnan(r), torch.full_like(r, float("inf")), r)
         ok = r <= tol

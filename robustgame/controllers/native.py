@@ -28,14 +28,14 @@ _DTYPES = {"float64": torch.float64, "float32": torch.float32, "input": None}
 
 @dataclass
 class _Found:
-    """What the search found: the plan ``z`` ``[N, nz]`` (no grad) and, for the rows ``rows`` ``[M]``
-    that needed a search, their active sets and factor (``None``: factor again); ``straight``
-    ``[M]`` marks rows whose value came from the PIQP fallback, ``qp_rows`` the batch rows whose
-    gradient must come from ``mpc_qp``."""
+    """What the search found for the batch rows ``rows`` ``[M]`` that needed one: their decision
+    vectors ``z`` ``[M, nz]`` (no grad), active sets (``None``: no bound any control can move) and
+    factor (``None``: factor again); ``straight`` ``[M]`` marks rows whose value came from the PIQP
+    fallback, ``qp_rows`` the batch rows whose gradient must come from ``mpc_qp``."""
 
     z: Tensor
     rows: Tensor
-    aset: ActiveSet
+    aset: ActiveSet | None
     factor: tuple[Tensor, Tensor, Tensor] | None
     stats: SolveStats
     straight: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.bool))
@@ -171,6 +171,8 @@ class NativeMPC(ControllerBase):
         self.kkt_tol = kkt_tol
         self._qps: dict[tuple[torch.dtype, torch.device], NativeQP] = {}
         self._warm: ActiveSet | None = None
+        # (batch size, searched rows [M], order [M, K], L [M, K, K]): the factors of self._warm's sets
+        self._factors: tuple[int, Tensor, Tensor, Tensor] | None = None
         self._fallback_qp: Any = None
         self.last_stats = SolveStats()
 
@@ -190,7 +192,7 @@ class NativeMPC(ControllerBase):
 
     def reset_warm_start(self) -> None:
         """Forget the stored active set (the next call starts cold)."""
-        self._warm = None
+        self._warm = self._factors = None
 
     # -- solve ------------------------------------------------------------------------------------
     def _solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
@@ -200,70 +202,82 @@ class NativeMPC(ControllerBase):
         N = x0.shape[0]
         x0c = x0.to(cdt)
         ref = reference.to(cdt).flatten(1)
-        # the unconstrained plan (on the autograd tape when a gradient is wanted): it is the solution
-        # of every row where it meets all bounds, and only the other rows are searched
-        # (the shared gains of the closed form: as cheap as lq_tracking for the whole batch)
-        z = x0c @ qp.Zx.T + ref @ qp.Zr.T
-        X = x0c @ qp.Xx.T + ref @ qp.Xr.T
-        U = qp.controls(x0c, ref, z)
-        with torch.no_grad():
-            found = self._search(qp, x0c.detach(), ref.detach(), z.detach(), U.detach(), X.detach())
-        self.last_stats = found.stats
-        idx = found.rows
-        if idx.numel():
-            if torch.is_grad_enabled() and (x0c.requires_grad or ref.requires_grad):
-                # the active set's KKT solve again, with the search's factor, now on the autograd tape
-                lo, hi = qp.bounds(x0c[idx], ref[idx])
-                g = qp.linear_term(x0c[idx], ref[idx])
-                za, _, _, _ = qp.solve_active(g, lo, hi, found.aset, found.factor)
-                if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
-                    za = torch.where(found.straight[:, None], za + (found.z[idx] - za).detach(), za)
-                if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
-                    r = found.qp_rows
-                    _, u_fb = self._fallback().solve_rows(x0c[r], reference.to(cdt)[r], row_ids=r.tolist())
-                    pos = torch.searchsorted(idx, r)
-                    za = za.index_copy(0, pos, qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt)))
-            else:
-                za = found.z[idx]
-            X = X.index_copy(0, idx, qp.free_states(x0c[idx], ref[idx]) + za @ qp.Gamma.T)
-            U = U.index_copy(0, idx, qp.controls(x0c[idx], ref[idx], za))
-        x = torch.cat([x0c.unsqueeze(1), X.reshape(N, self.problem.horizon, self.problem.n)], 1)
-        return x.to(out_dtype), U.reshape(N, self.problem.horizon, self.problem.m).to(out_dtype)
-
-    def _search(self, qp: NativeQP, x0: Tensor, ref: Tensor, z: Tensor, U: Tensor, X: Tensor) -> _Found:
-        """Rows whose unconstrained plan (z, controls U, states X) breaks a bound get an active set."""
-        N = x0.shape[0]
+        taped = torch.is_grad_enabled() and (x0c.requires_grad or ref.requires_grad)
+        # the unconstrained plan, controls U and states X (on the autograd tape when a gradient is
+        # wanted): it is the solution of every row where it meets all bounds, and only the other rows
+        # are searched (the shared gains of the closed form: as cheap as lq_tracking for the batch)
+        U, X = qp.plan(x0c, ref)
         tol = self._tol(qp.dtype)
         stats = SolveStats(rows=N)
-        none = torch.zeros(0, dtype=torch.long, device=z.device)
-        empty = ActiveSet(z.new_zeros(0, qp.p, dtype=torch.bool), z.new_zeros(0, qp.p, dtype=torch.bool))
-        if N == 0 or not qp.has_bounds:
-            return _Found(z, none, empty, None, stats)
-        todo = qp.violated(U, X, tol).nonzero().flatten()
+        with torch.no_grad():
+            todo = qp.violated(U, X, tol).nonzero().flatten() if N and qp.has_bounds else None
+        self.last_stats = stats
+        if todo is None:  # an empty batch, or no bounds
+            return self._output(x0c, U, X, out_dtype)
+        if not todo.numel():
+            if self.warm_start:  # every row's active set is empty: the next call starts from that
+                empty = torch.zeros(N, qp.p, dtype=torch.bool, device=x0.device)
+                self._warm = ActiveSet(empty, empty.clone())
+                self._factors = (N, todo, todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0))
+            return self._output(x0c, U, X, out_dtype)
+        # the rows' bounds and linear term, once: on the tape for the final solve, detached for the search
+        x0t, reft = x0c[todo], ref[todo]
+        lo, hi = qp.bounds(x0t, reft)
+        g = qp.linear_term(x0t, reft)
+        with torch.no_grad():
+            found = self._search(qp, x0c.detach(), ref.detach(), todo, g.detach(), lo.detach(), hi.detach(), stats)
+        self.last_stats = found.stats
+        if found.aset is None:  # only bounds that no control can move, and they hold
+            return self._output(x0c, U, X, out_dtype)
+        if taped:
+            # the active set's KKT solve again, with the search's factor, now on the autograd tape
+            za, _, _, _ = qp.solve_active(g, lo, hi, found.aset, found.factor)
+            if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
+                za = torch.where(found.straight[:, None], za + (found.z - za).detach(), za)
+            if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
+                r = found.qp_rows
+                _, u_fb = self._fallback().solve_rows(x0c[r], reference.to(cdt)[r], row_ids=r.tolist())
+                pos = torch.searchsorted(todo, r)
+                za = za.index_copy(0, pos, qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt)))
+        else:
+            za = found.z
+        Ut, Xt = qp.plan(x0t, reft, za)
+        return self._output(x0c, U.index_copy(0, todo, Ut), X.index_copy(0, todo, Xt), out_dtype)
+
+    def _output(self, x0c: Tensor, U: Tensor, X: Tensor, out_dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        """``(x [N, F+1, n], u [N, F, m])`` in ``out_dtype`` from x0, the stacked controls U and states X."""
+        N, F, n, m = x0c.shape[0], self.problem.horizon, self.problem.n, self.problem.m
+        x = torch.cat([x0c.unsqueeze(1), X.reshape(N, F, n)], 1)
+        return x.to(out_dtype), U.reshape(N, F, m).to(out_dtype)
+
+    def _search(
+        self, qp: NativeQP, x0: Tensor, ref: Tensor, todo: Tensor, gt: Tensor, lt: Tensor, ht: Tensor, stats: SolveStats,
+    ) -> _Found:
+        """Active sets for the batch rows ``todo`` ``[M]`` (whose unconstrained plan breaks a bound), from
+        their linear term ``gt`` and bounds ``lt, ht`` ``[M, ·]``; x0, ref: the whole batch."""
+        N = x0.shape[0]
+        tol = self._tol(qp.dtype)
+        none = torch.zeros(0, dtype=torch.long, device=x0.device)
         warm = self._warm
-        usable = self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == z.device
+        usable = self.warm_start and warm is not None and warm.upper.shape == (N, qp.p) and warm.upper.device == x0.device
         stats.warm_started = bool(usable)
         stats.searched_rows = int(todo.numel())
-        if not todo.numel():
-            if self.warm_start:
-                self._warm = empty.expand_to(N, none)
-            return _Found(z, none, empty, None, stats)
-        lt, ht = qp.bounds(x0[todo], ref[todo])
         self._check_trivially_infeasible(qp, x0[todo], ref[todo], lt, ht, tol, todo)
-        if qp.p == 0:  # only bounds that no control can move, and they hold
-            return _Found(z, none, empty, None, stats)
-        gt = qp.linear_term(x0[todo], ref[todo])
+        if qp.p == 0:
+            return _Found(gt.new_zeros(0, qp.nz), todo, None, None, stats)
+        factor0 = None
         if usable:
             aset0 = warm.rows(todo)
+            factor0 = self._warm_factor(qp, todo)
         else:
             zs, ys, it = admm(qp, gt, lt, ht, self.admm_iters)
             stats.admm_iterations += it
             aset0 = pdas_guess(qp, zs, ys, lt, ht, qp.rho_base)
-        zt, _, aset, conv, res, it, Lbuf = pdas(qp, gt, lt, ht, aset0, self.max_active_set_iters, tol)
+        zt, _, aset, conv, res, it, Lbuf = pdas(qp, gt, lt, ht, aset0, self.max_active_set_iters, tol, factor0)
         stats.pdas_iterations += it
 
         bad = (~conv).nonzero().flatten()  # positions in todo
-        straight = torch.zeros(todo.numel(), dtype=torch.bool, device=z.device)
+        straight = torch.zeros(todo.numel(), dtype=torch.bool, device=x0.device)
         qp_rows = none
         if bad.numel():
             stats.retried_rows = int(bad.numel())
@@ -290,15 +304,34 @@ class NativeMPC(ControllerBase):
                 qp_rows = self._fall_back(qp, x0, ref, todo, bad, zt, aset, straight, lt, ht)
                 stats.fallback_rows = int(bad.numel())
                 res[bad] = 0.0  # certified by the fallback's own polish
-        z = z.index_copy(0, todo, zt)
         stats.active_share = float(aset.any_held.sum()) / N
         act = aset.active if aset.upper_sat is None else aset.active | aset.upper_sat | aset.lower_sat
         stats.active_constraints = float(act.sum()) / N
         stats.max_kkt_residual = float(res.max())
+        exact = not bool(straight.any()) and not qp_rows.numel()
+        factor = final_factor(qp, aset, Lbuf) if exact else None
         if self.warm_start:
             self._warm = aset.expand_to(N, todo)
-        exact = not bool(straight.any()) and not qp_rows.numel()
-        return _Found(z, todo, aset, final_factor(qp, aset, Lbuf) if exact else None, stats, straight, qp_rows)
+            # the factor of every searched row's final active set, which is its next warm start
+            self._factors = None if factor is None else (N, todo, factor[0], factor[2])
+        return _Found(zt, todo, aset, factor, stats, straight, qp_rows)
+
+    def _warm_factor(self, qp: NativeQP, todo: Tensor) -> tuple[Tensor, Tensor, Tensor] | None:
+        """The factor ``(order, valid, L)`` of the warm active sets of the rows ``todo``: the previous
+        call's factor where that call searched the row, an empty set (identity) elsewhere; ``None``
+        where the previous call kept no factor."""
+        if self._factors is None or self._factors[0] != self._warm.upper.shape[0]:
+            return None
+        N, rows, order, L = self._factors
+        if L.dtype != qp.dtype or L.device != todo.device:  # another compute dtype or device
+            return None
+        K = order.shape[1]
+        where = torch.full((N,), rows.numel(), dtype=torch.long, device=todo.device)
+        where[rows] = torch.arange(rows.numel(), device=todo.device)
+        pos = where[todo]
+        order = torch.cat([order, order.new_full((1, K), qp.p)], 0)[pos]
+        L = torch.cat([L, torch.eye(K, dtype=L.dtype, device=L.device)[None]], 0)[pos]
+        return order, order < qp.p, L
 
     def _fallback(self) -> Any:
         """The PIQP controller (``mpc_qp``) on the same problem, built on first use."""
