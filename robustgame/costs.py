@@ -22,6 +22,7 @@ from torch import Tensor
 
 from robustgame import keys
 from robustgame._validation import read_input
+from robustgame.adversaries.per_sample import PerSampleAdversary
 from robustgame.controllers.base import ControllerBase
 from robustgame.controllers.problem import MPCProblem
 from robustgame.errors import InvalidInputError, ShapeError
@@ -207,6 +208,13 @@ class GameCost(TensorDictModuleBase):
 
     #: the ``adversary`` argument that reads s_H^adv from the input's ``history_adv`` entry
     PRECOMPUTED = "precomputed"
+
+    #: Let a per-sample adversary's restarts ascend together, as one batch of R stacked copies
+    #: (fewer, larger passes: the attack's wall time about two thirds at R = 2). Every step is per
+    #: row, so the result is the same up to the controller's own batch dependence: ``mpc_native``'s
+    #: float64 solution moves by ~1e-14 with its batch-mates, which float32 rounds away but 300
+    #: float64 ascent steps can amplify. False: restarts one after another (as before).
+    stack_restarts: bool = True
 
     @dataclass
     class _AcceptedKeys:
@@ -412,10 +420,20 @@ class GameCost(TensorDictModuleBase):
         sub = tensordict if idx is None else tensordict[idx]
         sub_true = cost_true if cost_true is None or idx is None else cost_true[idx]
 
-        def cost_fn(history_adv: Tensor) -> Tensor:
-            return self.terms(sub, history_adv, sub_true)["total"]
+        n = sub.batch_size[0]
+        copies = {1: (sub, sub_true)}
 
-        best = self.adversary.maximize(cost_fn, sub).detach()
+        def cost_fn(history_adv: Tensor) -> Tensor:  # also R stacked copies [R·N] of the batch
+            reps = history_adv.shape[0] // n if n else 1
+            if reps not in copies:
+                copies[reps] = (torch.cat([sub] * reps, 0), None if sub_true is None else sub_true.repeat(reps))
+            td, true = copies[reps]
+            return self.terms(td, history_adv, true)["total"]
+
+        if isinstance(self.adversary, PerSampleAdversary) and self.stack_restarts:
+            best = self.adversary.maximize(cost_fn, sub, stacked=True).detach()
+        else:  # another per-sample adversary: the protocol's plain form
+            best = self.adversary.maximize(cost_fn, sub).detach()
         if best.shape != sub.get(self._keys.history).shape:
             raise ShapeError(f"{type(self.adversary).__name__}.maximize must return the history's shape "
                              f"{list(sub.get(self._keys.history).shape)}, got {list(best.shape)}")

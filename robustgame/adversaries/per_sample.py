@@ -30,7 +30,8 @@ __all__ = ["PerSampleAdversary", "CostFn", "Objective"]
 
 #: ``cost_fn(history_adv [N, H, p]) -> 𝒥_i [N]``; sample i's value must depend on row i only.
 CostFn = Callable[[Tensor], Tensor]
-#: the same cost as a function of the normalised perturbation ``z [N, H, k] -> [N]``.
+#: the same cost as a function of the normalised perturbation ``z [N, H, k] -> [N]`` (or of
+#: R stacked copies ``[R·N, H, k] -> [R·N]`` where ``maximize`` was told the cost takes them).
 Objective = Callable[[Tensor], Tensor]
 
 
@@ -47,8 +48,9 @@ class PerSampleAdversary(AdversaryBase):
     Use :meth:`maximize` (``GameCost`` does). Calling the module on a TensorDict is an error:
     the attack needs the cost it maximises, which a ``TensorDictSequential`` cannot give it.
 
-    Subclassing: implement :meth:`_maximize` ``(objective, rows) -> z [N, H, k]``, a point of
-    the box (``|z| ≤ self.box``) with ``z = 0`` on the rows where ``rows`` is False.
+    Subclassing: implement :meth:`_maximize` ``(objective, zeros, rows, stacked) -> z [N, H, k]``,
+    a point of the box (``|z| ≤ self.box``) with ``z = 0`` on the rows where ``rows`` is False;
+    with ``stacked`` the objective also takes R stacked copies of the batch (``[R·N, H, k]``).
     """
 
     per_sample = True
@@ -110,7 +112,7 @@ class PerSampleAdversary(AdversaryBase):
                              f"{list(mask.shape)}")
         return mask
 
-    def maximize(self, cost_fn: CostFn, tensordict: TensorDictBase) -> Tensor:
+    def maximize(self, cost_fn: CostFn, tensordict: TensorDictBase, *, stacked: bool = False) -> Tensor:
         """The per-sample best response ``history_adv [N, H, p]`` (detached) to ``cost_fn``.
 
         Args:
@@ -118,6 +120,10 @@ class PerSampleAdversary(AdversaryBase):
                 row i must depend on row i of its input only (no batch statistics).
             tensordict: holds the history under ``in_keys[0]`` and, optionally, ``adv_mask [N]``
                 (rows where it is False get δ = 0 exactly).
+            stacked: ``cost_fn`` also scores R stacked copies of the batch
+                (``[R·N, H, p] -> [R·N]``, row r·N + i is copy r of sample i), so the attack may
+                evaluate several starts in one call (PGD's restarts: fewer, larger passes, the
+                same numbers). :class:`~robustgame.costs.GameCost`'s cost does.
 
         Gradients are taken with ``torch.autograd.grad`` with respect to the perturbation only
         (one backward of ``𝒥.sum()`` gives every sample's), so no parameter's ``.grad`` is
@@ -128,19 +134,26 @@ class PerSampleAdversary(AdversaryBase):
         rows = self.rows(tensordict, history.shape[0], history.device)
         n, shape = history.shape[0], (history.shape[0], self.history_len, self.num_attacked)
 
+        copies: dict[int, tuple[Tensor, Tensor]] = {1: (history, rows)}
+
         def objective(z: Tensor) -> Tensor:
-            value = cost_fn(self.compose(history, z, rows))
-            if not isinstance(value, Tensor) or tuple(value.shape) != (n,):
+            reps = z.shape[0] // n if n else 1
+            if reps not in copies:
+                copies[reps] = (history.repeat(reps, 1, 1), rows.repeat(reps))
+            h, r = copies[reps]
+            value = cost_fn(self.compose(h, z, r))
+            if not isinstance(value, Tensor) or tuple(value.shape) != (reps * n,):
                 got = list(value.shape) if isinstance(value, Tensor) else type(value).__name__
-                raise ShapeError(f"cost_fn must return the per-sample cost [N] = [{n}], got {got}")
+                raise ShapeError(f"cost_fn must return the per-sample cost [N] = [{reps * n}], got {got}")
             return value
 
         with torch.enable_grad():
-            z = self._maximize(objective, history.new_zeros(shape), rows)
+            z = self._maximize(objective, history.new_zeros(shape), rows, stacked=stacked)
         return self.compose(history, z.detach(), rows).detach()
 
-    def _maximize(self, objective: Objective, zeros: Tensor, rows: Tensor) -> Tensor:
-        raise NotImplementedError(f"{type(self).__name__} must implement _maximize(objective, zeros, rows) -> z")
+    def _maximize(self, objective: Objective, zeros: Tensor, rows: Tensor, stacked: bool = False) -> Tensor:
+        raise NotImplementedError(f"{type(self).__name__} must implement _maximize(objective, zeros, rows, "
+                                  f"stacked=False) -> z")
 
     @staticmethod
     def value_and_grad(objective: Objective, z: Tensor) -> tuple[Tensor, Tensor]:

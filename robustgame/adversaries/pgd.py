@@ -105,50 +105,65 @@ class PGDAdversary(PerSampleAdversary):
         rms = g.pow(2).mean(dim=(1, 2), keepdim=True).sqrt()
         return torch.where(rms > 0, g / rms.clamp_min(torch.finfo(g.dtype).tiny), torch.zeros_like(g))
 
-    def _maximize(self, objective: Objective, zeros: Tensor, rows: Tensor) -> Tensor:
+    def _maximize(self, objective: Objective, zeros: Tensor, rows: Tensor, stacked: bool = False) -> Tensor:
         b = self.box(zeros)
         alpha = self.step_size.to(zeros)
         live = rows.reshape(-1, 1, 1).to(zeros)  # 0 on rows that stay clean: their z never moves
+        n = zeros.shape[0]
         best_z, best_v = zeros.clone(), torch.full(zeros.shape[:1], -torch.inf, dtype=zeros.dtype,
                                                    device=zeros.device)
         if self.random_start:  # δ = 0 is a candidate too: the attack never scores below no attack
             with torch.no_grad():
                 v0 = objective(zeros).detach()
             best_v = torch.where(torch.isfinite(v0), v0, best_v)
-        for r in range(self.restarts):
-            z = self._start(zeros, b, self.random_start or r > 0) * live
-            v, g = self.value_and_grad(objective, z)
-            v = torch.where(torch.isfinite(v), v, -torch.inf)
-            scale = torch.ones_like(z)  # per-coordinate step multiplier (adaptive)
-            run_z, run_v = z, v  # the best iterate of this restart (z itself when adaptive)
-            for k in range(self.steps):
-                z_new = torch.clamp(z + scale * alpha * self._direction(g) * live, -b, b)
-                if k < self.steps - 1:
-                    v_new, g_new = self.value_and_grad(objective, z_new)
-                else:  # the last point needs no gradient
-                    with torch.no_grad():
-                        v_new, g_new = objective(z_new).detach(), g
-                v_new = torch.where(torch.isfinite(v_new), v_new, -torch.inf)  # a failed point is never taken
-                better = v_new > run_v
-                run_z = torch.where(better.reshape(-1, 1, 1), z_new, run_z)
-                run_v = torch.where(better, v_new, run_v)
-                if self.adaptive:
-                    keep = (v_new >= v).reshape(-1, 1, 1)
-                    flipped = (g_new * g) < 0
-                    grown = torch.clamp(1.2 * scale, max=1.0)
-                    scale = torch.where(keep & ~flipped, grown, 0.5 * scale)
-                    z, v = torch.where(keep, z_new, z), torch.where(keep.flatten(), v_new, v)
-                    g = torch.where(keep, g_new, g)
-                else:
-                    z, v, g = z_new, v_new, g_new
-            better = run_v > best_v
-            best_z = torch.where(better.reshape(-1, 1, 1), run_z, best_z)
-            best_v = torch.where(better, run_v, best_v)
+        # With a cost that takes stacked copies of the batch, all restarts ascend together in one
+        # [R·N] batch: every step is per row, so each restart follows the same path as alone.
+        together = stacked and self.restarts > 1
+        groups = [range(self.restarts)] if together else [range(r, r + 1) for r in range(self.restarts)]
+        for group in groups:
+            starts = [self._start(zeros, b, self.random_start or r > 0) * live for r in group]  # drawn in order
+            R = len(starts)
+            run_z, run_v = self._ascend(objective, starts[0] if R == 1 else torch.cat(starts), b, alpha,
+                                        live if R == 1 else live.repeat(R, 1, 1))
+            for i in range(R):  # restarts in order, as one after another would keep them
+                rz, rv = run_z[i * n:(i + 1) * n], run_v[i * n:(i + 1) * n]
+                better = rv > best_v
+                best_z = torch.where(better.reshape(-1, 1, 1), rz, best_z)
+                best_v = torch.where(better, rv, best_v)
         bad = (~torch.isfinite(best_v) & rows).nonzero().flatten()
         if bad.numel():
             raise SolverFailedError(f"pgd: the cost is not finite anywhere it looked for rows {bad[:10].tolist()}; "
                                     f"check the inputs, or lower the bound")
         return best_z * live
+
+    def _ascend(self, objective: Objective, z: Tensor, b: Tensor, alpha: Tensor, live: Tensor
+                ) -> tuple[Tensor, Tensor]:
+        """One restart's ascent from z ``[M, H, k]``: its best iterate and value ``[M]``."""
+        v, g = self.value_and_grad(objective, z)
+        v = torch.where(torch.isfinite(v), v, -torch.inf)
+        scale = torch.ones_like(z)  # per-coordinate step multiplier (adaptive)
+        run_z, run_v = z, v  # the best iterate of this restart (z itself when adaptive)
+        for k in range(self.steps):
+            z_new = torch.clamp(z + scale * alpha * self._direction(g) * live, -b, b)
+            if k < self.steps - 1:
+                v_new, g_new = self.value_and_grad(objective, z_new)
+            else:  # the last point needs no gradient
+                with torch.no_grad():
+                    v_new, g_new = objective(z_new).detach(), g
+            v_new = torch.where(torch.isfinite(v_new), v_new, -torch.inf)  # a failed point is never taken
+            better = v_new > run_v
+            run_z = torch.where(better.reshape(-1, 1, 1), z_new, run_z)
+            run_v = torch.where(better, v_new, run_v)
+            if self.adaptive:
+                keep = (v_new >= v).reshape(-1, 1, 1)
+                flipped = (g_new * g) < 0
+                grown = torch.clamp(1.2 * scale, max=1.0)
+                scale = torch.where(keep & ~flipped, grown, 0.5 * scale)
+                z, v = torch.where(keep, z_new, z), torch.where(keep.flatten(), v_new, v)
+                g = torch.where(keep, g_new, g)
+            else:
+                z, v, g = z_new, v_new, g_new
+        return run_z, run_v
 
     def extra_repr(self) -> str:
         return (f"{super().extra_repr()}, steps={self.steps}, step_size={self.step_size.tolist()}, "

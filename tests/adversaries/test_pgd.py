@@ -194,3 +194,41 @@ def test_bad_arguments_are_named() -> None:
     with pytest.raises(ShapeError, match="adv_mask"):
         a.maximize(lambda x: x.sum(dim=(1, 2)), td)
     assert a.per_sample and not list(a.parameters())
+
+
+@pytest.mark.parametrize("norm,adaptive", [("sign", True), ("l2", True), ("sign", False)])
+def test_stacked_restarts_follow_the_same_paths_as_restarts_one_after_another(norm: str, adaptive: bool) -> None:
+    """With a cost that takes R stacked copies of the batch the restarts ascend in one batch;
+    every step is per row, so the result is bit for bit that of the restarts run in turn (the
+    two-peak cost of the restart test, where the restarts disagree)."""
+    td = _td(n=16)
+    h = td["history"]
+    calls = {"rows": []}
+
+    def cost(x):
+        calls["rows"].append(x.shape[0])
+        z = x - h.repeat(x.shape[0] // h.shape[0], 1, 1)
+        return -((z[:, 0, 0].abs() - 0.4) ** 2) + 0.05 * z[:, 0, 0] - z[:, 1:].pow(2).sum(dim=(1, 2))
+
+    kw = dict(steps=15, restarts=4, seed=3, norm=norm, adaptive=adaptive)
+    one_by_one = _pgd(**kw).maximize(cost, td)
+    assert set(calls["rows"]) == {16}
+    calls["rows"].clear()
+    together = _pgd(**kw).maximize(cost, td, stacked=True)
+    assert 64 in calls["rows"]  # the four restarts were scored as one batch
+    assert torch.equal(together, one_by_one)
+
+
+def test_game_cost_stacks_restarts_with_the_same_result() -> None:
+    """GameCost's cost takes stacked copies (its inputs repeated, the clean rows kept clean):
+    its best response equals the one with restarts in turn (lq_tracking is row-independent)."""
+    fore, ctrl, td = _lq_problem()
+    td.set(keys.ADV_MASK, torch.tensor([True, False, True, True, False]))
+    results = []
+    for stacked in (False, True):
+        game = GameCost(fore, _pgd_1ch(0.3, steps=12, restarts=3, seed=5), ctrl, lambda_f=1.0, lambda_a=0.5)
+        game.stack_restarts = stacked
+        results.append(game.perturbed_history(td))
+    assert torch.equal(results[0], results[1])
+    assert torch.equal(results[1][~td[keys.ADV_MASK]], td["history"][~td[keys.ADV_MASK]])
+    assert (results[1] != td["history"]).any()
