@@ -217,6 +217,7 @@ class NativeQP:
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
         # the unconstrained solution z = Zx x0 + Zr Rf (shared gains)
         self.Zx, self.Zr = -(Hinv @ cq.Gx), -(Hinv @ cq.Gr)
+        self.Wx, self.Wr = self.AHinv @ cq.Gx, self.AHinv @ cq.Gr  # A H⁻¹ g = Wx x0 + Wr Rf
         self.stabilised = cq.K is not None  # z = V of u = Kx + v (see _condensed), not U
         if self.stabilised:
             self.Mu, self.Ux, self.Ur = (t.to(dtype=dtype, device=device) for t in (cq.Mu, cq.Ux, cq.Ur))
@@ -229,7 +230,7 @@ class NativeQP:
 
         self.dtype, self.device = dtype, device
         for name in (
-            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo",
+            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "Wx", "Wr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo",
             "raw_hi", "raw_ox",
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
@@ -383,31 +384,52 @@ class NativeQP:
         Written in differentiable ops: autograd differentiates it in g, lo and hi (the factor
         is constant data), to any order.
         """
-        y_fix = None
-        if self.has_soft and aset.upper_sat is not None:
-            # saturated soft rows: their multiplier is the penalty, a constant force on z
-            y_fix = torch.where(aset.upper_sat, self.cap, torch.where(aset.lower_sat, -self.cap, 0.0))
+        y_fix = self._saturated(aset)
+        if y_fix is not None:  # saturated soft rows: their multiplier is the penalty, a constant force on z
             g = g + y_fix @ self.A
         z0 = -(g @ self.Hinv)
-        M = g.shape[0]
+        y, factor, failed = self._multipliers(g @ self.AHinv.T, lo, hi, aset, factor)
+        z = z0 - y @ self.AHinv
+        return z, (y if y_fix is None else y + y_fix), factor, failed
+
+    def correction(
+        self, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
+    ) -> Tensor:
+        """``dz = z − z_free`` ``[M, nz]``: what the KKT solve of :meth:`solve_active` adds to the
+        unconstrained solution ``z_free = −H⁻¹g`` of rows x0 ``[M, n]``, ref ``[M, F·q]`` (the same
+        solve, from gains ``A H⁻¹ [Gx, Gr]``, without forming g or z_free). Differentiable in x0, ref,
+        lo and hi, to any order."""
+        w = x0 @ self.Wx.T + ref @ self.Wr.T  # A H⁻¹ g
+        y_fix = self._saturated(aset)
+        if y_fix is not None:
+            w = w + y_fix @ self.D
+        y, _, _ = self._multipliers(w, lo, hi, aset, factor)
+        return -((y if y_fix is None else y + y_fix) @ self.AHinv)
+
+    def _saturated(self, aset: ActiveSet) -> Tensor | None:
+        """The fixed multipliers ``±cap`` ``[M, p]`` of saturated soft rows (``None`` without them)."""
+        if not (self.has_soft and aset.upper_sat is not None):
+            return None
+        return torch.where(aset.upper_sat, self.cap, torch.where(aset.lower_sat, -self.cap, 0.0))
+
+    def _multipliers(
+        self, w: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
+    ) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
+        """``y`` ``[M, p]`` = −S⁻¹(b_𝒜 + w_𝒜) on the active rows (0 elsewhere), ``w = A H⁻¹ g``; the
+        factor and a ``[M]`` flag of failed Cholesky factorisations."""
+        M = w.shape[0]
         if factor is None:
             order, valid, L, failed = self.factor(aset.active)
             factor = (order, valid, L)
         else:
             order, valid, L = factor
-            failed = torch.zeros(M, dtype=torch.bool, device=g.device)
+            failed = torch.zeros(M, dtype=torch.bool, device=w.device)
         if order.shape[1] == 0:
-            return z0, (g.new_zeros(M, self.p) if y_fix is None else y_fix), factor, failed
-        b = torch.where(aset.upper, hi, lo)
-        w = g @ self.AHinv.T
-        pad = g.new_zeros(M, 1)
-        rhs = torch.cat([b + w, pad], 1).gather(1, order)  # padding reads the zero column
+            return w.new_zeros(M, self.p), factor, failed
+        pad = w.new_zeros(M, 1)
+        rhs = torch.cat([torch.where(aset.upper, hi, lo) + w, pad], 1).gather(1, order)  # padding reads the 0
         y_act = torch.cholesky_solve(-rhs.unsqueeze(-1), L).squeeze(-1)  # zero on the padding
-        y = torch.cat([torch.zeros_like(w), pad], 1).scatter(1, order, y_act)[:, : self.p]
-        z = z0 - y @ self.AHinv
-        if y_fix is not None:
-            y = y + y_fix
-        return z, y, factor, failed
+        return torch.cat([torch.zeros_like(w), pad], 1).scatter(1, order, y_act)[:, : self.p], factor, failed
 
     def active_set_of(self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, rel: float = 1e-7) -> tuple[ActiveSet, Tensor]:
         """The active set that a known solution z ``[M, nz]`` (another solver's) holds, and a ``[M]``

@@ -220,29 +220,33 @@ class NativeMPC(ControllerBase):
                 self._warm = ActiveSet(empty, empty.clone())
                 self._factors = (N, todo, todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0))
             return self._output(x0c, U, X, out_dtype)
-        # the rows' bounds and linear term, once: on the tape for the final solve, detached for the search
+        # the rows' bounds once: on the tape for the final solve, detached for the search
         x0t, reft = x0c[todo], ref[todo]
         lo, hi = qp.bounds(x0t, reft)
-        g = qp.linear_term(x0t, reft)
         with torch.no_grad():
-            found = self._search(qp, x0c.detach(), ref.detach(), todo, g.detach(), lo.detach(), hi.detach(), stats)
+            g = qp.linear_term(x0t, reft)
+            found = self._search(qp, x0c.detach(), ref.detach(), todo, g, lo.detach(), hi.detach(), stats)
         self.last_stats = found.stats
         if found.aset is None:  # only bounds that no control can move, and they hold
             return self._output(x0c, U, X, out_dtype)
-        if taped:
-            # the active set's KKT solve again, with the search's factor, now on the autograd tape
-            za, _, _, _ = qp.solve_active(g, lo, hi, found.aset, found.factor)
+        if not taped:
+            Ut, Xt = qp.plan(x0t, reft, found.z)
+            return self._output(x0c, U.index_copy(0, todo, Ut), X.index_copy(0, todo, Xt), out_dtype)
+        # the active set's KKT solve again, with the search's factor, now on the autograd tape: what it
+        # adds to the unconstrained plan of these rows
+        dz = qp.correction(x0t, reft, lo, hi, found.aset, found.factor)
+        if bool(found.straight.any()) or found.qp_rows.numel():
+            z0 = -(qp.linear_term(x0t, reft) @ qp.Hinv)  # these rows' unconstrained solution, taped
             if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
-                za = torch.where(found.straight[:, None], za + (found.z - za).detach(), za)
+                dz = torch.where(found.straight[:, None], dz + (found.z - z0 - dz).detach(), dz)
             if found.qp_rows.numel():  # no usable active set: mpc_qp's own (first-order) gradient
                 r = found.qp_rows
                 _, u_fb = self._fallback().solve_rows(x0c[r], reference.to(cdt)[r], row_ids=r.tolist())
                 pos = torch.searchsorted(todo, r)
-                za = za.index_copy(0, pos, qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt)))
-        else:
-            za = found.z
-        Ut, Xt = qp.plan(x0t, reft, za)
-        return self._output(x0c, U.index_copy(0, todo, Ut), X.index_copy(0, todo, Xt), out_dtype)
+                z_fb = qp.decision(x0c[r], ref[r], u_fb.reshape(r.numel(), -1).to(cdt))
+                dz = dz.index_copy(0, pos, z_fb - z0[pos])
+        dU = dz if not qp.stabilised else dz @ qp.Mu.T
+        return self._output(x0c, U.index_add(0, todo, dU), X.index_add(0, todo, dz @ qp.Gamma.T), out_dtype)
 
     def _output(self, x0c: Tensor, U: Tensor, X: Tensor, out_dtype: torch.dtype) -> tuple[Tensor, Tensor]:
         """``(x [N, F+1, n], u [N, F, m])`` in ``out_dtype`` from x0, the stacked controls U and states X."""
