@@ -126,11 +126,13 @@ class Evaluate:
                 out[scheme], attacked[scheme] = {}, {}
                 for cond, td in condition_inputs(exp, scheme, f, shared).items():
                     if cond in CLOSED_LOOP:
-                        out[scheme][cond] = [float(v) for v in closed_loop_regret(exp, f, td).tolist()]
+                        with torch.no_grad():
+                            out[scheme][cond] = [float(v) for v in closed_loop_regret(exp, f, td).tolist()]
                         continue
                     if keys.HISTORY_ADV in td.keys():
                         attacked[scheme][cond] = td.get(keys.HISTORY_ADV).detach().cpu()
-                    res = per_sample_costs(f, exp.controller, td, **kw)
+                    with torch.no_grad():  # scoring only: no autograd graph through the controller
+                        res = per_sample_costs(f, exp.controller, td, **kw)
                     out[scheme][cond] = [float(v) for v in res["cost"].tolist()]
                     log.info("[evaluate] %s on %s: mean %.6g", scheme, cond, float(res["cost"].mean()))
             ctx.state["evaluation"] = out
