@@ -105,7 +105,7 @@ selection:               # keep the game iterate that is best on validation data
   data: {split: extra, dataset: {seed: 1000, n_extra: 100}}   # a fresh draw of the training distribution
   every: 25
   attack_steps: 10       # validation score = clean cost + cost under a 10-step attack
-  patience: null
+  patience: 8            # stop after 8 checks (200 steps) without a better score: the kept iterate is the best either way
 
 pretrain:
   epochs: 300
