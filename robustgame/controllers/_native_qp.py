@@ -187,7 +187,9 @@ class NativeQP:
             member[j] = count[k]
         for r in range(1, (max(count.values()) if count else 0) + 1):
             js = torch.tensor([j for j in extra if member[j] == r], dtype=torch.long)
-            rounds.append((pos_of_raw[js], js))
+            full = kept.clone()  # kept rows without a member this round compare with their own bound
+            full[pos_of_raw[js]] = js
+            rounds.append(full)
         self.rounds = rounds
         self.A = R_all[kept]
         self.p = self.A.shape[0]
@@ -237,7 +239,7 @@ class NativeQP:
             setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
         self.first_raw = self.first_raw.to(device)
         self.soft_rows = self.soft_rows.to(device)
-        self.rounds = [(a.to(device), b.to(device)) for a, b in self.rounds]
+        self.rounds = [js.to(device) for js in self.rounds]
         self.eps = torch.finfo(dtype).eps
         # the boxes of the stacked controls and states, and the scale of their tolerance (1 + max|finite
         # bound| of the controls, of the states), for the check of the unconstrained plan
@@ -261,12 +263,12 @@ class NativeQP:
         """Row bounds ``lo, hi`` ``[N, p]`` of ``A z`` after merging parallel rows (±inf allowed)."""
         off = x0 @ self.raw_ox.T + ref @ self.raw_or.T
         lo_raw, hi_raw = self.raw_lo - off, self.raw_hi - off
-        lo, hi = lo_raw[:, self.first_raw], hi_raw[:, self.first_raw]
-        for pos, js in self.rounds:  # torch.where, not max: a deterministic one-sided choice at ties
-            cand_lo, cur_lo = lo_raw[:, js], lo[:, pos]
-            cand_hi, cur_hi = hi_raw[:, js], hi[:, pos]
-            lo = lo.index_copy(1, pos, torch.where(cand_lo > cur_lo, cand_lo, cur_lo))
-            hi = hi.index_copy(1, pos, torch.where(cand_hi < cur_hi, cand_hi, cur_hi))
+        # index_select, not indexing: its backward is an index_add, not a sorting index_put
+        lo, hi = lo_raw.index_select(1, self.first_raw), hi_raw.index_select(1, self.first_raw)
+        for js in self.rounds:  # torch.where, not max: a deterministic one-sided choice at ties
+            cand_lo, cand_hi = lo_raw.index_select(1, js), hi_raw.index_select(1, js)
+            lo = torch.where(cand_lo > lo, cand_lo, lo)
+            hi = torch.where(cand_hi < hi, cand_hi, hi)
         return lo, hi
 
     def constant_row_violation(self, x0: Tensor, ref: Tensor) -> Tensor:

@@ -221,7 +221,7 @@ class NativeMPC(ControllerBase):
                 self._factors = (N, todo, todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0))
             return self._output(x0c, U, X, out_dtype)
         # the rows' bounds once: on the tape for the final solve, detached for the search
-        x0t, reft = x0c[todo], ref[todo]
+        x0t, reft = x0c.index_select(0, todo), ref.index_select(0, todo)  # backward: index_add
         lo, hi = qp.bounds(x0t, reft)
         with torch.no_grad():
             g = qp.linear_term(x0t, reft)
@@ -382,6 +382,8 @@ class NativeMPC(ControllerBase):
     ) -> None:
         """Rows (batch rows ``row_ids``) where two parallel bounds, or a bound no control can move,
         contradict each other."""
+        if qp.p and qp.const_lo.numel() == 0 and not float((lo - hi).amax()) > 0:
+            return  # the common case: no bound no control can move, no crossing bounds (few operations)
         viol = qp.constant_row_violation(x0, ref)
         scale = torch.ones_like(viol)
         if qp.p:
