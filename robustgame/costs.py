@@ -213,7 +213,8 @@ class GameCost(TensorDictModuleBase):
     #: (fewer, larger passes: the attack's wall time about two thirds at R = 2). Every step is per
     #: row, so the result is the same up to the controller's own batch dependence: ``mpc_native``'s
     #: float64 solution moves by ~1e-14 with its batch-mates, which float32 rounds away but 300
-    #: float64 ascent steps can amplify. False: restarts one after another (as before).
+    #: float64 ascent steps amplify (the equilibrium phase's check therefore turns it off).
+    #: False: restarts one after another.
     stack_restarts: bool = True
 
     @dataclass
@@ -369,11 +370,12 @@ class GameCost(TensorDictModuleBase):
                 "perturbation_penalty": perturb_pen, "total": regret + forecast_pen + perturb_pen}
 
     def with_adversary(self, adversary: TensorDictModuleBase | str | None) -> "GameCost":
-        """A GameCost with the same forecaster, controller, λ's, scales and keys, and another
-        adversary (``None``, a module, or ``"precomputed"``)."""
+        """A GameCost with the same forecaster, controller, λ's, scales, keys and
+        :attr:`stack_restarts`, and another adversary (``None``, a module, or ``"precomputed"``)."""
         other = GameCost(self.forecaster, adversary, self.controller, self.lambda_f, self.lambda_a,
                          history_scale=self.history_scale, future_scale=self.future_scale)
         other.set_keys(**dataclasses.asdict(self._keys))
+        other.stack_restarts = self.stack_restarts
         return other
 
     def adv_rows(self, tensordict: TensorDictBase) -> Tensor | None:

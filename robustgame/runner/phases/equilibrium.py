@@ -77,7 +77,11 @@ class Equilibrium:
         sub, k = self._subsample(ctx, "robust_pgd")
         torch.manual_seed(seed_for(cfg.seed, "equilibrium-pgd"))
         try:
-            rep = check_per_sample_minimax(exp.game_cost(f, pgd), sub, dtype=torch.float64)
+            game_cost = exp.game_cost(f, pgd)
+            # restarts in turn: stacked, the controller's float64 batch dependence (~1e-14), amplified
+            # by 300 ascent steps, moves the reported diagnostics (grad_norm_min by ~0.5 %)
+            game_cost.stack_restarts = False
+            rep = check_per_sample_minimax(game_cost, sub, dtype=torch.float64)
         except Exception as exc:
             log.exception("the per-sample equilibrium check failed")
             return {"error": f"{type(exc).__name__}: {exc}", "n_samples": k}
