@@ -16,6 +16,10 @@ One outer step:
 * K = 7: seven projected sign-gradient ascent steps on a per-sample history perturbation δ
   (|δ| ≤ bound · std, step 2.5 · bound / K) followed by one forecaster step at δ: eight 𝒥
   passes, eight controller calls.
+* K = 7 (pgd): the ``robust_pgd`` scheme's outer step as the runner takes it: ``GameCost`` with
+  the library's per-sample ``pgd`` adversary (7 adaptive sign steps from a random start, δ = 0
+  scored too: nine 𝒥 passes, seven with a backward) on every row, then one forecaster step at
+  δ*. Its networks column is K = 7's.
 
 Each step is timed with the config's controller (``mpc_native``), with the unconstrained closed
 form (``lq_tracking``, the bound on what any MPC can cost) and with a free controller (a zero
@@ -154,6 +158,8 @@ class Experiment:
             _, u = self.controllers["mpc_native"].solve(x0, fut)
             td.set(keys.COST_TRUE_PLAN, self.controllers["mpc_native"].control_cost(u, x0, fut))
         self.td = td
+        self.pgd = make("adversary", "pgd", history_len=H, in_channels=p, bound=float(cfg["adversary"].get("bound") or 0.1),
+                        steps=7, restarts=1, norm="sign", seed=0, **stats)
         self.opt_f = torch.optim.Adam(self.forecaster.parameters(), lr=1e-3)
         self.opt_a = torch.optim.Adam(self.adversary.parameters(), lr=1e-3)
         self.shift = Shift()
@@ -162,9 +168,16 @@ class Experiment:
         return GameCost(self.forecaster, adversary, self.controllers[controller], self.lam_f, self.lam_a, **self.scales)
 
     # -- one outer step -----------------------------------------------------------------------------
-    def step(self, controller: str, K: int) -> None:
-        """One outer step (module docstring) with the named controller."""
+    def step(self, controller: str, K: int | str) -> None:
+        """One outer step (module docstring) with the named controller; ``K = "pgd"``: the
+        robust_pgd step through the library's per-sample adversary."""
         loss_key = keys.LOSS_GAME
+        if K == "pgd":
+            game = self.game(controller, self.pgd)
+            self.opt_f.zero_grad()
+            game(self.td.clone(recurse=False)).get(loss_key).backward()
+            self.opt_f.step()
+            return
         if K == 0:
             game = self.game(controller, self.adversary)
             self.opt_f.zero_grad()
@@ -250,13 +263,13 @@ def run(experiments: list[tuple[str, int]], repeats: int, thread_check: bool) ->
                   "| K | step, mpc_native ms | step, lq_tracking ms | step, free controller ms | controller (native) ms "
                   "| controller (closed form) ms | networks ms | rest ms | native / closed form (controller) |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        for K in (0, 7):
+        for K in (0, 7, "pgd"):
             t = {c: timed(lambda c=c: exp.step(c, K), repeats) for c in ("mpc_native", "lq_tracking", "free")}
-            net = timed(lambda: exp.networks(K), repeats)
+            net = timed(lambda: exp.networks(7 if K == "pgd" else K), repeats)
             med = {c: statistics.median(v) for c, v in t.items()}
             c_nat, c_lq = med["mpc_native"] - med["free"], med["lq_tracking"] - med["free"]
             rest = med["free"] - statistics.median(net)
-            lines.append(f"| {K} | {ms(t['mpc_native'])} | {ms(t['lq_tracking'])} | {ms(t['free'])} | {1e3 * c_nat:.1f} | "
+            lines.append(f"| {'7 (pgd)' if K == 'pgd' else K} | {ms(t['mpc_native'])} | {ms(t['lq_tracking'])} | {ms(t['free'])} | {1e3 * c_nat:.1f} | "
                          f"{1e3 * c_lq:.1f} | {ms(net)} | {1e3 * rest:.1f} | "
                          f"{f'{c_nat / c_lq:.2g}' if c_lq > 0.05 * med['free'] else '— (closed form within noise)'} |")
             print(lines[-1], flush=True)
