@@ -259,17 +259,21 @@ class NativeQP:
         """g ``[N, nz]`` from x0 ``[N, n]`` and the flat reference ``[N, F·q]``."""
         return x0 @ self.Gx.T + ref @ self.Gr.T
 
-    def bounds(self, x0: Tensor, ref: Tensor) -> tuple[Tensor, Tensor]:
-        """Row bounds ``lo, hi`` ``[N, p]`` of ``A z`` after merging parallel rows (±inf allowed)."""
+    def bounds(self, x0: Tensor, ref: Tensor, source: bool = False) -> tuple[Tensor, ...]:
+        """Row bounds ``lo, hi`` ``[N, p]`` of ``A z`` after merging parallel rows (±inf allowed); with
+        ``source``, also the raw row ``[N, p]`` (long) that each of them comes from."""
         off = x0 @ self.raw_ox.T + ref @ self.raw_or.T
         lo_raw, hi_raw = self.raw_lo - off, self.raw_hi - off
         # index_select, not indexing: its backward is an index_add, not a sorting index_put
         lo, hi = lo_raw.index_select(1, self.first_raw), hi_raw.index_select(1, self.first_raw)
+        src_lo = src_hi = self.first_raw.expand(x0.shape[0], -1)
         for js in self.rounds:  # torch.where, not max: a deterministic one-sided choice at ties
             cand_lo, cand_hi = lo_raw.index_select(1, js), hi_raw.index_select(1, js)
-            lo = torch.where(cand_lo > lo, cand_lo, lo)
-            hi = torch.where(cand_hi < hi, cand_hi, hi)
-        return lo, hi
+            take_lo, take_hi = cand_lo > lo, cand_hi < hi
+            lo, hi = torch.where(take_lo, cand_lo, lo), torch.where(take_hi, cand_hi, hi)
+            if source:
+                src_lo, src_hi = torch.where(take_lo, js, src_lo), torch.where(take_hi, js, src_hi)
+        return (lo, hi, src_lo, src_hi) if source else (lo, hi)
 
     def constant_row_violation(self, x0: Tensor, ref: Tensor) -> Tensor:
         """``[N]`` violation of the bounds that no control can change (``0`` where none)."""
@@ -396,17 +400,17 @@ class NativeQP:
 
     def correction(
         self, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
-    ) -> Tensor:
+    ) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor]]:
         """``dz = z − z_free`` ``[M, nz]``: what the KKT solve of :meth:`solve_active` adds to the
         unconstrained solution ``z_free = −H⁻¹g`` of rows x0 ``[M, n]``, ref ``[M, F·q]`` (the same
-        solve, from gains ``A H⁻¹ [Gx, Gr]``, without forming g or z_free). Differentiable in x0, ref,
-        lo and hi, to any order."""
+        solve, from gains ``A H⁻¹ [Gx, Gr]``, without forming g or z_free), and the factor used.
+        Differentiable in x0, ref, lo and hi, to any order."""
         w = x0 @ self.Wx.T + ref @ self.Wr.T  # A H⁻¹ g
         y_fix = self._saturated(aset)
         if y_fix is not None:
             w = w + y_fix @ self.D
-        y, _, _ = self._multipliers(w, lo, hi, aset, factor)
-        return -((y if y_fix is None else y + y_fix) @ self.AHinv)
+        y, factor, _ = self._multipliers(w, lo, hi, aset, factor)
+        return -((y if y_fix is None else y + y_fix) @ self.AHinv), factor
 
     def _saturated(self, aset: ActiveSet) -> Tensor | None:
         """The fixed multipliers ``±cap`` ``[M, p]`` of saturated soft rows (``None`` without them)."""

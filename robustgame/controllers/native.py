@@ -13,6 +13,7 @@ import torch
 from tensordict.utils import NestedKey
 from torch import Tensor
 
+from robustgame.controllers._native_grad import correction
 from robustgame.controllers._native_qp import ActiveSet, NativeQP, SolveStats
 from robustgame.controllers._native_search import admm, final_factor, pdas, pdas_guess, store_factor
 from robustgame.controllers.base import ControllerBase, SolverFallbackWarning
@@ -220,12 +221,11 @@ class NativeMPC(ControllerBase):
                 self._warm = ActiveSet(empty, empty.clone())
                 self._factors = (N, todo, todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0))
             return self._output(x0c, U, X, out_dtype)
-        # the rows' bounds once: on the tape for the final solve, detached for the search
         x0t, reft = x0c.index_select(0, todo), ref.index_select(0, todo)  # backward: index_add
-        lo, hi = qp.bounds(x0t, reft)
         with torch.no_grad():
+            lo, hi = qp.bounds(x0t, reft)
             g = qp.linear_term(x0t, reft)
-            found = self._search(qp, x0c.detach(), ref.detach(), todo, g, lo.detach(), hi.detach(), stats)
+            found = self._search(qp, x0c.detach(), ref.detach(), todo, g, lo, hi, stats)
         self.last_stats = found.stats
         if found.aset is None:  # only bounds that no control can move, and they hold
             return self._output(x0c, U, X, out_dtype)
@@ -234,7 +234,7 @@ class NativeMPC(ControllerBase):
             return self._output(x0c, U.index_copy(0, todo, Ut), X.index_copy(0, todo, Xt), out_dtype)
         # the active set's KKT solve again, with the search's factor, now on the autograd tape: what it
         # adds to the unconstrained plan of these rows
-        dz = qp.correction(x0t, reft, lo, hi, found.aset, found.factor)
+        dz = correction(qp, x0t, reft, found.aset, found.factor)
         if bool(found.straight.any()) or found.qp_rows.numel():
             z0 = -(qp.linear_term(x0t, reft) @ qp.Hinv)  # these rows' unconstrained solution, taped
             if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
