@@ -20,6 +20,12 @@ N = 4000 alone would take minutes); skipped cells say so and nothing is extrapol
 the table, the share of rows with an active bound, and the largest |u − u_cvxpylayers| per
 problem, and writes the table to ``benchmarks/results/mpc.md``.
 
+A second table shows whether timings are steady over repeated calls (issue: no thread setting
+may stall): for each problem at N = 1000, a fresh warm-started ``mpc_native`` makes
+``--steady-calls`` forward + backward calls on references that move by ~1e-3 between calls, with
+1 and with 2 torch threads; it reports the first call, the median, the 90th percentile, the
+largest call and largest / median.
+
 Usage::
 
     python benchmarks/mpc.py            # the full run (several minutes)
@@ -141,6 +147,47 @@ def run(sizes: list[int], repeats: int, max_seconds: float, skip: dict[str, int]
     return rows, notes
 
 
+def steady(calls: int, threads_list: tuple[int, ...] = (1, 2), N: int = 1000) -> list[dict[str, Any]]:
+    """Per problem and thread count: the times of ``calls`` forward + backward calls of a fresh,
+    warm-started ``mpc_native`` on references that move by ~1e-3 between calls."""
+    out = []
+    n0 = torch.get_num_threads()
+    for pname, (problem, draw) in PROBLEMS.items():
+        x0, ref = draw(N, seed=7)
+        for threads in threads_list:
+            torch.set_num_threads(threads)
+            ctrl = build("mpc_native (warm)", problem())
+            g = torch.Generator().manual_seed(0)
+            times = []
+            for _ in range(calls):
+                r = (ref + 1e-3 * torch.randn(ref.shape, generator=g, dtype=ref.dtype)).requires_grad_(True)
+                t0 = time.perf_counter()
+                x, u = ctrl.solve(x0, r)
+                (x.sum() + u.sum()).backward()
+                times.append(time.perf_counter() - t0)
+            rest = sorted(times[1:])
+            out.append({"problem": pname, "N": N, "threads": threads, "first": times[0],
+                        "median": statistics.median(rest), "p90": rest[int(0.9 * (len(rest) - 1))],
+                        "min": rest[0], "max": rest[-1]})
+            r_ = out[-1]
+            print(f"  steady {pname:12s} N={N} {threads} thread(s): first {fmt_ms(r_['first'])} ms, median "
+                  f"{fmt_ms(r_['median'])}, p90 {fmt_ms(r_['p90'])}, max {fmt_ms(r_['max'])} ms", flush=True)
+    torch.set_num_threads(n0)
+    return out
+
+
+def steady_table(rows: list[dict[str, Any]], calls: int) -> str:
+    lines = [f"\n### Steady timings over repeated calls\n",
+             f"A fresh warm-started `mpc_native`, {calls} forward + backward calls on references moving by ~1e-3 "
+             f"between calls (the first call is listed apart; the statistics are over the other {calls - 1}).\n",
+             "| problem | N | threads | first call ms | median ms | p90 ms | min–max ms | max / median |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['problem']} | {r['N']} | {r['threads']} | {fmt_ms(r['first'])} | {fmt_ms(r['median'])} | "
+                     f"{fmt_ms(r['p90'])} | {fmt_ms(r['min'])}–{fmt_ms(r['max'])} | {r['max'] / r['median']:.2f} |")
+    return "\n".join(lines)
+
+
 # -- reporting ----------------------------------------------------------------------------------
 def fmt_ms(s: float | None) -> str:
     if s is None:
@@ -206,6 +253,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop repeating a cell once its timed calls used this long (default 30)")
     ap.add_argument("--skip", nargs="*", default=["mpc_cvxpylayers=1000"],
                     help="METHOD=N: do not run METHOD above batch size N (default mpc_cvxpylayers=1000)")
+    ap.add_argument("--steady-calls", type=int, default=None,
+                    help="calls per cell of the steady-timings table (default 31; 5 with --quick; 0: skip it)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "mpc.md")
     args = ap.parse_args(argv)
     sizes = args.sizes or ([1, 100] if args.quick else [1, 100, 1000, 4000])
@@ -217,6 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"benchmarks/mpc.py: sizes {sizes}, {repeats} repeats, {args.threads} threads")
     rows, notes = run(sizes, repeats, args.max_seconds, skip)
     text = table(rows)
+    calls = args.steady_calls if args.steady_calls is not None else (5 if args.quick else 31)
+    if calls > 1 and "mpc_native" in available("controller"):
+        text += "\n" + steady_table(steady(calls), calls)
     header = (
         f"# MPC controllers: time per batch\n\n"
         f"Made by `{' '.join(['python benchmarks/mpc.py', *(argv if argv is not None else sys.argv[1:])])}` on {started}: "

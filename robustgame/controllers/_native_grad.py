@@ -31,11 +31,13 @@ __all__ = ["correction"]
 
 
 def correction(
-    qp: NativeQP, x0: Tensor, ref: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None
+    qp: NativeQP, x0: Tensor, ref: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
+    bounds: tuple[Tensor, Tensor, Tensor, Tensor] | None = None,
 ) -> Tensor:
     """``dz`` ``[M, nz]`` of rows x0 ``[M, n]``, ref ``[M, F·q]`` on their active sets (see the module
-    docstring), differentiable in x0 and ref, to any order."""
-    return _Correction.apply(x0, ref, qp, aset, factor)
+    docstring), differentiable in x0 and ref, to any order. ``bounds``: these rows'
+    ``qp.bounds(x0, ref, source=True)`` if already computed."""
+    return _Correction.apply(x0, ref, qp, aset, factor, bounds)
 
 
 def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> tuple[Tensor, Tensor]:
@@ -53,8 +55,8 @@ def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> t
 class _Correction(torch.autograd.Function):
     @staticmethod
     def forward(ctx: Any, x0: Tensor, ref: Tensor, qp: NativeQP, aset: ActiveSet,
-                factor: tuple[Tensor, Tensor, Tensor] | None) -> Tensor:
-        lo, hi, src_lo, src_hi = qp.bounds(x0, ref, source=True)
+                factor: tuple[Tensor, Tensor, Tensor] | None, bounds: tuple[Tensor, ...] | None) -> Tensor:
+        lo, hi, src_lo, src_hi = qp.bounds(x0, ref, source=True) if bounds is None else bounds
         dz, (order, _, L) = qp.correction(x0, ref, lo, hi, aset, factor)
         ctx.qp, ctx.order, ctx.L = qp, order, L
         # inactive rows get s = 0, so their source does not matter
@@ -67,4 +69,4 @@ class _Correction(torch.autograd.Function):
             gx, gr = None, None
         else:
             gx, gr = _vjp(ctx.qp, ctx.order, ctx.L, ctx.src, grad)
-        return gx, gr, None, None, None
+        return gx, gr, None, None, None, None

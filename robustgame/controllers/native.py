@@ -223,7 +223,7 @@ class NativeMPC(ControllerBase):
             return self._output(x0c, U, X, out_dtype)
         x0t, reft = x0c.index_select(0, todo), ref.index_select(0, todo)  # backward: index_add
         with torch.no_grad():
-            lo, hi = qp.bounds(x0t, reft)
+            lo, hi, src_lo, src_hi = qp.bounds(x0t, reft, source=True)
             g = qp.linear_term(x0t, reft)
             found = self._search(qp, x0c.detach(), ref.detach(), todo, g, lo, hi, stats)
         self.last_stats = found.stats
@@ -234,7 +234,7 @@ class NativeMPC(ControllerBase):
             return self._output(x0c, U.index_copy(0, todo, Ut), X.index_copy(0, todo, Xt), out_dtype)
         # the active set's KKT solve again, with the search's factor, now on the autograd tape: what it
         # adds to the unconstrained plan of these rows
-        dz = correction(qp, x0t, reft, found.aset, found.factor)
+        dz = correction(qp, x0t, reft, found.aset, found.factor, (lo, hi, src_lo, src_hi))
         if bool(found.straight.any()) or found.qp_rows.numel():
             z0 = -(qp.linear_term(x0t, reft) @ qp.Hinv)  # these rows' unconstrained solution, taped
             if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
