@@ -294,17 +294,17 @@ class NativeQP:
         more than ``tol`` relative to ``1 + max|finite bound|`` (of the controls, of the states)."""
         if tol not in self._box_tol:
             self._box_tol[tol] = [self._tolerant_box(lo, hi, tol * scale) for lo, hi, scale in self.boxes]
-        out = torch.zeros(U.shape[0], dtype=torch.bool, device=U.device)
+        worst = None  # the largest violation measure of each row: > 0 (or NaN) where a bound breaks
         for v, box in zip((U, X), self._box_tol[tol]):
             if box is None:
                 continue
-            # a reduction of a float tensor, not of a boolean one (several times faster); NaN is outside
+            # a reduction of a float tensor, not of a boolean one (several times faster)
             a, b, symmetric = box
-            if symmetric:
-                out |= ~((v - a).abs_().mul_(b).amax(1) <= 1.0)
-            else:
-                out |= ~(torch.maximum(v - b, a - v).amax(1) <= 0.0)
-        return out
+            w = (v - a).abs_().mul_(b).amax(1).sub_(1.0) if symmetric else torch.maximum(v - b, a - v).amax(1)
+            worst = w if worst is None else torch.maximum(worst, w)
+        if worst is None:
+            return torch.zeros(U.shape[0], dtype=torch.bool, device=U.device)
+        return ~(worst <= 0.0)  # NaN counts as outside
 
     @staticmethod
     def _tolerant_box(lo: Tensor, hi: Tensor, slack: float) -> tuple[Tensor, Tensor, bool] | None:

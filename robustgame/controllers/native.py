@@ -281,6 +281,8 @@ class NativeMPC(ControllerBase):
         stats.pdas_iterations += it
 
         bad = (~conv).nonzero().flatten()  # positions in todo
+        # every row kept its warm active set: the warm factor is the final one
+        unchanged = factor0 is not None and it == 1 and not bad.numel()
         straight = torch.zeros(todo.numel(), dtype=torch.bool, device=x0.device)
         qp_rows = none
         if bad.numel():
@@ -313,7 +315,7 @@ class NativeMPC(ControllerBase):
         stats.active_constraints = float(act.sum()) / N
         stats.max_kkt_residual = float(res.max())
         exact = not bool(straight.any()) and not qp_rows.numel()
-        factor = final_factor(qp, aset, Lbuf) if exact else None
+        factor = (factor0 if unchanged else final_factor(qp, aset, Lbuf)) if exact else None
         if self.warm_start:
             self._warm = aset.expand_to(N, todo)
             # the factor of every searched row's final active set, which is its next warm start
