@@ -49,7 +49,8 @@ def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> t
     s = torch.cat([grad.new_zeros(M, qp.p), pad], 1).scatter(1, order, s_act)[:, : qp.p]
     # each active row's bound is its raw row's: raw_bound − raw_ox x0 − raw_or Rf
     s_raw = grad.new_zeros(M, qp.raw_ox.shape[0]).scatter_add(1, src, s)
-    return s @ qp.Wx - s_raw @ qp.raw_ox, s @ qp.Wr - s_raw @ qp.raw_or
+    d = s @ qp.W_in - s_raw @ qp.raw_in  # [M, n + F·q]
+    return d[:, : qp.n], d[:, qp.n:]
 
 
 class _Correction(torch.autograd.Function):

@@ -27,8 +27,8 @@ Solving (all under ``no_grad``, batched over rows, never a Python loop over inst
    a row that still fails raises (infeasible or solver failure, naming the rows).
 
 The returned solution is the exact solution of the KKT system of its final active set, so
-the differentiable output is that linear system written in torch ops (:meth:`NativeQP.solve_active`
-with the search's factor).
+the differentiable output is that linear system with the search's factor (:meth:`NativeQP.correction`,
+one autograd node in :mod:`robustgame.controllers._native_grad`).
 
 Soft state bounds (an exact L1 penalty c·dist(a_j z, [lo_j, hi_j]) per state row) need no slack
 variables: the multiplier of a soft row is capped, |y_j| ≤ c, and a row beyond its bound is
@@ -105,7 +105,7 @@ class SolveStats:
     retried_rows: int = 0  # rows that needed the long ADMM run
     fallback_rows: int = 0  # rows re-solved by the PIQP fallback (mpc_qp)
     warm_started: bool = False
-    max_kkt_residual: float = 0.0  # relative, see NativeQP.kkt_residuals
+    max_kkt_residual: float = 0.0  # relative, see _native_search.kkt_residuals
 
 
 class NativeQP:
@@ -237,11 +237,13 @@ class NativeQP:
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
             setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
+        # the gradient of the correction (see _native_grad) in one product per term: [x0, Rf] gains
+        self.W_in, self.raw_in = torch.cat([self.Wx, self.Wr], 1), torch.cat([self.raw_ox, self.raw_or], 1)
         self.first_raw = self.first_raw.to(device)
         self.soft_rows = self.soft_rows.to(device)
         self.rounds = [js.to(device) for js in self.rounds]
         self.eps = torch.finfo(dtype).eps
-        # the boxes of the stacked controls and states, and the scale of their tolerance (1 + max|finite
+        # the per-channel boxes of the controls and states, and the scale of their tolerance (1 + max|finite
         # bound| of the controls, of the states), for the check of the unconstrained plan
         self.has_bounds = problem.has_bounds
         self.boxes = []
@@ -249,8 +251,8 @@ class NativeQP:
             both = torch.cat([lo, hi])
             fin = both[torch.isfinite(both)]
             scale = 1.0 + (float(fin.abs().max()) if fin.numel() else 0.0)
-            self.boxes.append(tuple(t.repeat(self.F).to(dtype=dtype, device=device) for t in (lo, hi)) + (scale,))
-        self._box_tol: dict[float, list[tuple[Tensor, Tensor, bool] | None]] = {}
+            self.boxes.append(None if not fin.numel() else (lo.to(dtype=dtype, device=device), hi.to(dtype=dtype, device=device), scale))
+        self._box_tol: dict[float, list[tuple[Tensor, Tensor] | None]] = {}
         self._admm_cache: dict[float, Tensor] = {}
         self._scratch: tuple[Tensor, Tensor] | None = None
 
@@ -293,30 +295,19 @@ class NativeQP:
         """``[N]`` rows whose stacked controls U ``[N, F·m]`` or states X ``[N, F·n]`` break a bound by
         more than ``tol`` relative to ``1 + max|finite bound|`` (of the controls, of the states)."""
         if tol not in self._box_tol:
-            self._box_tol[tol] = [self._tolerant_box(lo, hi, tol * scale) for lo, hi, scale in self.boxes]
-        worst = None  # the largest violation measure of each row: > 0 (or NaN) where a bound breaks
+            self._box_tol[tol] = [None if box is None else (box[0] - tol * box[2], box[1] + tol * box[2])
+                                  for box in self.boxes]
+        N = U.shape[0]
+        out = torch.zeros(N, dtype=torch.bool, device=U.device)
         for v, box in zip((U, X), self._box_tol[tol]):
             if box is None:
                 continue
-            # a reduction of a float tensor, not of a boolean one (several times faster)
-            a, b, symmetric = box
-            w = (v - a).abs_().mul_(b).amax(1).sub_(1.0) if symmetric else torch.maximum(v - b, a - v).amax(1)
-            worst = w if worst is None else torch.maximum(worst, w)
-        if worst is None:
-            return torch.zeros(U.shape[0], dtype=torch.bool, device=U.device)
-        return ~(worst <= 0.0)  # NaN counts as outside
-
-    @staticmethod
-    def _tolerant_box(lo: Tensor, hi: Tensor, slack: float) -> tuple[Tensor, Tensor, bool] | None:
-        """``(mid, 1/half-width, True)`` of [lo − slack, hi + slack] where no entry is one-sided (an
-        unbounded entry gets 0, 0), else ``(lo − slack, hi + slack, False)``; ``None`` if unbounded."""
-        lo, hi = lo - slack, hi + slack
-        both, none = torch.isfinite(lo) & torch.isfinite(hi), ~torch.isfinite(lo) & ~torch.isfinite(hi)
-        if bool(none.all()):
-            return None
-        if bool((both | none).all()):
-            return torch.where(both, 0.5 * (lo + hi), 0.0), torch.where(both, 2.0 / (hi - lo), 0.0), True
-        return lo, hi, False
+            # the bounds are the same at every step: compare each channel's extremes over the horizon
+            # (two reductions of a float tensor; NaN counts as outside)
+            lo, hi = box
+            v = v.reshape(N, self.F, -1)
+            out |= (~(v.amax(1) <= hi) | ~(v.amin(1) >= lo)).any(1)
+        return out
 
     def controls(self, x0: Tensor, ref: Tensor, z: Tensor) -> Tensor:
         """Stacked controls ``[N, F·m]`` of the decision vector z (z itself unless pre-stabilised)."""
@@ -446,7 +437,7 @@ class NativeQP:
         the exact (and twice differentiable) solution map of every backend.
         """
         Az = z @ self.A.T
-        tight = rel * self.scales(z, lo, hi)[0][:, None]
+        tight = rel * self.bound_scale(lo, hi)[:, None]
         upper = ((hi - Az).abs() <= tight) & torch.isfinite(hi)
         lower = ((Az - lo).abs() <= tight) & torch.isfinite(lo) & ~upper
         if self.has_soft:
@@ -458,37 +449,8 @@ class NativeQP:
         ok = ~failed & ((zn - z).abs().amax(1) <= 1e-6 * (1 + z.abs().amax(1)))
         return aset, ok
 
-    # -- KKT check ----------------------------------------------------------------------------
-    def scales(self, g: Tensor, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
-        """Per-row scales ``[M]`` of the KKT residuals: ``1 + max|finite bound|`` and ``1 + max|g|``."""
-        fin = torch.maximum(lo.nan_to_num(0.0, 0.0, 0.0).abs(), hi.nan_to_num(0.0, 0.0, 0.0).abs())
-        bscale = 1.0 + (fin.amax(1) if self.p else g.new_zeros(g.shape[0]))
-        return bscale, 1.0 + g.abs().amax(1)
-
-    def kkt_residuals(
-        self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, y: Tensor, aset: ActiveSet,
-        scales: tuple[Tensor, Tensor] | None = None,
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        """``[M]`` largest relative KKT residual of each row, and ``A z − hi``, ``lo − A z`` ``[M, p]``.
-
-        Primal feasibility ``max(Az − hi, lo − Az, 0)`` on inactive rows, complementarity
-        ``|Az − b|`` on active rows (``y = 0`` on inactive rows by construction), multiplier sign
-        ``max(−y, 0)`` on upper- and ``max(y, 0)`` on lower-active rows (either sign on an
-        equality row, lo = hi), stationarity ``|Hz + g + Aᵀy|``. Bound terms are divided by
-        ``1 + max|finite bound|`` of the row, multiplier and stationarity terms by ``1 + max|g|``.
-        """
-        bscale, gscale = self.scales(g, lo, hi) if scales is None else scales
-        stat = torch.addmm(torch.addmm(g, z, self.H), y, self.A).abs().amax(1)
-        Az = z @ self.A.T
-        e_hi, e_lo = Az - hi, lo - Az
-        if self.p == 0:
-            return stat / gscale, e_hi, e_lo
-        prim = torch.where(aset.upper, e_hi.abs(), torch.where(aset.lower, e_lo.abs(), torch.maximum(e_hi, e_lo)))
-        sign_err = torch.where(aset.upper, -y, y)  # ≤ 0 at a KKT point on active rows
-        sign_err = torch.where(aset.active & (lo != hi), sign_err, 0.0)
-        if self.has_soft and aset.upper_sat is not None:
-            # a saturated row must lie beyond its bound; a held soft row's |y| ≤ its penalty
-            prim = torch.where(aset.upper_sat, -e_hi, torch.where(aset.lower_sat, -e_lo, prim))
-            sign_err = torch.maximum(sign_err, torch.where(aset.active, y.abs() - self.cap, 0.0))
-        res = torch.maximum(prim.amax(1).clamp_min(0.0) / bscale, torch.maximum(sign_err.amax(1).clamp_min(0.0), stat) / gscale)
-        return res, e_hi, e_lo
+    def bound_scale(self, lo: Tensor, hi: Tensor) -> Tensor:
+        """Per-row scale ``[M]`` of bound residuals: ``1 + max|finite bound|``."""
+        if not self.p:
+            return lo.new_ones(lo.shape[0])
+        return 1.0 + torch.maximum(lo.nan_to_num(0.0, 0.0, 0.0).abs(), hi.nan_to_num(0.0, 0.0, 0.0).abs()).amax(1)

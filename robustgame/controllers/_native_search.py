@@ -14,7 +14,7 @@ from torch import Tensor
 
 from robustgame.controllers._native_qp import ActiveSet, NativeQP
 
-__all__ = ["admm", "pdas_guess", "pdas", "store_factor", "final_factor"]
+__all__ = ["admm", "pdas_guess", "pdas", "store_factor", "final_factor", "kkt_residuals", "kkt_scales"]
 
 
 # -- ADMM (OSQP iteration) ------------------------------------------------------------------
@@ -109,7 +109,7 @@ def pdas(
     if qp.has_soft and work.upper_sat is None:
         work.upper_sat, work.lower_sat = torch.zeros_like(work.upper), torch.zeros_like(work.lower)
     upper, lower, upper_sat, lower_sat = work.upper, work.lower, work.upper_sat, work.lower_sat
-    scales = qp.scales(g, lo, hi)
+    scales = kkt_scales(qp, g, lo, hi)
     todo = torch.arange(M, device=g.device)
     z = y = res = Lbuf = None
     it = 0
@@ -120,7 +120,7 @@ def pdas(
         gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
         sc = scales if full else (scales[0][todo], scales[1][todo])
         zs, ys, (_, _, L), failed = qp.solve_active(gs, ls, hs, sub, factor if it == 1 else None)
-        r, e_hi, e_lo = qp.kkt_residuals(gs, ls, hs, zs, ys, sub, sc)
+        r, e_hi, e_lo = kkt_residuals(qp, gs, ls, hs, zs, ys, sub, sc)
         r = torch.where(failed | torch.isnan(r), torch.full_like(r, float("inf")), r)
         ok = r <= tol
         if full:
@@ -185,3 +185,40 @@ def final_factor(qp: NativeQP, aset: ActiveSet, Lbuf: Tensor) -> tuple[Tensor, T
     if Lbuf.shape[1] < K:  # not expected (every converged row stored its factor); refactor
         return order, valid, qp.factor(aset.active)[2]
     return order, valid, Lbuf[:, :K, :K]
+
+
+# -- the KKT check ----------------------------------------------------------------------------
+
+
+def kkt_scales(qp: NativeQP, g: Tensor, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+    """Per-row scales ``[M]`` of the KKT residuals: ``1 + max|finite bound|`` and ``1 + max|g|``."""
+    return qp.bound_scale(lo, hi), 1.0 + g.abs().amax(1)
+
+
+def kkt_residuals(
+    qp: NativeQP, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, y: Tensor, aset: ActiveSet,
+    scales: tuple[Tensor, Tensor] | None = None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """``[M]`` largest relative KKT residual of each row, and ``A z − hi``, ``lo − A z`` ``[M, p]``.
+
+    Primal feasibility ``max(Az − hi, lo − Az, 0)`` on inactive rows, complementarity
+    ``|Az − b|`` on active rows (``y = 0`` on inactive rows by construction), multiplier sign
+    ``max(−y, 0)`` on upper- and ``max(y, 0)`` on lower-active rows (either sign on an
+    equality row, lo = hi), stationarity ``|Hz + g + Aᵀy|``. Bound terms are divided by
+    ``1 + max|finite bound|`` of the row, multiplier and stationarity terms by ``1 + max|g|``.
+    """
+    bscale, gscale = kkt_scales(qp, g, lo, hi) if scales is None else scales
+    stat = torch.addmm(torch.addmm(g, z, qp.H), y, qp.A).abs().amax(1)
+    Az = z @ qp.A.T
+    e_hi, e_lo = Az - hi, lo - Az
+    if qp.p == 0:
+        return stat / gscale, e_hi, e_lo
+    prim = torch.where(aset.upper, e_hi.abs(), torch.where(aset.lower, e_lo.abs(), torch.maximum(e_hi, e_lo)))
+    sign_err = torch.where(aset.upper, -y, y)  # ≤ 0 at a KKT point on active rows
+    sign_err = torch.where(aset.active & (lo != hi), sign_err, 0.0)
+    if qp.has_soft and aset.upper_sat is not None:
+        # a saturated row must lie beyond its bound; a held soft row's |y| ≤ its penalty
+        prim = torch.where(aset.upper_sat, -e_hi, torch.where(aset.lower_sat, -e_lo, prim))
+        sign_err = torch.maximum(sign_err, torch.where(aset.active, y.abs() - qp.cap, 0.0))
+    res = torch.maximum(prim.amax(1).clamp_min(0.0) / bscale, torch.maximum(sign_err.amax(1).clamp_min(0.0), stat) / gscale)
+    return res, e_hi, e_lo

@@ -59,7 +59,8 @@ class NativeMPC(ControllerBase):
     (two matrix products, as in ``lq_tracking``); it is the solution of every row where it meets
     all bounds, and only the other rows are searched. Their active set is found with batched
     tensor iterations under ``no_grad`` — the previous call's active set when ``warm_start``
-    and the batch size match, else a short ADMM run — and made exact by primal-dual
+    and the batch size match (with its Cholesky factors, so a row whose set still holds costs
+    one solve and its KKT check), else a short ADMM run — and made exact by primal-dual
     active-set iterations, each of which solves the equality-constrained KKT system of the
     current active set exactly (a Cholesky factor per row of a gathered block of the shared
     dual Hessian). Rows that do not converge get a long ADMM run and more active-set
@@ -78,9 +79,11 @@ class NativeMPC(ControllerBase):
 
     **Gradients.** With the active set fixed, the solution is an affine function of
     (x0, reference): ``z = −H⁻¹(g + A_𝒜ᵀ y_𝒜)``, ``y_𝒜 = −S⁻¹(b_𝒜 + A_𝒜H⁻¹g)``. That final solve is
-    done again with autograd on (gathers, a Cholesky solve with a constant factor, matrix
-    products), so gradients come from the optimality conditions, not from unrolled
-    iterations, and they are themselves differentiable (``create_graph=True``): Hessian-vector
+    one autograd node (:mod:`robustgame.controllers._native_grad`) on the searched rows, added to
+    the unconstrained plan; its backward is one Cholesky solve with the search's factor and a few
+    matrix products, written in differentiable ops. So gradients come from the optimality
+    conditions, not from unrolled iterations, and they are themselves differentiable
+    (``create_graph=True``): Hessian-vector
     products of any cost that contains the controller are exact. Within a region of constant
     active set the map is affine, so its own second derivative is zero; curvature comes from
     what surrounds it.
