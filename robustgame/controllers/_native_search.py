@@ -160,7 +160,7 @@ def pdas(
 
 
 def store_factor(qp: NativeQP, Lbuf: Tensor, rows: Tensor, L: Tensor) -> Tensor:
-    """Write per-row factors ``L`` ``[r, k, k]`` into the buffer ``[M, K, K]`` (growing it if k > K)."""
+    """The buffer ``[M, K, K]`` with per-row factors ``L`` ``[r, k, k]`` written in (a new tensor; grown if k > K)."""
     if rows.numel() == 0:
         return Lbuf
     M, K, k = Lbuf.shape[0], Lbuf.shape[1], L.shape[1]
@@ -170,8 +170,8 @@ def store_factor(qp: NativeQP, Lbuf: Tensor, rows: Tensor, L: Tensor) -> Tensor:
         Lbuf, K = grown, k
     block = torch.eye(K, dtype=qp.dtype, device=L.device).expand(rows.numel(), K, K).clone()
     block[:, :k, :k] = L
-    Lbuf[rows] = block
-    return Lbuf
+    # out of place: the buffer may be a factor held elsewhere (the warm-start cache, an autograd tape)
+    return Lbuf.index_copy(0, rows, block)
 
 
 def final_factor(qp: NativeQP, aset: ActiveSet, Lbuf: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -334,12 +334,16 @@ class NativeMPC(ControllerBase):
         N, rows, order, L = self._factors
         if L.dtype != qp.dtype or L.device != todo.device:  # another compute dtype or device
             return None
-        K = order.shape[1]
-        where = torch.full((N,), rows.numel(), dtype=torch.long, device=todo.device)
+        if rows.numel() == todo.numel() and bool((rows == todo).all()):  # the same rows: no copy
+            return order, order < qp.p, L
+        where = torch.full((N,), -1, dtype=torch.long, device=todo.device)
         where[rows] = torch.arange(rows.numel(), device=todo.device)
         pos = where[todo]
-        order = torch.cat([order, order.new_full((1, K), qp.p)], 0)[pos]
-        L = torch.cat([L, torch.eye(K, dtype=L.dtype, device=L.device)[None]], 0)[pos]
+        new = pos < 0  # rows the previous call did not search: empty set, identity factor
+        order, L = order.index_select(0, pos.clamp_min(0)), L.index_select(0, pos.clamp_min(0))
+        if bool(new.any()):
+            order[new] = qp.p
+            L[new] = torch.eye(L.shape[1], dtype=L.dtype, device=L.device)
         return order, order < qp.p, L
 
     def _fallback(self) -> Any:

@@ -444,3 +444,28 @@ def test_bad_options() -> None:
         NativeMPC(**arima_problem(), kkt_tol=-1.0)
     with pytest.raises(InvalidInputError, match="state_penalty"):
         NativeMPC(**arima_problem(), soft_state_bounds=True, state_penalty=0.0)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_warm_started_calls_keep_an_earlier_calls_gradient(name: str) -> None:
+    """A warm start reuses the previous call's factors; a second call whose active sets change must
+    not alter the first call's (still taped) gradient, which must equal a cold controller's."""
+    kw_fn, draw = CASES[name]
+    x0, ref = draw(40, seed=21)
+    g = torch.Generator().manual_seed(22)
+    ctrl = NativeMPC(**kw_fn())
+    ctrl.solve(x0, ref)  # the warm start of the next two calls
+    r1 = (ref + 1e-3 * torch.randn(ref.shape, generator=g, dtype=ref.dtype)).requires_grad_(True)
+    _, u1 = ctrl.solve(x0, r1)
+    w = torch.randn(u1.shape, generator=g, dtype=u1.dtype)
+    r2 = (ref + 0.1 * torch.randn(ref.shape, generator=g, dtype=ref.dtype)).requires_grad_(True)
+    _, u2 = ctrl.solve(x0, r2)  # active sets change: the search refactors some rows
+    assert ctrl.last_stats.pdas_iterations > 1
+    (g1,) = torch.autograd.grad((u1 * w).sum(), r1)
+    cold = NativeMPC(**kw_fn(), warm_start=False)
+    rc = r1.detach().clone().requires_grad_(True)
+    _, uc = cold.solve(x0, rc)
+    (gc,) = torch.autograd.grad((uc * w).sum(), rc)
+    torch.testing.assert_close(u1.detach(), uc.detach(), atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(g1, gc, atol=1e-9, rtol=1e-9)
+    assert float(gc.abs().max()) > 1e-3
