@@ -336,6 +336,10 @@ class NativeMPC(ControllerBase):
             return None
         if rows.numel() == todo.numel() and bool((rows == todo).all()):  # the same rows: no copy
             return order, order < qp.p, L
+        if rows.numel() == 0:  # the previous call searched no row: every set is empty
+            K = order.shape[1]
+            return (todo.new_full((todo.numel(), K), qp.p), todo.new_zeros(todo.numel(), K, dtype=torch.bool),
+                    torch.eye(K, dtype=L.dtype, device=L.device).expand(todo.numel(), K, K).clone())
         where = torch.full((N,), -1, dtype=torch.long, device=todo.device)
         where[rows] = torch.arange(rows.numel(), device=todo.device)
         pos = where[todo]

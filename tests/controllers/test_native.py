@@ -469,3 +469,17 @@ def test_warm_started_calls_keep_an_earlier_calls_gradient(name: str) -> None:
     torch.testing.assert_close(u1.detach(), uc.detach(), atol=1e-9, rtol=1e-9)
     torch.testing.assert_close(g1, gc, atol=1e-9, rtol=1e-9)
     assert float(gc.abs().max()) > 1e-3
+
+
+def test_a_warm_start_after_a_call_that_searched_no_row() -> None:
+    """The first call's plans all meet the bounds (nothing searched); the next call, warm-started
+    from those empty active sets, has bounds that bind: its plan must equal a cold controller's."""
+    kw = arima_problem()
+    x0, ref = arima_draw(30, seed=23)
+    ctrl = NativeMPC(**kw)
+    ctrl.solve(x0, x0[:, None, :].expand_as(ref).clone())  # track x0 itself: u = 0, no bound binds
+    assert ctrl.last_stats.searched_rows == 0
+    _, u = ctrl.solve(x0, ref)
+    assert ctrl.last_stats.warm_started and ctrl.last_stats.searched_rows > 0
+    _, u_cold = NativeMPC(**kw, warm_start=False).solve(x0, ref)
+    torch.testing.assert_close(u, u_cold, atol=1e-9, rtol=1e-9)
