@@ -79,6 +79,8 @@ def test_ctrl_c_saves_and_the_run_resumes(tmp_path, monkeypatch, tiny):
         return row
 
     monkeypatch.setattr(GameTrainer, "step", step_then_ctrl_c)
+    # whatever the process had (Python's default, or SIG_IGN in a background job without job control)
+    handler_before = signal.getsignal(signal.SIGINT)
     out = tmp_path / "run"
     cfg = tiny("equilibrium.enabled=false", "schemes.run=[original, robust]")
     with pytest.raises(RunInterrupted) as info:
@@ -89,5 +91,5 @@ def test_ctrl_c_saves_and_the_run_resumes(tmp_path, monkeypatch, tiny):
     monkeypatch.setattr(GameTrainer, "step", original_step)
     results = run_experiment(None, out, resume=True, progress=False)
     assert set(results["schemes"]) == {"original", "robust"}
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is restored
+    assert signal.getsignal(signal.SIGINT) is handler_before  # the handler is restored
     assert Path(out / "results.json").is_file()
