@@ -181,7 +181,8 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
         raise ConfigError("schemes.run has 'oracle' but schemes.oracle names no training set; set e.g. "
                           "schemes.oracle: {split: ood, dataset: {seed: 1000}} (a draw of the shifted distribution)")
     pgd_schemes = [s for s in cfg.schemes.run if s in INNER_MAX_SCHEMES]
-    needs_box = [n for n, on in ((f"the {' and '.join(map(repr, pgd_schemes))} scheme", bool(pgd_schemes)),
+    pgd_names = f"the {' and '.join(map(repr, pgd_schemes))} scheme{'s' if len(pgd_schemes) > 1 else ''}"
+    needs_box = [n for n, on in ((pgd_names, bool(pgd_schemes)),
                                  ("the 'attack' condition", "attack" in cfg.evaluation.conditions)) if on]
     if needs_box and cfg.adversary.args.get("bound") is None:
         raise ConfigError(f"{' and '.join(needs_box)} need a threat model: set adversary.bound (the box |δ| ≤ "
