@@ -6,7 +6,7 @@ PIP    := $(PY) -m pip
 # torch is pinned to the CPU build through constraints.txt (pyproject.toml keeps a range for users)
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench reproduce docs clean
+.PHONY: install demo test test-slow bench reproduce reproduce-paper docs clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -31,13 +31,18 @@ bench: $(STAMP)
 	$(PY) benchmarks/mpc.py
 	$(PY) benchmarks/game.py
 
-# Both paper experiments, every scheme (the paper's four, robust_pgd, oracle), seeds 0-4, on
-# Ray on this machine; each sweep writes runs/<name>/summary.md (docs/reproduction.md quotes them)
+# Every shipped paper-size experiment, every scheme, seeds 0-4, in one pool of Ray workers on
+# this machine (the slowest configuration first, so the short runs fill the CPUs at the end):
+# runs/reproduce/<config>/summary.md (docs/reproduction.md quotes them). reproduce-paper: only
+# the paper's two experiments (ARIMA, lane change).
 SEEDS ?= 0-4
 reproduce: $(STAMP)
-	$(PY) -m robustgame.cli sweep configs/arima.yaml --seeds $(SEEDS) --out runs/reproduce_arima --cpus-per-task 1
-	$(PY) -m robustgame.cli sweep configs/lane_change.yaml --seeds $(SEEDS) --out runs/reproduce_lane_change --cpus-per-task 1
-	$(PY) -m robustgame.cli sweep configs/lane_change_residual.yaml --seeds $(SEEDS) --out runs/reproduce_lane_change_residual --cpus-per-task 1
+	$(PY) -m robustgame.cli sweep configs/lane_change_residual.yaml configs/lane_change.yaml configs/arima.yaml \
+	    --seeds $(SEEDS) --out runs/reproduce --cpus-per-task 1
+
+reproduce-paper: $(STAMP)
+	$(PY) -m robustgame.cli sweep configs/lane_change.yaml configs/arima.yaml \
+	    --seeds $(SEEDS) --out runs/reproduce_paper --cpus-per-task 1
 
 docs: $(STAMP)
 	$(PIP) install --quiet -c constraints.txt -e ".[dev,sweep,docs]"

@@ -11,6 +11,7 @@
     robustgame show DIR                                       print a finished run's table
     robustgame demo                                           arima_quick -> runs/arima_quick
     robustgame sweep CONFIG --seeds 0-4 --grid K=V1,V2 --out DIR  seeds x grid as Ray tasks (resumable)
+    robustgame sweep CONFIG1 CONFIG2 --seeds 0-4 --out DIR       one sweep per file in DIR/<name>, one pool
     robustgame export RUN --scheme robust -o model.pt         one trained forecaster as a self-describing file
 
 CONFIG is a YAML file, or the name of a configuration shipped inside the package
@@ -159,24 +160,28 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     # the sweep lives in robustgame.runner.sweep (Ray is imported there, only when runs start)
-    from robustgame.runner.sweep import load_plan, plan_sweep, run_sweep
+    from robustgame.runner.sweep import load_plans, plan_sweeps, run_sweeps
 
-    config, overrides = _split_config(args.items)
-    if config is None:
+    configs, overrides = [], []
+    for item in args.items:  # every item without "=" is a configuration, the rest are overrides
+        (overrides if "=" in item else configs).append(item)
+    if not configs:
         if args.grid or args.seeds or overrides or args.set:
             raise _UsageError("--seeds, --grid and overrides need a configuration file; without one, the sweep "
                               "in --out continues as it was started")
-        plan = load_plan(args.out)
+        plans = load_plans(args.out)
     else:
-        plan = plan_sweep(config, args.seeds or "0-4", args.grid, args.out, overrides + list(args.set))
+        plans = plan_sweeps([resolve_config(c) for c in configs], args.seeds or "0-4", args.grid, args.out,
+                            overrides + list(args.set))
     try:
-        summary = run_sweep(plan, address=args.address, num_cpus=args.num_cpus, cpus_per_task=args.cpus_per_task,
-                            max_concurrent=args.max_concurrent, send_files=args.send_files, alpha=args.alpha)
+        summaries = run_sweeps(plans, address=args.address, num_cpus=args.num_cpus,
+                               cpus_per_task=args.cpus_per_task, max_concurrent=args.max_concurrent,
+                               send_files=args.send_files, alpha=args.alpha)
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished runs and checkpoints are kept: continue with robustgame sweep --out {args.out}",
               file=sys.stderr)
         return 130
-    return 0 if summary["n_failed"] == 0 and summary["n_missing"] == 0 else 1
+    return 0 if all(s["n_failed"] == 0 and s["n_missing"] == 0 for s in summaries) else 1
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
@@ -228,10 +233,11 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--no-progress", action="store_true", help="no progress bars (the datasets' too)")
     d.set_defaults(func=_cmd_demo)
 
-    sw = sub.add_parser("sweep", help="run a configuration over seeds x a grid of values, as Ray tasks (needs ray)")
-    sw.add_argument("items", nargs="*", metavar="CONFIG [key.sub=value ...]",
-                    help="a YAML configuration file, then overrides applied to every run (none: continue "
-                         "the sweep in --out as it was started)")
+    sw = sub.add_parser("sweep", help="run configurations over seeds x a grid of values, as Ray tasks (needs ray)")
+    sw.add_argument("items", nargs="*", metavar="CONFIG [CONFIG ...] [key.sub=value ...]",
+                    help="YAML configuration files, then overrides applied to every run (none: continue "
+                         "the sweep in --out as it was started). With several configurations, each sweeps "
+                         "into --out/<file name> and all share one pool of workers; put the slowest first")
     sw.add_argument("--seeds", default=None, help="seeds, e.g. 0-9 or 0,3,7 (default 0-4)")
     sw.add_argument("--grid", nargs="+", action="extend", default=[], metavar="KEY=V1,V2",
                     help="swept values, e.g. game.lambda_f=1,2,5 game.lambda_a=1,2,5 (the product is run)")

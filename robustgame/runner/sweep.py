@@ -24,6 +24,7 @@ Ray is imported only inside :func:`run_sweep`, so nothing else in the package ne
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -32,7 +33,7 @@ import tempfile
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 
 from robustgame.atomic_io import atomic_path, atomic_write_text
@@ -41,8 +42,8 @@ from robustgame.runner import sweep_summary
 from robustgame.runner.config import config_from_dict, dump_config
 from robustgame.runner.rundir import RunDir
 from robustgame.runner.sweep_plan import (  # noqa: F401 - the plan's API, re-exported
-    PLAN_FILE as _PLAN_FILE, SweepPlan, SweepRun, _clear, is_finished, load_plan, parse_grid, parse_seeds,
-    plan_sweep, run_state,
+    PLAN_FILE as _PLAN_FILE, SweepPlan, SweepRun, _clear, is_finished, load_plan, load_plans, parse_grid,
+    parse_seeds, plan_sweep, plan_sweeps, run_state,
 )
 
 __all__ = [
@@ -51,11 +52,14 @@ __all__ = [
     "parse_seeds",
     "parse_grid",
     "plan_sweep",
+    "plan_sweeps",
     "load_plan",
+    "load_plans",
     "run_state",
     "is_finished",
     "execute_run",
     "run_sweep",
+    "run_sweeps",
     "ERROR_FILE",
 ]
 
@@ -182,19 +186,55 @@ def run_sweep(
     Returns:
         the summary (also written to ``summary.json``, ``summary.md`` and ``sensitivity.png``).
     """
+    return run_sweeps([plan], address=address, num_cpus=num_cpus, cpus_per_task=cpus_per_task,
+                      max_concurrent=max_concurrent, send_files=send_files, alpha=alpha, echo=echo)[0]
+
+
+def run_sweeps(
+    plans: Sequence[SweepPlan],
+    *,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    cpus_per_task: float = 1,
+    max_concurrent: int | None = None,
+    send_files: bool = False,
+    alpha: float = 0.05,
+    echo: Callable[[str], None] | None = print,
+) -> list[dict[str, Any]]:
+    """Several sweeps (for example, one per experiment) in one pool of Ray workers.
+
+    Each plan keeps its own directory, ``sweep.yaml`` and summary, exactly as :func:`run_sweep`
+    would write them, but their runs share the workers: run one after the other, the last
+    runs of each sweep leave CPUs idle while they finish (five runs on two CPUs take three
+    rounds). Runs start in the order given, the plans' first to last, so put the plan with the
+    longest runs first: the short runs then fill the CPUs while the long ones finish.
+
+    Args are those of :func:`run_sweep`; the plans' directories must differ.
+
+    Returns:
+        one summary per plan, in the plans' order.
+    """
     say = echo or (lambda _msg: None)
     if cpus_per_task <= 0:
         raise ConfigError(f"cpus_per_task must be positive, got {cpus_per_task}")
     if max_concurrent is not None and max_concurrent < 1:
         raise ConfigError(f"max_concurrent must be at least 1, got {max_concurrent}")
+    if not plans:
+        raise ConfigError("no sweep to run: give at least one plan")
+    outs = [Path(p.out).absolute() for p in plans]
+    if len(set(outs)) != len(outs):
+        raise ConfigError(f"two sweeps write to the same directory ({sorted(map(str, outs))}); give each its own")
     t_start = time.perf_counter()
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    with RunDir(plan.out).claim():  # one sweep at a time in a DIR
-        return _run_sweep(plan, address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say,
-                          t_start, started)
+    with contextlib.ExitStack() as stack:
+        for plan in plans:  # one sweep at a time in a DIR
+            stack.enter_context(RunDir(plan.out).claim())
+        return _run_sweeps(list(plans), address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say,
+                           t_start, started)
 
 
-def _run_sweep(plan, address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say, t_start, started):
+def _todo(plan: SweepPlan, send_files: bool, say: Callable[[str], None]) -> list[tuple[SweepRun, bool]]:
+    """The plan's runs that still have to run, each with whether it continues a checkpoint."""
     atomic_write_text(plan.out / _PLAN_FILE, dump_config(plan.to_dict()))
     todo: list[tuple[SweepRun, bool]] = []
     n_done = 0
@@ -211,8 +251,13 @@ def _run_sweep(plan, address, num_cpus, cpus_per_task, max_concurrent, send_file
     say(f"sweep {plan.out}: {len(plan.runs)} runs ({len(plan.points)} grid points x {len(plan.seeds)} seeds); "
         f"{n_done} finished before, {len(todo)} to run"
         + (f" ({sum(r for _, r in todo)} from their checkpoints)" if any(r for _, r in todo) else ""))
+    return todo
 
-    outcomes: dict[str, dict[str, Any]] = {}
+
+def _run_sweeps(plans, address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say, t_start, started):
+    todos = [_todo(plan, send_files, say) for plan in plans]
+    todo = [item for t in todos for item in t]
+    outcomes: dict[str, dict[str, Any]] = {}  # by the run's folder (labels repeat across plans)
     if todo:
         try:
             import ray
@@ -228,6 +273,18 @@ def _run_sweep(plan, address, num_cpus, cpus_per_task, max_concurrent, send_file
                 ray.shutdown()
 
     wall = time.perf_counter() - t_start
+    shared = [str(p.out) for p in plans] if len(plans) > 1 else None
+    summaries = []
+    for plan, plan_todo in zip(plans, todos):
+        mine = {run.label: outcomes[str(run.out_dir)] for run, _ in plan_todo if str(run.out_dir) in outcomes}
+        summaries.append(_summarize(plan, mine, wall, started, shared, alpha, say,
+                                    max_concurrent=max_concurrent, cpus_per_task=cpus_per_task, address=address,
+                                    num_cpus=num_cpus))
+    return summaries
+
+
+def _summarize(plan, outcomes, wall, started, shared, alpha, say, **call) -> dict[str, Any]:
+    """Write the plan's summary, with this call's wall time added to those of earlier calls."""
     summary = sweep_summary.summarize(plan, alpha=alpha)
     summary["this_invocation"] = {"wall_s": wall, "ran": sorted(outcomes),
                                   "statuses": {k: v["status"] for k, v in sorted(outcomes.items())}}
@@ -236,10 +293,12 @@ def _run_sweep(plan, address, num_cpus, cpus_per_task, max_concurrent, send_file
     previous = _read_json(plan.out / "summary.json")
     calls = list(previous.get("calls") or []) if isinstance(previous, dict) else []
     if outcomes:
-        calls.append({"started_utc": started, "wall_s": wall, "n_ran": len(outcomes),
-                      "n_finished": sum(v["status"] == "finished" for v in outcomes.values()),
-                      "max_concurrent": max_concurrent, "cpus_per_task": cpus_per_task,
-                      "address": address, "num_cpus": num_cpus})
+        entry = {"started_utc": started, "wall_s": wall, "n_ran": len(outcomes),
+                 "n_finished": sum(v["status"] == "finished" for v in outcomes.values()), **call}
+        if shared:  # the wall time is that of every sweep in the call together
+            entry["shared_with"] = shared
+            entry["core_s"] = float(sum(v["wall_s"] for v in outcomes.values()))
+        calls.append(entry)
     summary["calls"] = calls
     summary["wall_s_total"] = float(sum(c["wall_s"] for c in calls))
     sweep_summary.write_summary(summary, plan.out)
@@ -281,8 +340,9 @@ def _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say) -> dict
                     res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
                            "traceback": traceback.format_exc(), "wall_s": float("nan"), "files": None}
                 _record(run, res)
-                outcomes[run.label] = res
-                msg = f"[{len(outcomes)}/{total}] {run.label}: {res['status']} in {res['wall_s']:.0f} s"
+                outcomes[str(run.out_dir)] = res
+                msg = f"[{len(outcomes)}/{total}] {run.out_dir.parent.parent.parent.name}/{run.label}: " \
+                      f"{res['status']} in {res['wall_s']:.0f} s"
                 say(msg + (f" ({res['error']})" if res["status"] != "finished" else ""))
     except KeyboardInterrupt:
         say(f"interrupted: stopping {len(in_flight)} runs in flight (each saves a checkpoint); "

@@ -17,14 +17,17 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
 
+from robustgame.atomic_io import atomic_write_text
 from robustgame.errors import ConfigError, RobustGameError, RunLockedError
 from robustgame.runner.config import ExperimentConfig, apply_overrides, config_from_dict, read_config_file, safe_load
 from robustgame.runner.rundir import RunDir
 
-__all__ = ["SweepRun", "SweepPlan", "parse_seeds", "parse_grid", "plan_sweep", "load_plan", "run_state",
-           "is_finished", "PLAN_FILE"]
+__all__ = ["SweepRun", "SweepPlan", "parse_seeds", "parse_grid", "plan_sweep", "plan_sweeps", "load_plan",
+           "load_plans", "run_state", "is_finished", "PLAN_FILE", "GROUP_FILE"]
 
 PLAN_FILE = "sweep.yaml"
+#: In the directory of several sweeps started together (:func:`plan_sweeps`): their folder names.
+GROUP_FILE = "sweeps.yaml"
 _PLAN_FILE = PLAN_FILE
 
 
@@ -272,6 +275,59 @@ def load_plan(out: str | Path) -> SweepPlan:
     plan = plan_sweep(saved["base"], saved["seeds"], saved["grid"], out)
     plan.config_path, plan.overrides = saved.get("config_path"), list(saved.get("overrides") or [])
     return plan
+
+
+def plan_sweeps(
+    configs: Sequence[str | Path],
+    seeds: str | Iterable[int],
+    grid: Sequence[str] | Mapping[str, Sequence[Any]],
+    out: str | Path,
+    overrides: Sequence[str] = (),
+) -> list[SweepPlan]:
+    """One plan per configuration file, each in ``out/<file name without .yaml>``.
+
+    One file gives the plan of :func:`plan_sweep` in ``out`` itself. With several, the seeds,
+    grid and overrides apply to each, and ``out/sweeps.yaml`` lists the folders so that
+    :func:`load_plans` finds them again. Every plan is checked before any is written.
+
+    Raises:
+        ConfigError: two files with the same name, or what :func:`plan_sweep` raises (with
+            the file it came from).
+    """
+    configs = [Path(c) for c in configs]
+    if len(configs) == 1:
+        return [plan_sweep(configs[0], seeds, grid, out, overrides)]
+    names = [c.name.removesuffix(".yml").removesuffix(".yaml") for c in configs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f"two configuration files are named {twice[0]!r}: each sweeps into --out/<file name>, "
+                          f"so give them different names")
+    out = Path(out)
+    if (out / PLAN_FILE).is_file():
+        raise ConfigError(f"{out} holds the sweep of one configuration; give several configurations another --out")
+    plans = []
+    for path, name in zip(configs, names):
+        try:
+            plans.append(plan_sweep(path, seeds, grid, out / name, overrides))
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / GROUP_FILE, yaml.safe_dump({"sweeps": names}))
+    return plans
+
+
+def load_plans(out: str | Path) -> list[SweepPlan]:
+    """The plans of the sweep(s) in ``out``: one (``out/sweep.yaml``) or several started
+    together (``out/sweeps.yaml``, see :func:`plan_sweeps`)."""
+    out = Path(out)
+    group = out / GROUP_FILE
+    if not (out / PLAN_FILE).is_file() and group.is_file():
+        names = read_config_file(group).get("sweeps")
+        if not isinstance(names, list) or not all(isinstance(n, str) and n and "/" not in n and n not in (".", "..")
+                                                  for n in names):
+            raise ConfigError(f"{group} must list the sweeps' folder names under 'sweeps'")
+        return [load_plan(out / n) for n in names]
+    return [load_plan(out)]
 
 
 # -- the state of one run on disk ------------------------------------------------------------

@@ -187,7 +187,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     if calls:
         lines[-1] += (f" Wall time: {summary['wall_s_total']:.0f} s in {len(calls)} `robustgame sweep` "
                       f"call{'s' if len(calls) > 1 else ''} that ran runs ("
-                      + "; ".join(f"{c['started_utc']}: {c['n_ran']} runs in {c['wall_s']:.0f} s" for c in calls) + ").")
+                      + "; ".join(_call_text(c) for c in calls) + ").")
     pts = [p for p in summary["points"] if p.get("n_seeds")]
     if pts:
         n_min = min(p["n_seeds"] for p in pts)
@@ -317,6 +317,15 @@ def _product(lists):
     import itertools
 
     return itertools.product(*lists) if lists else [()]
+
+
+def _call_text(call: Mapping[str, Any]) -> str:
+    text = f"{call['started_utc']}: {call['n_ran']} runs in {call['wall_s']:.0f} s"
+    if call.get("shared_with"):  # one pool of workers for several sweeps: the wall time is theirs together
+        others = len(call["shared_with"]) - 1
+        text += (f" together with {others} other sweep{'s' if others > 1 else ''} in one pool of workers "
+                 f"(this sweep's runs: {call['core_s']:.0f} s of run time)")
+    return text
 
 
 def write_summary(summary: dict[str, Any], out: str | Path) -> None:

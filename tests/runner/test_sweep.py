@@ -24,7 +24,7 @@ from robustgame.cli import main  # noqa: E402
 from robustgame.errors import ConfigError  # noqa: E402
 from robustgame.runner import load_config, run_experiment  # noqa: E402
 from robustgame.runner.sweep import (  # noqa: E402
-    ERROR_FILE, execute_run, parse_grid, parse_seeds, plan_sweep, run_state, run_sweep,
+    ERROR_FILE, execute_run, parse_grid, parse_seeds, plan_sweep, plan_sweeps, run_state, run_sweep,
 )
 from robustgame.runner.sweep_summary import min_attainable_p, summarize  # noqa: E402
 
@@ -262,3 +262,49 @@ def test_without_a_shared_file_system_the_runs_files_come_back(local_ray, tmp_pa
     results = json.loads((run.out_dir / "results.json").read_text())
     assert results["config"]["seed"] == 3
     assert summary["points"][0]["schemes"]["robust"]["ood"]["mean"] == results["schemes"]["robust"]["ood"]["mean"]
+
+
+def test_several_sweeps_share_one_pool_and_each_keeps_its_own_summary(local_ray, tmp_path):
+    # two configuration files (the second with a different lambda_f) in one call, one run at a
+    # time so the start order is visible: every run of the first file starts before the second's
+    first, second = tmp_path / "first.yaml", tmp_path / "second.yaml"
+    first.write_text(CONFIG.read_text())
+    second.write_text(CONFIG.read_text().replace("lambda_f: 2.0", "lambda_f: 4.0"))
+    assert "lambda_f: 4.0" in second.read_text()
+    out = tmp_path / "both"
+    code = main(["sweep", str(first), str(second), *TINY, "--seeds", "0-1", "--out", str(out), "--max-concurrent", "1"])
+    assert code == 0
+    summaries = {n: json.loads((out / n / "summary.json").read_text()) for n in ("first", "second")}
+    finished = {}
+    for name, lam in (("first", 2.0), ("second", 4.0)):
+        s = summaries[name]
+        assert s["n_runs"] == 2 and s["n_finished"] == 2  # its own runs only
+        call = s["calls"][-1]
+        assert call["shared_with"] == [str((out / n).absolute()) for n in ("first", "second")]
+        walls = []
+        for seed in (0, 1):
+            run_dir = out / name / "runs" / "base" / f"seed{seed}"
+            res = json.loads((run_dir / "results.json").read_text())
+            assert res["config"]["game"]["lambda_f"] == lam and res["config"]["seed"] == seed
+            finished[(name, seed)] = (run_dir / "results.json").stat().st_mtime_ns
+            walls.append(res["timing_s"]["total"])
+        # the sweep's own run time is its runs' (each task's wall time includes a little more than the run's)
+        assert sum(walls) <= call["core_s"] <= sum(walls) + 30
+        assert s["points"][0]["schemes"]["robust"]["ood"]["per_seed"] == pytest.approx(
+            [json.loads((out / name / "runs" / "base" / f"seed{k}" / "results.json").read_text())
+             ["schemes"]["robust"]["ood"]["mean"] for k in (0, 1)])
+    assert max(finished[("first", k)] for k in (0, 1)) < min(finished[("second", k)] for k in (0, 1))
+    assert "together with 1 other sweep" in (out / "first" / "summary.md").read_text()
+    # started again from the directory alone, both plans are found and nothing runs
+    assert main(["sweep", "--out", str(out)]) == 0
+    again = json.loads((out / "second" / "summary.json").read_text())
+    assert again["this_invocation"]["ran"] == [] and again["n_finished"] == 2
+
+
+def test_several_sweeps_need_distinct_file_names(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    for d in ("a", "b"):
+        (tmp_path / d / "x.yaml").write_text(CONFIG.read_text())
+    with pytest.raises(ConfigError, match="two configuration files are named 'x'"):
+        plan_sweeps([tmp_path / "a" / "x.yaml", tmp_path / "b" / "x.yaml"], "0", [], tmp_path / "out", TINY)
