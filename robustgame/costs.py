@@ -24,10 +24,10 @@ from robustgame import keys
 from robustgame._validation import read_input
 from robustgame.adversaries.per_sample import PerSampleAdversary
 from robustgame.controllers.base import ControllerBase
-from robustgame.controllers.problem import MPCProblem
+from robustgame.controllers.problem import MPCProblem, prediction_matrices
 from robustgame.errors import InvalidInputError, ShapeError
 
-__all__ = ["control_cost", "rollout", "GameCost"]
+__all__ = ["control_cost", "GameCost"]
 
 
 def control_cost(problem: MPCProblem | ControllerBase, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
@@ -35,102 +35,75 @@ def control_cost(problem: MPCProblem | ControllerBase, u: Tensor, x0: Tensor, fu
     problem's linear dynamics (the true future ``[N, F, q]`` as exogenous input) and score
     stage + terminal tracking of the true future plus control effort.
 
-    The same numbers as :meth:`MPCProblem.control_cost`, bit for bit in value and gradient
-    (for finite inputs; tests/test_costs.py checks it), from a cheaper autograd graph: see
-    :func:`rollout`. It is the game's inner-loop cost, evaluated on every pass of 𝒥. Given a
-    controller whose class defines its own ``control_cost``, that is used instead.
+    The numbers of :meth:`MPCProblem.control_cost` (a loop over time steps), computed in
+    condensed form: the tracking errors of all steps are linear in (x0, u, s_F), so they are three
+    matrix products with matrices built once per problem (:func:`_condensed`), and the weights
+    are one more (or an elementwise product where Q, Qf and R are diagonal). It is the game's
+    inner-loop cost, evaluated on every pass of 𝒥; the loop's 2F small products and their
+    backward dominated 𝒥 outside the controller. Sums run in another order, so float32 values
+    differ from the loop's at rounding level (tests/test_costs.py bounds the difference).
+    Given a controller whose class defines its own ``control_cost``, that is used instead.
     """
     if isinstance(problem, ControllerBase):
         if type(problem).control_cost is not ControllerBase.control_cost:  # a controller's own J^C
             return problem.control_cost(u, x0, future)
         problem = problem.problem
-    if problem.n == problem.m == problem.q == 1:
-        return _scalar_control_cost(problem, u, x0, future)
-    return problem.cost(rollout(problem, x0, u, future), u, future)
+    mats = _condensed(problem, u.dtype, u.device)
+    N = u.shape[0]
+    u_flat, r_flat = u.reshape(N, -1), future.reshape(N, -1)
+    err = x0 @ mats.from_x0 + u_flat @ mats.from_u  # [N, F·q]: C x_t − r_t, t = 1..F, step-major
+    err = err - r_flat if mats.from_r is None else err + r_flat @ mats.from_r
+    return _quadratic(err, mats.track) + _quadratic(u_flat, mats.effort)
 
 
-def _running_sum(rows: Sequence[Tensor]) -> Tensor:
-    """Σ_t rows[t] added in order, from 0, in the rows' dtype: the floats of the batched matrix
-    product ``[1, T] @ [T, 1]`` in :meth:`MPCProblem.cost` (torch's small-matrix kernel adds its
-    products in this order), without 8000 tiny products."""
-    acc = rows[0]
-    for row in rows[1:]:
-        acc = acc + row
-    return acc
+@dataclass(frozen=True)
+class _Condensed:
+    """The matrices of :func:`control_cost` for one problem, dtype and device (row-vector form).
 
-
-def _scalar_control_cost(problem: MPCProblem, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
-    """:meth:`MPCProblem.control_cost` ``[N]`` for n = m = q = 1 (the ARIMA experiment's), where
-    every matrix product is one multiplication: the same floats elementwise, time-major
-    (``[F, N]``, each step's row contiguous) so the loops over time add contiguous rows."""
-    a, b, c, e, q, qf, r = (M.to(u).reshape(()) for M in
-                            (problem.A, problem.B, problem.C, problem.E, problem.Q, problem.Qf, problem.R))
-    N, F = u.shape[0], u.shape[1]
-    ut = u.reshape(N, F).t().contiguous()  # [F, N]
-    ft = future.reshape(N, F).t().contiguous()
-    pushed = (ut * b).unbind(0)  # u_t B
-    exogenous = (ft * e).unbind(0) if bool(problem.E.any()) else None  # E = 0 adds zeros
-    keep = bool(problem.A.reshape(()) == 1)  # x·1 is x
-    x, xs = x0.reshape(N), []
-    for t in range(F):
-        x = (x if keep else x * a) + pushed[t]
-        if exogenous is not None:
-            x = x + exogenous[t]
-        xs.append(x)
-    err = torch.stack(xs) * c - ft  # [F, N]; err[t-1] = C x_t − r_t
-    stage = _running_sum(((err[:-1] * q) * err[:-1]).unbind(0)) if F > 1 else err.new_zeros(N)
-    terminal = (err[-1] * qf) * err[-1]
-    effort = _running_sum(((ut * r) * ut).unbind(0))
-    return stage + terminal + effort
-
-
-def _is_identity(M: Tensor) -> bool:
-    return M.shape[0] == M.shape[1] and bool(torch.equal(M, torch.eye(M.shape[0], dtype=M.dtype, device=M.device)))
-
-
-def rollout(problem: MPCProblem, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:
-    """States ``[N, F+1, n]`` from x0 ``[N, n]`` and controls u ``[N, F, m]``: the same floats
-    as :meth:`MPCProblem.rollout` (a loop over time steps, in u's dtype), with less work.
-
-    The loop computes ``x ← x Aᵀ + u_t Bᵀ (+ e_t Eᵀ)`` in the same order; what changes is only
-    work whose result is exact anyway:
-
-    * the steps are read with one ``unbind`` (its backward is one stack), not F slices whose
-      backwards each write a full-size ``[N, F, m]`` tensor of zeros (O(F²N) work);
-    * ``x Aᵀ`` is skipped for A = I (x·1 + 0 is x), ``e Eᵀ`` for E = 0 (adding zeros);
-    * with n = m = 1 (resp. n = q = 1) every product is one multiplication, so ``u Bᵀ`` (``e Eᵀ``)
-      is taken for all steps at once, elementwise (:func:`control_cost` goes further for
-      n = m = q = 1).
-
-    Float32 sums in another order (a matrix form, a cumulative sum: torch's accumulates in
-    float64) would change a seeded run's numbers, so the loop over time steps stays.
+    ``err = x0 @ from_x0 + U @ from_u + Rf @ from_r`` ``[N, F·q]`` (``from_r = None``: E = 0, so
+    ``err = ... − Rf``); ``track [F·q, F·q]`` = blockdiag(Q, .., Q, Qf), ``effort [F·m, F·m]`` =
+    blockdiag(R, .., R), each stored as its diagonal ``[F·q]`` / ``[F·m]`` where it is diagonal.
     """
-    A, B, E = (M.to(u) for M in (problem.A, problem.B, problem.E))
-    n, m, q = A.shape[0], B.shape[1], E.shape[1]
-    skip_a = _is_identity(A)
-    if n == 1 and m == 1:  # one product per element: all steps at once give the same floats
-        bu: Sequence[Tensor] | None = (u * B.reshape(1, 1, 1)).unbind(1)
-        us: Sequence[Tensor] | None = None
-    else:
-        bu, us = None, u.unbind(1)
-    be: Sequence[Tensor] | None = None
-    es: Sequence[Tensor] | None = None
-    if exogenous is not None and bool(E.any()):
-        if n == 1 and q == 1:
-            be = (exogenous * E.reshape(1, 1, 1)).unbind(1)
-        else:
-            es = exogenous.unbind(1)
-    xs = [x0]
-    x = x0
-    for t in range(u.shape[1]):
-        xa = x if skip_a else x @ A.T
-        x = xa + (bu[t] if bu is not None else us[t] @ B.T)
-        if be is not None:
-            x = x + be[t]
-        elif es is not None:
-            x = x + es[t] @ E.T
-        xs.append(x)
-    return torch.stack(xs, dim=1)
+
+    from_x0: Tensor  # [n, F·q]
+    from_u: Tensor  # [F·m, F·q]
+    from_r: Tensor | None  # [F·q, F·q]
+    track: Tensor
+    effort: Tensor
+
+
+def _quadratic(v: Tensor, W: Tensor) -> Tensor:
+    """Per-row vᵀ W v ``[N]`` for v ``[N, d]``; W ``[d, d]``, or its diagonal ``[d]``."""
+    return (v * v * W).sum(1) if W.ndim == 1 else ((v @ W) * v).sum(1)
+
+
+def _condensed(problem: MPCProblem, dtype: torch.dtype, device: torch.device) -> _Condensed:
+    """:class:`_Condensed` for ``problem``, built in float64 once and kept on the problem (keyed by
+    dtype, device and the matrices' versions, so an in-place edit of a matrix rebuilds it)."""
+    fields = (problem.A, problem.B, problem.C, problem.E, problem.Q, problem.Qf, problem.R)
+    key = (dtype, str(device), problem.horizon, tuple((M.data_ptr(), M._version) for M in fields))
+    cache = problem.__dict__.setdefault("_condensed_cache", {})
+    hit = cache.get(key)
+    if hit is not None:
+        return hit
+    A, B, C, E, Q, Qf, R = (M.detach().to(torch.float64) for M in fields)
+    F = problem.horizon
+    Phi, Gamma, Psi = prediction_matrices(A, B, E, F)  # x = Φ x0 + Γ U + Ψ Rf, [F·n, ·]
+    Cb = torch.block_diag(*[C] * F)  # [F·q, F·n]
+    track = torch.block_diag(*([Q] * (F - 1) + [Qf]))
+    effort = torch.block_diag(*[R] * F)
+
+    def weights(W: Tensor) -> Tensor:
+        return torch.diagonal(W).clone() if torch.equal(W, torch.diag(torch.diagonal(W))) else W
+
+    from_r = None if not bool(E.any()) else (Cb @ Psi - torch.eye(Cb.shape[0], dtype=torch.float64)).T
+    mats = _Condensed((Cb @ Phi).T, (Cb @ Gamma).T, from_r, weights(track), weights(effort))
+    mats = _Condensed(*(None if M is None else M.to(dtype=dtype, device=device).contiguous()
+                        for M in (getattr(mats, f.name) for f in dataclasses.fields(mats))))
+    if len(cache) > 8:  # dtypes x devices: a handful; never grows without bound
+        cache.clear()
+    cache[key] = mats
+    return mats
 
 
 def _weighted_sq_norm(diff: Tensor, scale: Tensor | None) -> Tensor:

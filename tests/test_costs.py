@@ -142,9 +142,9 @@ PROBLEMS = {
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("name", sorted(PROBLEMS))
-def test_control_cost_is_bit_for_bit_the_problems_own_in_value_and_gradient(name: str, dtype) -> None:
-    # costs.control_cost computes J^C with a cheaper graph (one unbind, skipped exact products,
-    # elementwise scalar terms); a seeded run's numbers stay the same only if every float does
+def test_control_cost_matches_the_problems_loop_in_value_and_gradient(name: str, dtype) -> None:
+    # costs.control_cost computes J^C in condensed form (matrix products built once per problem);
+    # MPCProblem.control_cost is the plain loop over time steps. They differ only by rounding.
     p = MPCProblem.create(**PROBLEMS[name])
     g = torch.Generator().manual_seed(0)
     N = 300
@@ -156,9 +156,25 @@ def test_control_cost_is_bit_for_bit_the_problems_own_in_value_and_gradient(name
     for cost in (p.control_cost(u, x0, future), control_cost(p, u, x0, future)):
         grads = torch.autograd.grad((w * cost).sum(), [u, x0, future])
         results.append((cost, *grads))
+    tol = 2e-6 if dtype == torch.float32 else 1e-13  # relative to the largest entry
     for ref, fast, what in zip(*results, ("J^C", "dJ/du", "dJ/dx0", "dJ/dfuture")):
         assert ref.dtype == fast.dtype == dtype
-        assert torch.equal(ref, fast), f"{what}: max difference {(ref - fast).abs().max().item()}"
+        err = ((ref - fast).abs().max() / ref.abs().max()).item()
+        assert err < tol, f"{what}: relative difference {err:.2e}"
+
+
+def test_the_condensed_matrices_follow_an_in_place_edit_of_the_problem() -> None:
+    # the matrices are cached on the problem; editing a matrix in place must rebuild them
+    p = MPCProblem.create(**PROBLEMS["double_integrator"])
+    g = torch.Generator().manual_seed(1)
+    u, x0 = torch.randn(5, p.horizon, p.m, generator=g), torch.randn(5, p.n, generator=g)
+    future = torch.randn(5, p.horizon, p.q, generator=g)
+    before = control_cost(p, u, x0, future)
+    p.Q.mul_(2.0)
+    p.R[0, 1] = p.R[1, 0] = 0.2
+    after = control_cost(p, u, x0, future)
+    assert not torch.allclose(before, after)
+    torch.testing.assert_close(after, p.control_cost(u, x0, future), rtol=2e-6, atol=0)
 
 
 def test_every_term_of_the_game_cost_by_hand() -> None:

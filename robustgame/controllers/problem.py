@@ -258,9 +258,9 @@ class MPCProblem:
     def rollout(self, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:
         """States ``[N, T+1, n]`` reached from x0 ``[N, n]`` with controls u ``[N, T, m]``.
 
-        ``exogenous`` ``[N, T, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}). A loop over
-        time steps: three matrix products with :func:`prediction_matrices` would be about twice as
-        fast at N = 8000, but it rounds differently in float32 and so changes a seeded run's numbers.
+        ``exogenous`` ``[N, T, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}). The plain
+        loop over time steps, kept as the reference that the game's condensed
+        :func:`robustgame.costs.control_cost` is tested against.
         """
         A, B, E = (M.to(u) for M in (self.A, self.B, self.E))
         xs = [x0]
