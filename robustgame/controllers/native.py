@@ -6,6 +6,7 @@ See :class:`NativeMPC`; the solver itself is in :mod:`robustgame.controllers._na
 from __future__ import annotations
 
 import warnings
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping, Sequence
 
@@ -107,7 +108,8 @@ class NativeMPC(ControllerBase):
         problem, A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the MPC problem, as for
             :class:`~robustgame.controllers.base.ControllerBase`.
         compute_dtype: ``"float64"`` (default), ``"float32"`` or ``"input"`` (the input's dtype).
-        warm_start: start from the previous call's active set when the batch size matches.
+        warm_start: start from the active set of the last call with the same batch size (kept for
+            the last few sizes, :attr:`WARM_SIZES`).
         admm_iters: ADMM iterations for a cold start (default 20).
         max_active_set_iters: active-set iterations per stage (default 25).
         fallback_admm_iters: ADMM iterations for rows that did not converge (default 2000).
@@ -177,6 +179,10 @@ class NativeMPC(ControllerBase):
         self._warm: ActiveSet | None = None
         # (batch size, searched rows [M], order [M, K], L [M, K, K]): the factors of self._warm's sets
         self._factors: tuple[int, Tensor, Tensor, Tensor] | None = None
+        # the warm starts of other batch sizes, most recent last: a game alternates sizes (the
+        # inner maximisation's attacked rows, then the whole batch; a validation set), and each
+        # size's next call is then warm as well
+        self._other_sizes: OrderedDict[int, tuple[ActiveSet, tuple | None]] = OrderedDict()
         self._fallback_qp: Any = None
         self.last_stats = SolveStats()
 
@@ -194,9 +200,25 @@ class NativeMPC(ControllerBase):
             return self.kkt_tol
         return 1e-9 if dtype == torch.float64 else 1e-4
 
+    #: batch sizes whose warm start is kept besides the current one
+    WARM_SIZES = 4
+
     def reset_warm_start(self) -> None:
-        """Forget the stored active set (the next call starts cold)."""
+        """Forget the stored active sets (the next call of every batch size starts cold)."""
         self._warm = self._factors = None
+        self._other_sizes.clear()
+
+    def _use_warm_start_of(self, N: int) -> None:
+        """Make the warm start of batch size N the current one, keeping the current one aside."""
+        current = None if self._warm is None else self._warm.upper.shape[0]
+        if current == N:
+            return
+        if current is not None:
+            self._other_sizes[current] = (self._warm, self._factors)
+            self._other_sizes.move_to_end(current)
+            while len(self._other_sizes) > self.WARM_SIZES:
+                self._other_sizes.popitem(last=False)
+        self._warm, self._factors = self._other_sizes.pop(N, (None, None))
 
     # -- solve ------------------------------------------------------------------------------------
     def _solve(self, x0: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
@@ -204,6 +226,8 @@ class NativeMPC(ControllerBase):
         cdt = self.compute_dtype or out_dtype
         qp = self.qp(cdt, x0.device)
         N = x0.shape[0]
+        if self.warm_start:
+            self._use_warm_start_of(N)
         x0c = x0.to(cdt)
         ref = reference.to(cdt).flatten(1)
         taped = torch.is_grad_enabled() and (x0c.requires_grad or ref.requires_grad)

@@ -249,8 +249,31 @@ def test_warm_start_gives_the_same_answer(name: str) -> None:
         _, u_cold = cold.solve(x0b, refb)
         torch.testing.assert_close(u_warm, u_cold, atol=1e-10, rtol=0)
     assert warm.last_stats.max_kkt_residual <= 1e-9
-    # a different batch size starts cold
+    # a different batch size starts cold the first time ...
     warm.solve(x0[:10], ref[:10])
+    assert not warm.last_stats.warm_started
+    # ... and each size then keeps its own warm start while the sizes alternate (an inner
+    # maximisation on the attacked rows, then the whole batch), still with the cold answer
+    for x0b, refb in ((x0, ref + 0.02), (x0[:10], ref[:10] + 0.02), (x0, ref - 0.02)):
+        _, u_warm = warm.solve(x0b, refb)
+        assert warm.last_stats.warm_started
+        _, u_cold = cold.solve(x0b, refb)
+        torch.testing.assert_close(u_warm, u_cold, atol=1e-10, rtol=0)
+    warm.reset_warm_start()
+    warm.solve(x0[:10], ref[:10])
+    assert not warm.last_stats.warm_started
+
+
+def test_only_the_last_few_batch_sizes_keep_a_warm_start() -> None:
+    kw_fn, draw = CASES["lane_change"]
+    x0, ref = draw(40, seed=9)
+    warm = NativeMPC(**kw_fn())
+    sizes = list(range(40, 40 - 2 * (NativeMPC.WARM_SIZES + 2), -2))  # more sizes than are kept
+    for n in sizes:
+        warm.solve(x0[:n], ref[:n])
+    warm.solve(x0[:sizes[-2]], ref[:sizes[-2]])  # recent: kept
+    assert warm.last_stats.warm_started
+    warm.solve(x0[:sizes[0]], ref[:sizes[0]])  # the oldest: dropped
     assert not warm.last_stats.warm_started
 
 
