@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import Callable, Sequence, TypeVar
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -114,6 +115,28 @@ class LanczosResult:
     converged: bool
 
 
+def _tridiagonal_extremes(alphas: list[float], betas: list[float]) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The smallest and largest eigenvalue of the symmetric tridiagonal T (diagonal ``alphas``,
+    off-diagonal ``betas``) and the last components of their unit eigenvectors.
+
+    Only the two wanted eigenpairs, by bisection and inverse iteration (LAPACK stebz/stein):
+    O(m) each, where a dense eigendecomposition of T costs O(m³) and, redone at every Lanczos
+    step, came to seconds at m ≈ 300. They agree with it to rounding (~1e-16 relative)."""
+    from scipy.linalg import eigh_tridiagonal
+
+    m = len(alphas)
+    if m == 1:
+        return (alphas[0], alphas[0]), (1.0, 1.0)
+    d, e = np.asarray(alphas, dtype=np.float64), np.asarray(betas, dtype=np.float64)
+    try:
+        lo, s_lo = eigh_tridiagonal(d, e, select="i", select_range=(0, 0))
+        hi, s_hi = eigh_tridiagonal(d, e, select="i", select_range=(m - 1, m - 1))
+    except np.linalg.LinAlgError:  # inverse iteration did not converge: the dense route
+        theta, S = np.linalg.eigh(np.diag(d) + np.diag(e, 1) + np.diag(e, -1))
+        return (float(theta[0]), float(theta[-1])), (float(S[-1, 0]), float(S[-1, -1]))
+    return (float(lo[0]), float(hi[0])), (float(s_lo[-1, 0]), float(s_hi[-1, 0]))
+
+
 def lanczos_extremes(
     matvec: Callable[[Tensor], Tensor],
     dim: int,
@@ -136,35 +159,35 @@ def lanczos_extremes(
     """
     gen = torch.Generator(device="cpu").manual_seed(seed)
     q = torch.randn(dim, generator=gen, dtype=torch.float64).to(device=device, dtype=dtype)
-    q = q / q.norm()
-    basis = [q]
+    steps = min(max_iter, dim)
+    # the basis lives in one preallocated [steps, dim] buffer, so that the re-orthogonalisation
+    # reads a contiguous view Q = basis[:j + 1] instead of stacking j vectors anew every step
+    # (that copy, O(j·dim) per step, cost more than the products themselves on a 3e4-parameter net)
+    basis = torch.empty(steps, dim, dtype=dtype, device=device)
+    basis[0] = q / q.norm()
     alphas: list[float] = []
     betas: list[float] = []
     lo = hi = 0.0
     r_lo = r_hi = float("inf")
     converged = False
-    steps = min(max_iter, dim)
     for j in range(steps):
-        w = matvec(basis[-1]).to(dtype)
-        alpha = float(torch.dot(basis[-1], w))
+        q = basis[j]
+        w = matvec(q).to(dtype)
+        alpha = float(torch.dot(q, w))
         alphas.append(alpha)
-        Q = torch.stack(basis)
+        Q = basis[: j + 1]
         for _ in range(2):  # classical Gram-Schmidt twice is enough for full orthogonality
             w = w - Q.T @ (Q @ w)
         beta = float(w.norm())
-        T = torch.diag(torch.tensor(alphas, dtype=torch.float64))
-        if betas:
-            off = torch.tensor(betas, dtype=torch.float64)
-            T = T + torch.diag(off, 1) + torch.diag(off, -1)
-        theta, S = torch.linalg.eigh(T)
-        lo, hi = theta[0].item(), theta[-1].item()
-        r_lo, r_hi = abs(beta * S[-1, 0].item()), abs(beta * S[-1, -1].item())
+        theta, end_rows = _tridiagonal_extremes(alphas, betas)
+        lo, hi = theta[0], theta[1]
+        r_lo, r_hi = abs(beta * end_rows[0]), abs(beta * end_rows[1])
         scale = max(abs(lo), abs(hi), 1e-300)
         invariant = beta <= 1e-12 * scale * max(1.0, math.sqrt(dim)) or j == dim - 1
         ok = all((r_lo if end == "smallest" else r_hi) <= tol * scale for end in need)
-        if invariant or ok:
-            converged = True
+        if invariant or ok or j == steps - 1:
+            converged = invariant or ok
             break
         betas.append(beta)
-        basis.append(w / beta)
+        basis[j + 1] = w / beta
     return LanczosResult(lo, hi, r_lo, r_hi, len(alphas), converged)

@@ -88,8 +88,12 @@ class Oracle:
         return torch.cat([g.reshape(-1) for g in grads]).detach()
 
     def _split(self, v: Tensor) -> list[Tensor]:
+        return self._split_as(v, self.params)
+
+    @staticmethod
+    def _split_as(v: Tensor, params: list[Tensor]) -> list[Tensor]:
         out, i = [], 0
-        for p in self.params:
+        for p in params:
             out.append(v[i:i + p.numel()].view_as(p))
             i += p.numel()
         return out
@@ -125,6 +129,37 @@ class Oracle:
     def hvp(self, v: Tensor) -> Tensor:
         """H v for a flat v ``[n_f + n_a]``."""
         return self.hvp_db(v) if self.method == "double_backward" else self.hvp_fd(v)
+
+    def hvp_blocks(self, v_f: Tensor | None, v_a: Tensor | None, want: str = "fa") -> tuple[Tensor | None, Tensor | None]:
+        """The blocks of ``H [v_f; v_a]`` named in ``want`` (``"f"``, ``"a"`` or ``"fa"``), where
+        ``None`` stands for a zero block: ``(H_ff v_f + H_fa v_a, H_af v_f + H_aa v_a)``, with
+        None in place of a block not wanted. One product, counted as one.
+
+        By double backward, a zero block's gradients are left out of the backward pass and
+        only the wanted players' parameters are differentiated, which prunes the graph:
+        ``H_ff v`` does not back-propagate through the maximiser's gradient, nor accumulate
+        its parameters' second derivatives. The values are those of :meth:`hvp` on the full
+        vector (adding a zero and an unused branch change no bit)."""
+        if self.method != "double_backward":
+            dev, dt = self.device, self.dtype
+            full = torch.cat([torch.zeros(self.n_f, dtype=dt, device=dev) if v_f is None else v_f,
+                              torch.zeros(self.n_a, dtype=dt, device=dev) if v_a is None else v_a])
+            hv = self.hvp_fd(full)
+            return (hv[:self.n_f] if "f" in want else None), (hv[self.n_f:] if "a" in want else None)
+        assert self._graph_grads is not None
+        self.count += 1
+        k = len(self.fmin)
+        grads: list[Tensor] = []
+        vecs: list[Tensor] = []
+        for block, g, params in ((v_f, self._graph_grads[:k], self.fmin), (v_a, self._graph_grads[k:], self.amax)):
+            if block is not None:
+                grads += g
+                vecs += self._split_as(block, params)
+        wrt = (self.fmin if "f" in want else []) + (self.amax if "a" in want else [])
+        out = hvp_double_backward(grads, wrt, vecs) if grads else [torch.zeros_like(w) for w in wrt]
+        flat_f = torch.cat([h.reshape(-1) for h in out[:k]]) if "f" in want else None
+        flat_a = torch.cat([h.reshape(-1) for h in out[len(out) - len(self.amax):]]) if "a" in want else None
+        return flat_f, flat_a
 
     def _probe(self, fd_eps: float | None, rtol: float, seed: int) -> None:
         # a backward that is not itself differentiable (a custom autograd Function computing it

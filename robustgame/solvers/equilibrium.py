@@ -203,8 +203,6 @@ def check_equilibrium(
     first_order = gnf <= grad_atol + grad_rtol * pf and gna <= grad_atol + grad_rtol * pa
 
     dev, dt = orc.device, orc.dtype
-    zeros_f = torch.zeros(nf, dtype=dt, device=dev)
-    zeros_a = torch.zeros(na, dtype=dt, device=dev)
     cg_cap = cg_max_iter if cg_max_iter is not None else min(na + 10, 200)
     if cg_tol is None:
         cg_tol = 0.1 * float(torch.finfo(dt).eps) ** 0.5
@@ -226,11 +224,12 @@ def check_equilibrium(
     else:
         eig_method = "lanczos"
 
+        # each product asks only for the blocks it needs (see Oracle.hvp_blocks)
         def h_ff(v: Tensor) -> Tensor:
-            return orc.hvp(torch.cat([v, zeros_a]))[:nf]
+            return orc.hvp_blocks(v, None, "f")[0]
 
         def h_aa(v: Tensor) -> Tensor:
-            return orc.hvp(torch.cat([zeros_f, v]))[nf:]
+            return orc.hvp_blocks(None, v, "a")[1]
 
         def block(fn: Callable[[Tensor], Tensor], dim: int, s: int, need: tuple[str, ...] = ("smallest", "largest"),
                   max_iter: int = lanczos_max_iter) -> tuple[float, float, bool]:
@@ -246,13 +245,12 @@ def check_equilibrium(
             nonlocal converged
 
             def s_mv(v: Tensor) -> Tensor:
-                hv = orc.hvp(torch.cat([v, zeros_a]))
-                hff_v, haf_v = hv[:nf], hv[nf:]
+                hff_v, haf_v = orc.hvp_blocks(v, None, "fa")
                 # w = (−H_aa)⁻¹ H_af v, so S v = H_ff v − H_fa H_aa⁻¹ H_af v = H_ff v + H_fa w
                 cg = conjugate_gradient(lambda z: -h_aa(z), haf_v, lambda x, y: (x * y).sum(), tol=cg_tol,
                                         max_iter=cg_cap)
                 cg_worst[0] = max(cg_worst[0], cg.residual)
-                return hff_v + orc.hvp(torch.cat([zeros_f, cg.x]))[:nf]
+                return hff_v + orc.hvp_blocks(None, cg.x, "f")[0]
 
             lo, _, c3 = block(s_mv, nf, 2, need=("smallest",), max_iter=schur_max_iter)
             converged = converged and c3

@@ -214,7 +214,7 @@ def check_per_sample_minimax(
             :func:`~robustgame.solvers.equilibrium.check_equilibrium`).
         dense_max_dim: at most this many forecaster parameters: dense H_ff and S; above, Lanczos
             (``lanczos_tol``, ``lanczos_max_iter``), each Schur product costing two Hessian-vector
-            products and n exact ``[d, d]`` solves.
+            products and n ``[d, d]`` matrix-vector products with the blocks' inverses (formed once).
         max_listed: how many failing samples each list in the report names.
         dtype: run the check on a copy of the game cost (forecaster, adversary, controller) and
             of the data in this dtype, e.g. ``torch.float64`` for a float32 model: central
@@ -276,7 +276,6 @@ def check_per_sample_minimax(
     orc = Oracle(closure, fmin, [z], method, fd_eps, probe_rtol, seed)
     nf = orc.n_f
     dt, dev = orc.dtype, orc.device
-    zeros_f = torch.zeros(nf, dtype=dt, device=dev)
     notes: list[str] = []
 
     # -- first order ------------------------------------------------------------------------
@@ -298,16 +297,17 @@ def check_per_sample_minimax(
     min_first = gnf <= min_tol
 
     # -- the per-sample blocks A_i (per-sample units), all samples at once ----------------
+    # (every product asks only for the blocks it needs: Oracle.hvp_blocks)
     cols = []
     for j in range(d):
         e = torch.zeros(n, d, dtype=dt, device=dev)
         e[:, j] = 1.0
-        cols.append(orc.hvp(torch.cat([zeros_f, e.reshape(-1)]))[nf:].reshape(n, d))
+        cols.append(orc.hvp_blocks(None, e.reshape(-1), "a")[1].reshape(n, d))
     A = torch.stack(cols, dim=-1).to(torch.float64) * N
     A = 0.5 * (A + A.transpose(1, 2))
     gen = torch.Generator(device="cpu").manual_seed(seed + 3)
     probe = torch.randn(n, d, generator=gen, dtype=torch.float64).to(device=dev)
-    hv = orc.hvp(torch.cat([zeros_f, probe.to(dt).reshape(-1)]))[nf:].reshape(n, d).to(torch.float64) * N
+    hv = orc.hvp_blocks(None, probe.to(dt).reshape(-1), "a")[1].reshape(n, d).to(torch.float64) * N
     model = torch.einsum("nij,nj->ni", A, probe)
     block_err = ((hv - model).norm() / max(hv.norm().item(), model.norm().item(), 1e-300)).item()
     if block_err > 1e-3:
@@ -329,10 +329,19 @@ def check_per_sample_minimax(
     eye = torch.eye(d, dtype=dt, device=dev).expand(n, d, d)
     neg_free = torch.where((free.unsqueeze(-1) & free.unsqueeze(-2)), -Am, torch.zeros_like(Am))
     solve_M = torch.where(free.unsqueeze(-1), neg_free, eye)  # −A^FF on free, identity elsewhere
+    inv: Tensor | None = None  # its inverse, formed once
 
     def block_solve(rhs: Tensor) -> Tensor:  # w_i = (−A_i^FF)⁻¹ rhs_i on free coordinates, 0 elsewhere
+        # every Schur product solves with the same n small blocks: one batched inverse, then a
+        # batched matrix-vector product per call (a batched solve per call took ~5 ms for 253
+        # blocks [80, 80], the product a tenth of that). It is formed only when every block
+        # passed curvature_ok, which bounds its condition number by about 1/eig_rtol, so the
+        # inverse's products agree with solves to rounding (1e-13 relative on the paper runs)
+        nonlocal inv
+        if inv is None:
+            inv = torch.linalg.inv(solve_M)
         rhs = torch.where(free, rhs, torch.zeros_like(rhs))
-        return torch.linalg.solve(solve_M, rhs.unsqueeze(-1)).squeeze(-1)
+        return (inv @ rhs.unsqueeze(-1)).squeeze(-1)
 
     schur = None
     if nf <= dense_max_dim:
@@ -352,16 +361,16 @@ def check_per_sample_minimax(
         eig_method = "lanczos"
 
         def h_ff(v: Tensor) -> Tensor:
-            return orc.hvp(torch.cat([v.to(dt), torch.zeros(n * d, dtype=dt, device=dev)]))[:nf]
+            return orc.hvp_blocks(v.to(dt), None, "f")[0]
 
         res = lanczos_extremes(h_ff, nf, device=dev, tol=lanczos_tol, max_iter=lanczos_max_iter, seed=seed)
         f_lo, f_hi = res.smallest, res.largest
         converged = res.converged
         if max_second:
             def s_mv(v: Tensor) -> Tensor:
-                h = orc.hvp(torch.cat([v.to(dt), torch.zeros(n * d, dtype=dt, device=dev)]))
-                w = block_solve(h[nf:].reshape(n, d))
-                return h[:nf] + orc.hvp(torch.cat([zeros_f, w.reshape(-1)]))[:nf]
+                hff_v, bt_v = orc.hvp_blocks(v.to(dt), None, "fa")
+                w = block_solve(bt_v.reshape(n, d))
+                return hff_v + orc.hvp_blocks(None, w.reshape(-1), "f")[0]
 
             res_s = lanczos_extremes(s_mv, nf, device=dev, tol=lanczos_tol, max_iter=lanczos_max_iter,
                                      need=("smallest",), seed=seed + 2)
