@@ -1,0 +1,195 @@
+"""The fast lane-swap simulation (_FastSwapDriver) is highway-env's simulation, bit for bit.
+
+Each check runs the same thing twice: through ``SwapDriver`` (highway-env's own, unmodified
+methods: the reference) and through ``_FastSwapDriver`` (the re-implemented hot methods), and
+requires identical floats (the same bits, no tolerance). Whole trials cover both regimes and
+behaviours (crashes included); the method-level checks put the cars in random states that
+trials seldom reach (saturated commands, far off-lane, lane ties, bumpers touching).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("highway_env")
+
+from highway_env.road.lane import StraightLane  # noqa: E402
+from highway_env.road.road import Road, RoadNetwork  # noqa: E402
+from highway_env.vehicle.objects import RoadObject  # noqa: E402
+
+from robustgame.datasets import _highway_sim as sim  # noqa: E402
+
+COMBOS = [(r, b) for r in ("in", "ood") for b in sim.BEHAVIOURS]
+
+
+def _bits(x):
+    """Floats (numpy's too) as their exact bits, recursively: -0.0 != 0.0, NaN == NaN."""
+    if isinstance(x, (float, np.floating)):
+        return float(x).hex()
+    if isinstance(x, (tuple, list)):
+        return type(x)(_bits(v) for v in x)
+    return x
+
+
+def _same(a: dict, b: dict) -> bool:
+    """Identical results; states compared as bytes (stricter than np.array_equal: the sign of zero)."""
+    sa, sb = a["states"], b["states"]
+    return sa.shape == sb.shape and sa.dtype == sb.dtype and sa.tobytes() == sb.tobytes() \
+        and a["crashed"] == b["crashed"] and a["ego_yields"] == b["ego_yields"]
+
+
+def _check_trials(seeds, regime: str, behaviour: str, **kw) -> list[dict]:
+    out = []
+    for seed in seeds:
+        ref = sim.simulate_trial(seed, sim.REGIMES[regime], behaviour, reference=True, **kw)
+        fast = sim.simulate_trial(seed, sim.REGIMES[regime], behaviour, **kw)
+        assert fast["states"].shape == ref["states"].shape and fast["states"].dtype == np.float64
+        if not _same(ref, fast):
+            k = np.argwhere(ref["states"] != fast["states"])
+            pytest.fail(f"{regime}/{behaviour} seed {seed} {kw}: first differing [car, step, channel] "
+                        f"{k[:1].tolist()}, crashed {ref['crashed']} vs {fast['crashed']}")
+        out.append(ref)
+    return out
+
+
+@pytest.mark.parametrize("regime,behaviour", COMBOS)
+def test_trials_identical(regime, behaviour):
+    # 30 trials per regime x behaviour (~2-3 s); seeds 3, 45 (in) and 34 (ood) crash under "stock",
+    # so the impact/crash path is compared too; large seeds like the dataset's. More with --runslow.
+    results = _check_trials(list(range(26)) + [34, 45, 2**32 - 1, 1234567891], regime, behaviour)
+    if behaviour == "stock":
+        assert any(r["crashed"] for r in results)
+    assert len({r["ego_yields"] for r in results}) == 2
+
+
+@pytest.mark.parametrize("kw", [dict(minjerk=True), dict(minjerk=False), dict(lead_in=0.0), dict(sim_hz=10),
+                                dict(sim_hz=40, record_dt=0.05, n_record=120), dict(n_record=0)])
+def test_trial_options_identical(kw):
+    for regime, behaviour in COMBOS:
+        _check_trials([5], regime, behaviour, **kw)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("regime,behaviour", COMBOS)
+def test_many_trials_identical(regime, behaviour):
+    _check_trials(range(26, 326), regime, behaviour)
+
+
+# -- method level -------------------------------------------------------------------------------
+def _pair(seed: int, behaviour: str):
+    """The same trial set up twice: (reference cars, fast cars)."""
+    ref, _ = sim._setup(seed, sim.REGIMES["in"], behaviour, None, 2.0, True)
+    fast, _ = sim._setup(seed, sim.REGIMES["in"], behaviour, None, 2.0, False)
+    return ref.vehicles, fast.vehicles
+
+
+def _random_state(rng, near: bool):
+    x = rng.uniform(20, 300)
+    y = rng.choice([rng.uniform(-3, 7), 2.0, 0.0, 4.0, 6.0, -2.0])  # 2.0: equidistant lanes
+    dx = rng.uniform(-7, 7) if near else rng.uniform(-60, 60)
+    dy = rng.choice([rng.uniform(-4.5, 4.5), 0.0, 4.0, -4.0, 2.0])
+    return [dict(x=x, y=y, h=rng.choice([rng.normal(0, 0.15), rng.uniform(-1.2, 1.2), 0.0]),
+                 v=rng.choice([rng.uniform(15, 50), rng.uniform(-0.02, 0.02), 0.0]),
+                 steer=rng.uniform(-1.1, 1.1), acc=rng.uniform(-6, 6), ts=rng.uniform(20, 48),
+                 tgt=int(rng.integers(2)), timer=rng.uniform(0, 1), clock=rng.uniform(0, 6)),
+            dict(x=x + dx, y=y + dy, h=rng.normal(0, 0.15), v=rng.uniform(15, 50), steer=rng.uniform(-0.3, 0.3),
+                 acc=rng.uniform(-6, 6), ts=rng.uniform(20, 48), tgt=int(rng.integers(2)),
+                 timer=rng.uniform(0, 1), clock=rng.uniform(0, 6))]
+
+
+def _put(cars, states) -> None:
+    """Put each car in a state; the lane comes from each class's own on_state_update."""
+    for car, st in zip(cars, states):
+        car.position[:] = (st["x"], st["y"])
+        if hasattr(car, "_dir"):
+            car._xy, car._dir, car._beta = (float(st["x"]), float(st["y"])), None, None
+        car.heading, car.speed, car.target_speed = float(st["h"]), float(st["v"]), float(st["ts"])
+        car.action = {"steering": float(st["steer"]), "acceleration": float(st["acc"])}
+        car.timer, car._clock = float(st["timer"]), float(st["clock"])
+        car.crashed, car.impact = False, None
+    for car, st in zip(cars, states):
+        car.on_state_update()
+        car.target_lane_index = ("0", "1", st["tgt"])
+
+
+def _snapshot(cars):
+    return [(c.position.tolist(), c.heading, c.speed, c.lane_index, c.target_lane_index, c.timer, c._clock,
+             c.action["steering"], c.action["acceleration"], c.target_speed, c.enable_lane_change, c.crashed,
+             c._ref_lane, c._ref_start, c._ref_offset) for c in cars]
+
+
+def test_methods_identical_on_random_states():
+    rng = np.random.default_rng(0)
+    n_lane_tie = 0
+    for trial in range(300):
+        behaviour = sim.BEHAVIOURS[trial % 2]
+        ref, fast = _pair(trial, behaviour)
+        states = _random_state(rng, near=trial % 3 == 0)
+        _put(ref, states)
+        _put(fast, states)
+        assert [c.lane_index for c in ref] == [c.lane_index for c in fast]  # get_closest_lane_index
+        n_lane_tie += states[0]["y"] == 2.0 and states[0]["h"] == 0.0
+        (r0, r1), (f0, f1) = ref, fast
+        for lane in (None, ("0", "1", 0), ("0", "1", 1)):
+            got = f0._neighbours(lane)
+            want = r0.road.neighbour_vehicles(r0, lane)
+            assert [fast.index(v) if v else None for v in got] == [ref.index(v) if v else None for v in want]
+        assert _bits(f0.lane_distance_to(f1)) == _bits(r0.lane_distance_to(r1))
+        for ego, front in ((0, 1), (1, 0), (0, None)):
+            args_r = (ref[ego], ref[front] if front is not None else None)
+            args_f = (fast[ego], fast[front] if front is not None else None)
+            assert _bits(f0.acceleration(*args_f)) == _bits(r0.acceleration(*args_r))
+            if front is not None:
+                assert _bits(f1.desired_gap(*args_f)) == _bits(r1.desired_gap(*args_r))
+        for idx in (("0", "1", 0), ("0", "1", 1)):
+            for c in (*ref, *fast):
+                c._ref_lane, c._ref_start, c._ref_offset = ("0", "1", 1), 0.5, 1.5
+            for c in (*ref, *fast):
+                c.minjerk = bool(trial % 4 < 2)
+            assert _bits(f0.steering_control(idx)) == _bits(r0.steering_control(idx))
+            assert _bits((f0._ref_lane, f0._ref_start, f0._ref_offset)) == \
+                _bits((r0._ref_lane, r0._ref_start, r0._ref_offset))
+        # a whole act + step of the road (collision checks included)
+        for cars in (ref, fast):
+            cars[0].road.act()
+            cars[0].road.step(0.05)
+        assert _bits(_snapshot(fast)) == _bits(_snapshot(ref))
+    assert n_lane_tie > 0
+
+
+def test_collision_checks_identical():
+    """_is_colliding (a Python pre-check with highway-env's as the fall-back) against RoadObject's."""
+    rng = np.random.default_rng(1)
+    ref, fast = _pair(0, "negotiate")
+    decided_fast = contacts = 0
+    for _ in range(1500):
+        x, y = rng.uniform(20, 1500), rng.uniform(-2, 6)
+        st = [dict(x=x, y=y, h=rng.normal(0, 0.3)), dict(x=x + rng.uniform(-8, 8), y=y + rng.uniform(-4.5, 4.5),
+                                                          h=rng.normal(0, 0.3))]
+        speeds = rng.uniform(0, 50, size=2)
+        for cars in (ref, fast):
+            for c, s, v in zip(cars, st, speeds):
+                c.position[:] = (s["x"], s["y"])
+                c.heading, c.speed = float(s["h"]), float(v)
+                if hasattr(c, "_dir"):
+                    c._xy, c._dir = (float(s["x"]), float(s["y"])), None
+        want = RoadObject._is_colliding(ref[0], ref[1], 0.05)
+        got = fast[0]._is_colliding(fast[1], 0.05)
+        assert got[:2] == want[:2]
+        if want[1]:
+            assert np.array_equal(got[2], want[2])
+            contacts += 1
+        if fast[0]._separated(fast[1], 0.05):  # the Python check's "no contact" must be highway-env's
+            assert want[:2] == (False, False)
+            decided_fast += 1
+    assert contacts > 20 and decided_fast > 200  # both outcomes, and the Python check does decide
+
+
+def test_fast_path_refuses_other_roads():
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0, 0], [100, 10]))
+    road = Road(network=net)
+    driver = sim.sample_driver(np.random.RandomState(0))
+    with pytest.raises(ValueError, match="straight lanes along"):
+        sim._FastSwapDriver(road, [5.0, 0.5], 25.0, 25.0, 0, driver, True, "assert", 35.0, True)
