@@ -31,10 +31,11 @@ bench: $(STAMP)
 	$(PY) benchmarks/mpc.py
 	$(PY) benchmarks/game.py
 
-# Every shipped paper-size experiment, every scheme, seeds 0-4, in one pool of Ray workers on
-# this machine (the slowest configuration first, so the short runs fill the CPUs at the end):
-# runs/reproduce/<config>/summary.md (docs/reproduction.md quotes them). reproduce-paper: only
-# the paper's two experiments (ARIMA, lane change).
+# The paper-size experiments, every scheme, seeds 0-4, in one pool of Ray workers on this machine
+# (the slowest configuration first, so the short runs fill the CPUs at the end), each sweep in
+# runs/reproduce/<config>/ with its summary.md (docs/reproduction.md quotes them).
+# reproduce-paper: the paper's two (lane change, ARIMA); reproduce: those and the CV-residual lane
+# change (after reproduce-paper, only the residual runs are left to run: finished runs are kept).
 SEEDS ?= 0-4
 reproduce: $(STAMP)
 	$(PY) -m robustgame.cli sweep configs/lane_change_residual.yaml configs/lane_change.yaml configs/arima.yaml \
@@ -42,7 +43,7 @@ reproduce: $(STAMP)
 
 reproduce-paper: $(STAMP)
 	$(PY) -m robustgame.cli sweep configs/lane_change.yaml configs/arima.yaml \
-	    --seeds $(SEEDS) --out runs/reproduce_paper --cpus-per-task 1
+	    --seeds $(SEEDS) --out runs/reproduce --cpus-per-task 1
 
 docs: $(STAMP)
 	$(PIP) install --quiet -c constraints.txt -e ".[dev,sweep,docs]"
