@@ -31,6 +31,7 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
+from robustgame._validation import all_finite
 from robustgame.errors import InvalidInputError, ShapeError
 
 __all__ = ["MPCProblem", "FIELDS", "as_matrix", "prediction_matrices"]
@@ -226,7 +227,7 @@ class MPCProblem:
         if reference.shape[0] != x0.shape[0]:
             raise ShapeError(f"x0 has {x0.shape[0]} rows but {reference_name} has {reference.shape[0]}")
         for t, name in ((x0, "x0"), (reference, reference_name)):
-            if t.numel() == 0 or bool(torch.isfinite(t).all()):  # the common case: one reduction
+            if all_finite(t):  # the common case: one sum
                 continue
             bad = (~torch.isfinite(t)).flatten(1).any(dim=1).nonzero().flatten()
             if bad.numel():
