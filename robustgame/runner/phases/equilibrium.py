@@ -77,10 +77,11 @@ class Equilibrium:
         sub, k = self._subsample(ctx, "robust_pgd")
         torch.manual_seed(seed_for(cfg.seed, "equilibrium-pgd"))
         try:
+            # the two restarts ascend as one stacked batch (a fifth less time than in turn). Either
+            # way is deterministic; they differ by the controller's float64 batch dependence
+            # (~1e-14), which 300 ascent steps amplify to ~0.5 % in grad_norm_min: the report's
+            # first-order numbers are that sensitive to z*, which is worth knowing when reading them
             game_cost = exp.game_cost(f, pgd)
-            # restarts in turn: stacked, the controller's float64 batch dependence (~1e-14), amplified
-            # by 300 ascent steps, moves the reported diagnostics (grad_norm_min by ~0.5 %)
-            game_cost.stack_restarts = False
             rep = check_per_sample_minimax(game_cost, sub, dtype=torch.float64)
         except Exception as exc:
             log.exception("the per-sample equilibrium check failed")
