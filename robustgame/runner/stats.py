@@ -16,7 +16,7 @@ from scipy import stats as _st
 
 from robustgame.errors import InvalidInputError, ShapeError, TooFewSamplesWarning
 
-__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "improvement_pct", "summarize",
+__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "stratified_wilcoxon_p", "improvement_pct", "summarize",
            "MIN_SAMPLES", "TooFewSamplesWarning"]
 
 #: Below this many samples (or pairs) the statistics warn: it is the smallest n at which the
@@ -109,6 +109,54 @@ def wilcoxon_p(
     if not np.any(d != 0):
         return 1.0
     return float(_st.wilcoxon(r, b, zero_method="wilcox", alternative=alternative).pvalue)
+
+
+def stratified_wilcoxon_p(
+    strata: Sequence[tuple[Sequence[float] | np.ndarray, Sequence[float] | np.ndarray]], alternative: str = "two-sided"
+) -> dict[str, float]:
+    """The stratified Wilcoxon signed-rank test: paired per-sample costs in independent strata.
+
+    One stratum per seed (its own test set, its own trained models). Each stratum's
+    signed-rank statistic of ``robust − baseline`` (ranks of |d| within the stratum, zero
+    differences dropped, ties averaged) is centred on its null mean; their sum, over the square
+    root of the sum of the null variances (tie-corrected), is compared with the normal
+    distribution. One stratum gives scipy's normal approximation of the ordinary test.
+
+    It pools the per-sample evidence of all seeds: it asks whether the robust scheme's models
+    beat the baseline's models across test examples, consistently over these seeds. It does
+    not replace a test across seeds (which asks whether a new seed would), it complements it
+    when there are too few seeds for one.
+
+    Returns:
+        ``{"p": p-value, "z": the normal statistic (negative: robust lower), "n": differences used}``.
+    """
+    if alternative not in ("two-sided", "less", "greater"):
+        raise InvalidInputError(f"alternative must be 'two-sided', 'less' or 'greater', got {alternative!r}")
+    T, V, used = 0.0, 0.0, 0
+    for robust, baseline in strata:
+        r, b = _as_array(robust, "robust"), _as_array(baseline, "baseline")
+        if r.shape != b.shape:
+            raise ShapeError(f"a paired test needs equal lengths, got {r.size} and {b.size} per-sample costs")
+        d = r - b
+        d = d[d != 0]
+        n = d.size
+        if n == 0:
+            continue
+        ranks = _st.rankdata(np.abs(d))
+        T += float(ranks[d > 0].sum()) - n * (n + 1) / 4.0
+        _, ties = np.unique(ranks, return_counts=True)
+        V += n * (n + 1) * (2 * n + 1) / 24.0 - float((ties ** 3 - ties).sum()) / 48.0
+        used += n
+    if used == 0 or V <= 0:
+        return {"p": 1.0, "z": 0.0, "n": used}
+    z = T / math.sqrt(V)
+    if alternative == "two-sided":
+        p = 2.0 * _st.norm.sf(abs(z))
+    elif alternative == "less":
+        p = _st.norm.cdf(z)
+    else:
+        p = _st.norm.sf(z)
+    return {"p": float(min(1.0, p)), "z": float(z), "n": used}
 
 
 def improvement_pct(robust_mean: float, baseline_mean: float) -> float:

@@ -11,7 +11,10 @@ For each grid point, over the seeds whose run finished:
   ``alpha``; and a test across seeds, the paired Wilcoxon signed-rank test on the per-seed
   means. With n seeds the exact two-sided test cannot give p below 2/2ⁿ (0.0625 for 5 seeds,
   0.031 for 6), so with fewer than 6 seeds no across-seed test can reach p < 0.05; the
-  summary gives that floor next to every p and flags such tests as underpowered.
+  summary gives that floor next to every p and flags such tests as underpowered; beside it,
+  the stratified signed-rank test over the per-sample costs of all seeds (``pooled_over_seeds``,
+  :func:`~robustgame.runner.stats.stratified_wilcoxon_p`), which pools the per-example evidence
+  of these seeds' models.
 
 Runs that failed are listed with their error; every number says how many seeds it rests on.
 """
@@ -96,11 +99,16 @@ def _run_p(r: Mapping[str, Any], robust: str, b: str, c: str) -> float | None:
     return r["wilcoxon_p"][b][c] if robust == "robust" else None
 
 
+def _per_sample(r: Mapping[str, Any], scheme: str, c: str) -> list[float] | None:
+    entry = r["schemes"][scheme][c]
+    return entry.get("per_sample") if isinstance(entry, Mapping) else None
+
+
 def _robust_vs_baselines(robust: str, table, res, conds, alpha: float, alternative: str) -> dict[str, Any]:
-    imp, imp_seed, share, across = {}, {}, {}, {}
+    imp, imp_seed, share, across, pooled = {}, {}, {}, {}, {}
     floor = min_attainable_p(len(res), alternative)
     for b in [b for b in BASELINES if b in table]:
-        imp[b], imp_seed[b], share[b], across[b] = {}, {}, {}, {}
+        imp[b], imp_seed[b], share[b], across[b], pooled[b] = {}, {}, {}, {}, {}
         for c in conds:
             rm, bm = table[robust][c]["per_seed"], table[b][c]["per_seed"]
             imp[b][c] = _finite_or_none(stats.improvement_pct(table[robust][c]["mean"], table[b][c]["mean"]))
@@ -111,8 +119,13 @@ def _robust_vs_baselines(robust: str, table, res, conds, alpha: float, alternati
             p = stats.wilcoxon_p(rm, bm, alternative) if len(res) >= 2 else None
             across[b][c] = {"p": p, "n": len(res), "min_attainable_p": floor, "underpowered": floor >= alpha,
                             "robust_lower_in": int(sum(r_ < q_ for r_, q_ in zip(rm, bm)))}
+            strata = [(_per_sample(r, robust, c), _per_sample(r, b, c)) for r in res]
+            if strata and all(x is not None and y is not None and len(x) == len(y) for x, y in strata):
+                pooled[b][c] = stats.stratified_wilcoxon_p(strata, alternative)
+            else:  # a run without per-sample costs (or unpaired ones): no pooled test
+                pooled[b][c] = None
     return {"improvement_pct": imp, "improvement_pct_per_seed": imp_seed, "significant_share": share,
-            "across_seeds": across}
+            "across_seeds": across, "pooled_over_seeds": pooled}
 
 
 def summarize(plan, alpha: float = 0.05) -> dict[str, Any]:
@@ -162,7 +175,11 @@ def _fmt(x: float | None) -> str:
 
 
 def _fmt_p(p: float | None) -> str:
-    return "n/a" if p is None else (f"{p:.2e}" if p < 1e-3 else f"{p:.3f}")
+    if p is None:
+        return "n/a"
+    if p < 1e-300:  # the normal tail underflows (the pooled test over thousands of examples)
+        return "< 1e-300"
+    return f"{p:.2e}" if p < 1e-3 else f"{p:.3f}"
 
 
 def _label(values: Mapping[str, Any]) -> str:
@@ -195,7 +212,10 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         lines += ["", f"Each cell: improvement of Robust's across-seed mean cost over the baseline's, "
                       f"100·(baseline − robust)/|baseline|; *sig* = seeds where Robust's mean is lower and the run's "
                       f"paired Wilcoxon p (over test examples, {summary['alternative']}) < {a}; *p* = paired Wilcoxon "
-                      f"signed-rank test across seeds on the per-seed means."]
+                      f"signed-rank test across seeds on the per-seed means; *pooled* = the stratified signed-rank test "
+                      f"over every test example of every seed (ranks within each seed): whether Robust's costs are "
+                      f"lower or higher by its statistic, and its p; it asks whether these seeds' Robust models beat "
+                      f"the baseline's across examples, not whether a new seed would."]
         if floor >= a:
             lines += ["", f"With {n_min} seeds the across-seed test is underpowered: the smallest p it can give is "
                           f"{floor:.3g} (every seed on one side), so it cannot reach p < {a}; read the per-seed "
@@ -214,8 +234,11 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                     cells = []
                     for c in conds:
                         sh, ac = q["significant_share"][b][c], q["across_seeds"][b][c]
+                        po = (q.get("pooled_over_seeds") or {}).get(b, {}).get(c)
                         cells.append(f"{_fmt(q['improvement_pct'][b][c])} % · sig {sh['count']}/{sh['n']} · "
-                                     f"p {_fmt_p(ac['p'])}")
+                                     f"p {_fmt_p(ac['p'])}" + ("" if po is None else
+                                                               f" · pooled {'lower' if po['z'] < 0 else 'higher'}, "
+                                                               f"p {_fmt_p(po['p'])}"))
                     lines.append(f"| {_label(p['values'])} (n={p['n_seeds']}) | {SCHEME_STYLE.get(b, (b,))[0]} | "
                                  + " | ".join(cells) + " |")
         lines += ["", "Mean over seeds of each run's mean per-sample cost, with the 95 % Student-t interval across "

@@ -157,3 +157,40 @@ def test_a_one_sided_run_tests_whether_robusts_costs_are_lower(one_sided):
             w_plus = (np.argsort(np.argsort(np.abs(d))) + 1)[d > 0].sum()
             assert w_plus != len(d) * (len(d) + 1) / 4
             assert (p < 0.5) == (w_plus < len(d) * (len(d) + 1) / 4)
+
+
+@pytest.mark.parametrize("alternative", ["two-sided", "less", "greater"])
+def test_the_stratified_test_of_one_stratum_is_scipys_normal_approximation(alternative):
+    from scipy import stats as st
+
+    g = np.random.default_rng(3)
+    r = g.normal(0.0, 1.0, 400)
+    b = r + g.normal(0.15, 1.0, 400)
+    b[:25] = r[:25]  # zero differences: dropped
+    b[25:60] = r[25:60] + 0.5  # tied |differences|
+    got = stats.stratified_wilcoxon_p([(r, b)], alternative)
+    ref = st.wilcoxon(r, b, zero_method="wilcox", correction=False, method="approx", alternative=alternative)
+    assert got["p"] == pytest.approx(ref.pvalue, rel=1e-12)
+    assert got["n"] == 375 and got["z"] < 0  # robust (r) lower
+
+
+def test_k_copies_of_a_stratum_multiply_its_statistic_by_the_root_of_k():
+    # T and its null variance both add up over strata, so k identical strata give sqrt(k) z
+    g = np.random.default_rng(4)
+    r, b = g.exponential(1.0, 200), g.exponential(1.1, 200)
+    one = stats.stratified_wilcoxon_p([(r, b)])
+    four = stats.stratified_wilcoxon_p([(r, b)] * 4)
+    assert four["z"] == pytest.approx(2.0 * one["z"], rel=1e-12)
+    assert four["n"] == 4 * one["n"]
+    # strata are ranked separately: shifting one stratum's costs by a constant changes nothing
+    shifted = stats.stratified_wilcoxon_p([(r, b), (r + 100.0, b + 100.0)])
+    assert shifted["z"] == pytest.approx(stats.stratified_wilcoxon_p([(r, b)] * 2)["z"], rel=1e-9)
+
+
+def test_the_stratified_test_of_identical_costs_and_bad_input():
+    x = np.arange(10.0)
+    assert stats.stratified_wilcoxon_p([(x, x), (x, x)]) == {"p": 1.0, "z": 0.0, "n": 0}
+    with pytest.raises(ShapeError):
+        stats.stratified_wilcoxon_p([(x, x[:5])])
+    with pytest.raises(InvalidInputError, match="alternative"):
+        stats.stratified_wilcoxon_p([(x, x + 1)], "bigger")

@@ -26,6 +26,7 @@ from robustgame.runner import load_config, run_experiment  # noqa: E402
 from robustgame.runner.sweep import (  # noqa: E402
     ERROR_FILE, execute_run, parse_grid, parse_seeds, plan_sweep, plan_sweeps, run_state, run_sweep,
 )
+from robustgame.runner.stats import stratified_wilcoxon_p  # noqa: E402
 from robustgame.runner.sweep_summary import min_attainable_p, summarize  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "arima_quick.yaml"
@@ -158,6 +159,10 @@ def _check_summary(summary, plan, alpha):
                 assert p["significant_share"][b][c] == {"share": wins / 2, "count": wins, "n": 2}
                 ac = p["across_seeds"][b][c]
                 assert ac["p"] == pytest.approx(st.wilcoxon(rm, bm).pvalue)
+                # the pooled test: the runs' own per-sample costs, one stratum per seed
+                strata = [(runs[k]["schemes"]["robust"][c]["per_sample"], runs[k]["schemes"][b][c]["per_sample"])
+                          for k in seeds]
+                assert p["pooled_over_seeds"][b][c] == pytest.approx(stratified_wilcoxon_p(strata))
                 assert ac["min_attainable_p"] == 0.5 and ac["underpowered"] == (0.5 >= alpha)
 
 
