@@ -16,8 +16,8 @@ from scipy import stats as _st
 
 from robustgame.errors import InvalidInputError, ShapeError, TooFewSamplesWarning
 
-__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "stratified_wilcoxon_p", "improvement_pct", "summarize",
-           "MIN_SAMPLES", "TooFewSamplesWarning"]
+__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "stratified_wilcoxon_p", "improvement_pct",
+           "summarize", "MIN_SAMPLES", "TooFewSamplesWarning"]
 
 #: Below this many samples (or pairs) the statistics warn: it is the smallest n at which the
 #: exact two-sided Wilcoxon test can reach p < 0.05 (its floor is 2/2ⁿ), and with n = 1 an
@@ -91,6 +91,14 @@ def mean_ci(
     return float(a.mean()), ci
 
 
+def _paired(robust, baseline) -> tuple[np.ndarray, np.ndarray]:
+    """The two per-sample cost arrays of a paired test, checked to be of equal length."""
+    r, b = _as_array(robust, "robust"), _as_array(baseline, "baseline")
+    if r.shape != b.shape:
+        raise ShapeError(f"a paired test needs equal lengths, got {r.size} and {b.size} per-sample costs")
+    return r, b
+
+
 def wilcoxon_p(
     robust: Sequence[float] | np.ndarray, baseline: Sequence[float] | np.ndarray, alternative: str = "two-sided"
 ) -> float:
@@ -100,10 +108,7 @@ def wilcoxon_p(
     dropped (scipy's ``zero_method="wilcox"``, Wilcoxon's original rule); if every difference
     is zero the schemes are indistinguishable and the p-value is 1.
     """
-    r = _as_array(robust, "robust")
-    b = _as_array(baseline, "baseline")
-    if r.shape != b.shape:
-        raise ShapeError(f"a paired test needs equal lengths, got {r.size} and {b.size} per-sample costs")
+    r, b = _paired(robust, baseline)
     _warn_few(r.size, "p")
     d = r - b
     if not np.any(d != 0):
@@ -134,9 +139,7 @@ def stratified_wilcoxon_p(
         raise InvalidInputError(f"alternative must be 'two-sided', 'less' or 'greater', got {alternative!r}")
     T, V, used = 0.0, 0.0, 0
     for robust, baseline in strata:
-        r, b = _as_array(robust, "robust"), _as_array(baseline, "baseline")
-        if r.shape != b.shape:
-            raise ShapeError(f"a paired test needs equal lengths, got {r.size} and {b.size} per-sample costs")
+        r, b = _paired(robust, baseline)
         d = r - b
         d = d[d != 0]
         n = d.size
