@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from robustgame.errors import InvalidInputError
-from robustgame.solvers._hvp import conjugate_gradient, lanczos_extremes
+from robustgame.solvers._hvp import conjugate_gradient, lanczos_extremes, verdict_lanczos_tol
 from robustgame.solvers._oracle import Method, Oracle, json_safe
 from robustgame.solvers.base import Closure, ParamsLike, as_param_set, td_leaves
 from robustgame.solvers.per_sample_equilibrium import PerSampleMinimaxReport, check_per_sample_minimax
@@ -136,7 +136,7 @@ def check_equilibrium(
     eig_rtol: float = 1e-4,
     method: Method = "auto",
     dense_max_dim: int = 64,
-    lanczos_tol: float = 1e-6,
+    lanczos_tol: float | None = None,
     lanczos_max_iter: int = 300,
     schur_max_iter: int = 100,
     cg_tol: float | None = None,
@@ -165,7 +165,8 @@ def check_equilibrium(
         dense_max_dim: at most this many parameters in all: build the full Hessian (one product
             per parameter) and use dense eigensolvers; above it, Lanczos.
         lanczos_tol, lanczos_max_iter: Lanczos stops when the Ritz residual bound of the wanted
-            end is below ``lanczos_tol`` times the operator's largest |Ritz value|, or after
+            end is below ``lanczos_tol`` times the operator's largest |Ritz value| (default
+            ``eig_rtol / 10``: each eigenvalue to a tenth of the verdict's tolerance), or after
             ``lanczos_max_iter`` products.
         schur_max_iter: the Lanczos cap for the Schur complement, whose every product costs an
             inner CG solve (so at most ``schur_max_iter · (cg_max_iter + 2)`` products there).
@@ -186,6 +187,7 @@ def check_equilibrium(
     """
     if method not in ("auto", "double_backward", "finite_difference"):
         raise InvalidInputError(f"method must be 'auto', 'double_backward' or 'finite_difference', got {method!r}")
+    lanczos_tol = verdict_lanczos_tol(lanczos_tol, eig_rtol)
     t0 = time.perf_counter()
     fmin = td_leaves(as_param_set(min_params, "min_params"))
     amax = td_leaves(as_param_set(max_params, "max_params"))

@@ -36,7 +36,7 @@ from torch import Tensor
 
 from robustgame.costs import control_cost
 from robustgame.errors import InvalidInputError
-from robustgame.solvers._hvp import lanczos_extremes
+from robustgame.solvers._hvp import lanczos_extremes, verdict_lanczos_tol
 from robustgame.solvers._oracle import Method, Oracle, json_safe
 from robustgame.solvers.base import as_param_set, td_leaves
 
@@ -183,7 +183,7 @@ def check_per_sample_minimax(
     bound_rtol: float = 1e-5,
     method: Method = "auto",
     dense_max_dim: int = 64,
-    lanczos_tol: float = 1e-6,
+    lanczos_tol: float | None = None,
     lanczos_max_iter: int = 300,
     fd_eps: float | None = None,
     probe_rtol: float = 0.1,
@@ -213,8 +213,9 @@ def check_per_sample_minimax(
         method, fd_eps, probe_rtol, seed: how Hessian-vector products are taken (see
             :func:`~robustgame.solvers.equilibrium.check_equilibrium`).
         dense_max_dim: at most this many forecaster parameters: dense H_ff and S; above, Lanczos
-            (``lanczos_tol``, ``lanczos_max_iter``), each Schur product costing two Hessian-vector
-            products and n ``[d, d]`` matrix-vector products with the blocks' inverses (formed once).
+            (``lanczos_tol``, default ``eig_rtol / 10``, and ``lanczos_max_iter``), each Schur
+            product costing two Hessian-vector products and n ``[d, d]`` matrix-vector products
+            with the blocks' inverses (formed once).
         max_listed: how many failing samples each list in the report names.
         dtype: run the check on a copy of the game cost (forecaster, adversary, controller) and
             of the data in this dtype, e.g. ``torch.float64`` for a float32 model: central
@@ -230,6 +231,7 @@ def check_per_sample_minimax(
     from robustgame.adversaries.per_sample import PerSampleAdversary
 
     t0 = time.perf_counter()
+    lanczos_tol = verdict_lanczos_tol(lanczos_tol, eig_rtol)
     if dtype is not None:
         def cast(x):
             return x if x is None else x.to(dtype) if isinstance(x, Tensor) and x.is_floating_point() else x

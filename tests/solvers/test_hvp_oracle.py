@@ -146,3 +146,27 @@ def test_tridiagonal_extremes_match_a_dense_eigendecomposition(m: int) -> None:
     scale = np.abs(theta).max()
     assert abs(lo - theta[0]) <= 1e-13 * scale and abs(hi - theta[-1]) <= 1e-13 * scale
     assert abs(abs(s_lo) - abs(S[-1, 0])) <= 1e-10 and abs(abs(s_hi) - abs(S[-1, -1])) <= 1e-10
+
+
+def test_default_lanczos_tolerance_resolves_the_verdict_to_a_tenth_of_its_tolerance() -> None:
+    """With the checks' default (eig_rtol / 10) the smallest Ritz value of a Hessian-like
+    spectrum (a slightly negative crowded bulk under a few large eigenvalues) is within a tenth
+    of the verdict's tolerance eig_rtol·λ_max of the true smallest eigenvalue."""
+    from robustgame.errors import InvalidInputError
+    from robustgame.solvers._hvp import verdict_lanczos_tol
+
+    eig_rtol = 1e-4
+    tol = verdict_lanczos_tol(None, eig_rtol)
+    assert tol == pytest.approx(1e-5) and verdict_lanczos_tol(3e-7, eig_rtol) == 3e-7
+    with pytest.raises(InvalidInputError, match="lanczos_tol"):
+        verdict_lanczos_tol(0.0, eig_rtol)
+    gen = torch.Generator().manual_seed(5)
+    n = 500
+    Q, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=torch.float64))
+    eigs = torch.cat([torch.rand(n - 3, generator=gen, dtype=torch.float64) * 5 - 0.3,
+                      torch.tensor([300.0, 1000.0, 2.5e4], dtype=torch.float64)])
+    M = Q @ torch.diag(eigs) @ Q.T
+    M = 0.5 * (M + M.T)
+    got = lanczos_extremes(lambda v: M @ v, n, tol=tol, need=("smallest",), seed=1)
+    assert got.converged
+    assert abs(got.smallest - eigs.min().item()) <= 0.1 * eig_rtol * 2.5e4
