@@ -19,6 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import NullLocator  # noqa: E402
 
 from robustgame.runner.checkpoint import atomic_path  # noqa: E402
 
@@ -124,9 +125,13 @@ def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str
             ax.set_yscale("symlog", linthresh=float(np.quantile(pos_vals, 0.05)))
         elif scale == "log":
             ax.set_yscale("log")
+        if scale != "linear":
+            # a tick and grid line per decade: the eight minor ticks per decade were half the
+            # figure's drawing time (matplotlib lays out every tick), for little to read
+            ax.yaxis.set_minor_locator(NullLocator())
         ax.set_title(CONDITION_LABELS.get(cond, cond))
         ax.set_xticks(pos, [styles[s][0] for s in names], rotation=35, ha="right", fontsize=8)
-        ax.grid(axis="y", alpha=0.3, which="both" if scale != "linear" else "major")
+        ax.grid(axis="y", alpha=0.3)
         drawn[cond] = {"scale": scale, "medians": {s: float(np.median(d)) if d.size else float("nan")
                                                     for s, d in zip(names, data)}}
     what = {"box": "per-sample cost (box: quartiles; diamond: mean)", "violin": "per-sample cost",
