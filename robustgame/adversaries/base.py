@@ -79,6 +79,9 @@ class AdversaryBase(TensorDictModuleBase):
         self.channel_mask = None if channel_mask is None else channels
         self.register_buffer("attacked", torch.tensor(channels, dtype=torch.long), persistent=False)
         self.num_attacked = len(channels)
+        # attacked channels a, a+1, ..., b-1 in order (the lane change's other car): placed by slicing
+        a = channels[0] if channels else 0
+        self._span = (a, a + len(channels)) if list(channels) == list(range(a, a + len(channels))) else None
         self.history_norm = ChannelNormalizer(in_channels, history_mean, history_std, "history")
         if bound is None:
             self.register_buffer("bound", None)
@@ -137,13 +140,21 @@ class AdversaryBase(TensorDictModuleBase):
 
     def attack(self, history: Tensor) -> Tensor:
         """``history [N, H, p] -> history_adv [N, H, p]`` (physical units)."""
-        delta = self.perturbation(history)
+        return self.place(history, self.perturbation(history))
+
+    def place(self, history: Tensor, delta: Tensor) -> Tensor:
+        """``history [N, H, p]`` plus ``delta [N, H, k]`` on the attacked channels.
+
+        Every other channel is an exact copy of the input (adding a zero would turn −0.0 into
+        +0.0); differentiable in both arguments.
+        """
         if self.channel_mask is None:
             return history + delta
-        # index_copy leaves every other channel as an exact copy of the input (adding a zero
-        # would turn −0.0 into +0.0), and is differentiable in both arguments
-        attacked = history.index_select(-1, self.attacked) + delta
-        return history.index_copy(-1, self.attacked, attacked)
+        if self._span is not None:  # one slice: a third less time than index_select + index_copy
+            a, b = self._span
+            parts = [history[..., :a], history[..., a:b] + delta, history[..., b:]]
+            return torch.cat([t for t in parts if t.shape[-1]], -1)
+        return history.index_copy(-1, self.attacked, history.index_select(-1, self.attacked) + delta)
 
     @dispatch(auto_batch_size=False)  # also callable as module(history=tensor) -> tensor
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

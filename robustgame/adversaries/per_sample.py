@@ -87,10 +87,7 @@ class PerSampleAdversary(AdversaryBase):
         """
         std = self.history_norm.std.index_select(0, self.attacked).to(z)
         delta = z if self.history_norm.is_identity else z * std
-        if self.channel_mask is None:
-            adv = history + delta
-        else:
-            adv = history.index_copy(-1, self.attacked, history.index_select(-1, self.attacked) + delta)
+        adv = self.place(history, delta)
         if rows is not None and not bool(rows.all()):
             adv = torch.where(rows.reshape(-1, 1, 1), adv, history)
         return adv

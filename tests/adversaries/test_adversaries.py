@@ -55,3 +55,23 @@ def test_recurrent_adversary_sees_the_whole_window() -> None:
     with torch.no_grad():
         one_way.head.weight.normal_()
     torch.testing.assert_close(one_way.perturbation(h)[0, :5], one_way.perturbation(h2)[0, :5])  # causal
+
+
+def test_a_contiguous_mask_places_delta_like_index_copy_bit_for_bit() -> None:
+    """Channels 1, 2 of 4 (one slice) and 2, 0 (index_copy): both give history + δ on the
+    attacked channels, the others an exact copy (a signed zero survives), with the same gradients."""
+    for mask in ([1, 2], [2, 0], [0, 1, 2, 3]):
+        a = make("adversary", "mlp", history_len=5, in_channels=4, channel_mask=mask, hidden_size=4)
+        h = torch.randn(3, 5, 4, dtype=torch.float64, requires_grad=True)
+        with torch.no_grad():
+            h[0, 0] = -0.0
+        d = torch.randn(3, 5, len(mask), dtype=torch.float64, requires_grad=True)
+        got = a.place(h, d)
+        idx = torch.tensor(sorted(mask))
+        want = h.index_copy(-1, idx, h.index_select(-1, idx) + d)
+        assert torch.equal(got.view(torch.int64), want.view(torch.int64))
+        w = torch.randn_like(got)
+        g_got = torch.autograd.grad((got * w).sum(), [h, d])
+        g_want = torch.autograd.grad((want * w).sum(), [h, d])
+        assert all(torch.equal(x, y) for x, y in zip(g_got, g_want))
+        assert (a._span is not None) == (sorted(mask) == list(range(min(mask), min(mask) + len(mask))))
