@@ -6,9 +6,9 @@ car in lane 1, and each must end in the other's lane. Both are highway-env ``IDM
 MOBIL into its mandatory-lane-change mode (change toward the route lane as soon as the new
 follower would brake less than ``b_safe``). The ``Road`` is stepped directly, not through a
 gym environment: no observation or reward is computed, which is about 20x faster. The cars'
-per-step methods are then re-implemented on Python floats (:class:`_FastSwapDriver`, another
-~5x): the same simulation bit for bit as highway-env's own methods (:class:`SwapDriver`,
-``simulate_trial(..., reference=True)``), which the tests check.
+per-step methods are then re-implemented on Python floats and fused (:class:`_FastCar`,
+another ~10x): the same simulation bit for bit as highway-env's own methods
+(:class:`SwapDriver`, ``simulate_trial(..., reference=True)``), which the tests check.
 
 Two behaviours:
 
@@ -78,9 +78,6 @@ from highway_env import utils
 from highway_env.road.lane import StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
-from highway_env.vehicle.controller import ControlledVehicle
-from highway_env.vehicle.kinematics import Vehicle
-from highway_env.vehicle.objects import Landmark
 
 LANE_WIDTH = 4.0  # highway-env StraightLane.DEFAULT_WIDTH
 ROAD_LENGTH = 2000.0  # long enough that no car reaches the end of the segment in a trial
@@ -202,10 +199,11 @@ class SwapDriver(IDMVehicle):
 
 
 # -- the fast path ------------------------------------------------------------------------------
-# highway-env spends most of a trial on numpy-scalar overhead: np.clip on floats, 2-vectors built
-# for dot products with the lane axes, np.linalg.norm, polygons, lane look-ups. _FastSwapDriver
-# re-implements the methods a trial calls with the same floating-point operations in the same
-# order, on Python floats, for lanes that are StraightLanes along +x (simulate_trial's road).
+# highway-env spends most of a trial on numpy-scalar overhead and generic dispatch: np.clip on
+# floats, 2-vectors built for dot products with the lane axes, np.linalg.norm, polygons, lane
+# look-ups, a dozen small methods per car and step. _FastCar steps the two cars of
+# simulate_trial's road (one segment of StraightLanes along +x, no other objects) with the same
+# floating-point operations in the same order, on Python floats, in a few fused methods.
 # Kept on numpy, called with the same arguments as highway-env does (numpy may use its own SIMD
 # kernels, which can differ from the math module in the last bit on some CPUs): every
 # transcendental (tan, arctan, arcsin, cos, sin, power) and desired_gap's dot product (BLAS,
@@ -222,20 +220,6 @@ _tan, _arctan, _arcsin, _cos, _sin, _power, _dot = np.tan, np.arctan, np.arcsin,
 _MARGIN = 1e-6  # metres; the pre-checks' rounding errors are < 1e-8 m for |x|, |y| < 1e4 m
 
 
-def _clip(x, lo, hi):
-    """``np.clip`` of one float, same value: the bound only when strictly outside, NaN passes."""
-    if x < lo:
-        x = lo
-    if x > hi:
-        x = hi
-    return x
-
-
-def _wrap_to_pi(x: float) -> float:
-    """``highway_env.utils.wrap_to_pi`` (Python's float % is numpy's remainder: same result)."""
-    return ((x + _PI) % _TWO_PI) - _PI
-
-
 def _not_zero(x: float, eps: float = 1e-2) -> float:
     """``highway_env.utils.not_zero``."""
     if abs(x) > eps:
@@ -246,298 +230,252 @@ def _not_zero(x: float, eps: float = 1e-2) -> float:
         return -eps
 
 
-class _AxisLane:
-    """The constants of one StraightLane along +x that the fast path reads, as Python floats."""
-
-    __slots__ = ("index", "lane", "sx", "sy", "length", "width", "heading", "forbidden", "vlen")
-
-    def __init__(self, index, lane) -> None:
-        lat = lane.direction_lateral.tolist() if type(lane) is StraightLane else None
-        if lat is None or lane.direction.tolist() != [1.0, 0.0] or lat != [0.0, 1.0] or float(lane.heading) != 0.0:
-            raise ValueError(f"the fast simulation needs straight lanes along +x; lane {index} is {lane!r}")
-        self.index, self.lane = index, lane
-        self.sx, self.sy = (float(v) for v in lane.start)
-        self.length, self.width = float(lane.length), float(lane.width)
-        self.heading = float(lane.heading)
-        self.forbidden = lane.forbidden
-        self.vlen = float(lane.VEHICLE_LENGTH)
-
-
-def _pos(obj) -> tuple[float, float]:
-    """An object's position as Python floats (a fast car keeps them cached)."""
-    xy = getattr(obj, "_xy", None)
-    return xy if xy is not None else tuple(obj.position.tolist())
+def _axis_lanes(road: Road) -> list[tuple[float, float, float, float, float]]:
+    """(start x, start y, length, width, VEHICLE_LENGTH) of each lane, in lane-id order, for a road
+    the fast path covers: two cars on one segment of straight lanes along +x, no speed limit."""
+    edges = [lanes for tos in road.network.graph.values() for lanes in tos.values()]
+    if len(edges) != 1 or len(road.vehicles) != 2 or road.objects \
+            or getattr(road, "neighbour_vehicles_connected_lanes", False):
+        raise ValueError("the fast simulation needs two cars on one road segment and nothing else")
+    out = []
+    for lane in edges[0]:
+        if not (type(lane) is StraightLane and lane.direction.tolist() == [1.0, 0.0]
+                and lane.direction_lateral.tolist() == [0.0, 1.0] and float(lane.heading) == 0.0
+                and lane.speed_limit is None and not lane.forbidden):
+            raise ValueError(f"the fast simulation needs straight lanes along +x; got {lane!r}")
+        out.append((float(lane.start[0]), float(lane.start[1]), float(lane.length), float(lane.width),
+                    float(lane.VEHICLE_LENGTH)))
+    return out
 
 
-class _FastSwapDriver(SwapDriver):
-    """:class:`SwapDriver` with highway-env's per-step methods re-implemented without numpy-scalar
-    overhead: the same simulation, bit for bit (see the comment above)."""
+class _LeftRoad(Exception):
+    """A car reached the end of its lane, where highway-env's follow_road takes over (not fast)."""
 
-    def __init__(self, road, *args, **kwargs) -> None:
-        super().__init__(road, *args, **kwargs)
-        # every lane, in RoadNetwork.graph order (get_closest_lane_index's order, first minimum wins)
-        self._ordered = [_AxisLane((f, t, i), lane) for f, tos in road.network.graph.items()
-                         for t, lanes in tos.items() for i, lane in enumerate(lanes)]
-        self._by_index = {g.index: g for g in self._ordered}
-        self._by_lane = {id(g.lane): g for g in self._ordered}
-        self._xy = tuple(self.position.tolist())  # == self.position, updated together in step()
+
+class _FastCar:
+    """One :class:`SwapDriver`'s parameters and state as Python floats (lanes as ids), stepped
+    with highway-env's arithmetic (see the comment above) by :func:`_simulate_fast`."""
+
+    __slots__ = ("car", "lanes", "goal", "desired_speed", "negotiate", "asserts", "v_cap", "v_floor", "neg_dv",
+                 "minjerk", "lead_in", "lc_time", "a", "acc_max", "delta", "s0", "T", "two_sqrt_ab", "b_safe",
+                 "lc_delay", "kp_lat", "kp_heading", "max_steer", "max_speed", "min_speed", "half_len", "half_width",
+                 "diagonal", "x", "y", "heading", "speed", "lane", "target", "target_speed", "enable_lane_change",
+                 "timer", "clock", "steering", "acc", "beta", "crashed", "impact", "ref_lane", "ref_start",
+                 "ref_offset", "_dir")
+
+    def __init__(self, car: SwapDriver, lanes) -> None:
+        self.car, self.lanes = car, lanes
+        self.goal, self.desired_speed, self.negotiate = car.goal_lane, car.desired_speed, car.negotiate
+        self.asserts, self.v_cap, self.v_floor, self.neg_dv = car.role == "assert", car.v_cap, car.v_floor, car.neg_dv
+        self.minjerk, self.lead_in, self.lc_time = car.minjerk, car.lead_in, car.lc_time
+        self.a, self.acc_max, self.delta = car.COMFORT_ACC_MAX, car.ACC_MAX, car.DELTA
+        self.s0, self.T = car.DISTANCE_WANTED, car.TIME_WANTED
+        self.two_sqrt_ab = 2 * math.sqrt(-car.COMFORT_ACC_MAX * car.COMFORT_ACC_MIN)
+        self.b_safe, self.lc_delay = car.LANE_CHANGE_MAX_BRAKING_IMPOSED, car.LANE_CHANGE_DELAY
+        self.kp_lat, self.kp_heading, self.max_steer = car.KP_LATERAL, car.KP_HEADING, car.MAX_STEERING_ANGLE
+        self.max_speed, self.min_speed = car.MAX_SPEED, car.MIN_SPEED
+        self.half_len, self.half_width, self.diagonal = car.LENGTH / 2, car.WIDTH / 2, float(car.diagonal)
+        self.x, self.y = (float(v) for v in car.position)
+        self.heading, self.speed, self.target_speed = float(car.heading), float(car.speed), float(car.target_speed)
+        self.lane, self.target = car.lane_index[2], car.target_lane_index[2]
+        self.enable_lane_change, self.timer, self.clock = car.enable_lane_change, car.timer, car._clock
+        self.steering, self.acc = float(car.action["steering"]), float(car.action["acceleration"])
+        self.beta = float(np.arctan(0.5 * np.tan(self.steering)))  # as _state computes it
+        self.crashed, self.impact = car.crashed, None if car.impact is None else tuple(car.impact.tolist())
+        self.ref_lane, self.ref_start, self.ref_offset = car._ref_lane[2], car._ref_start, car._ref_offset
         self._dir = None  # (cos h, sin h, np.array([cos h, sin h])) of the current heading
-        self._beta = None  # (steering, slip angle) of the last step, for _state()
 
-    # -- geometry -------------------------------------------------------------------------------
-    def _geom(self, lane_index) -> _AxisLane:
-        g = self._by_index.get(lane_index)
-        if g is None:  # e.g. an id of None: RoadNetwork.get_lane's own lookup
-            g = self._by_lane[id(self.road.network.get_lane(lane_index))]
-        return g
+    def state(self) -> tuple[float, float, float, float]:
+        """:func:`_state`."""
+        h = self.heading + self.beta
+        return self.x, -self.y + 0.0, self.speed * float(_cos(h)), -(self.speed * float(_sin(h))) + 0.0
 
-    def _direction(self):
+    # -- IDM ------------------------------------------------------------------------------------
+    def front_rear(self, other: _FastCar, lane: int) -> tuple[_FastCar | None, _FastCar | None]:
+        """``Road.neighbour_vehicles(self, lane)``: the other car or None, as front and as rear."""
+        sx, sy, length, width, vlen = self.lanes[lane]
+        s_v, lat_v = (other.x - sx) + 0.0, (other.y - sy) + 0.0
+        if not (abs(lat_v) <= width / 2 + 1 and -vlen <= s_v < length + vlen):  # AbstractLane.on_lane
+            return None, None
+        s = (self.x - sx) + 0.0
+        return (other if s <= s_v else None), (other if s_v < s else None)
+
+    def accel(self, ego: _FastCar | None, front: _FastCar | None = None) -> float:
+        """``IDMVehicle.acceleration``: ego's IDM command behind front, with this car's parameters."""
+        if ego is None:
+            return 0
+        speed = ego.speed
+        acceleration = self.a * (1 - float(_power((0 if 0 > speed else speed) / abs(_not_zero(ego.target_speed)),
+                                                  self.delta)))
+        if front is not None:
+            sx = ego.lanes[ego.lane][0]
+            d = ((front.x - sx) + 0.0) - ((ego.x - sx) + 0.0)  # ego.lane_distance_to(front)
+            acceleration -= self.a * float(_power(self.gap(ego, front) / _not_zero(d), 2))
+        return acceleration
+
+    def gap(self, ego: _FastCar, front: _FastCar) -> float:
+        """``IDMVehicle.desired_gap`` (projected), with this car's parameters."""
+        ce, se, dir_e = ego.direction()
+        cf, sf, _ = front.direction()
+        ve, vf = ego.speed, front.speed
+        # (velocity = speed * direction, element by element); the dot stays numpy's
+        dv = float(_dot(np.array([ve * ce - vf * cf, ve * se - vf * sf]), dir_e))
+        return self.s0 + ve * self.T + ve * dv / self.two_sqrt_ab
+
+    def direction(self):
         d = self._dir
         if d is None:
             c, s = _cos(self.heading), _sin(self.heading)  # RoadObject.direction
-            d = self._dir = (c, s, np.array([c, s]))
+            d = self._dir = (float(c), float(s), np.array([c, s]))
         return d
 
-    def lane_distance_to(self, other, lane=None) -> float:
-        if not other:
-            return np.nan
-        if not lane:
-            lane = self.lane
-        g = self._by_lane.get(id(lane))
-        if g is None:
-            return super().lane_distance_to(other, lane)
-        return ((_pos(other)[0] - g.sx) + 0.0) - ((self._xy[0] - g.sx) + 0.0)
-
-    def _neighbours(self, lane_index=None):
-        """``Road.neighbour_vehicles(self, lane_index)``."""
-        road = self.road
-        lane_index = lane_index or self.lane_index
-        if not lane_index:
-            return None, None
-        if getattr(road, "neighbour_vehicles_connected_lanes", False):
-            return road.neighbour_vehicles(self, lane_index)
-        g = self._geom(lane_index)
-        sx, sy = g.sx, g.sy
-        s = (self._xy[0] - sx) + 0.0
-        s_front = s_rear = None
-        v_front = v_rear = None
-        half = g.width / 2 + 1  # AbstractLane.on_lane(..., margin=1)
-        lo, hi = -g.vlen, g.length + g.vlen
-        for v in road.vehicles + road.objects:
-            if v is self or (type(v) is not _FastSwapDriver and isinstance(v, Landmark)):
-                continue
-            x, y = _pos(v)
-            s_v, lat_v = (x - sx) + 0.0, (y - sy) + 0.0
-            if not (abs(lat_v) <= half and lo <= s_v < hi):
-                continue
-            s_v += 0
-            if s <= s_v and (s_front is None or s_v <= s_front):
-                s_front = s_v
-                v_front = v
-            if s_v < s and (s_rear is None or s_v > s_rear):
-                s_rear = s_v
-                v_rear = v
-        return v_front, v_rear
-
-    # -- IDM ------------------------------------------------------------------------------------
-    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
-        if not ego_vehicle or (type(ego_vehicle) is not _FastSwapDriver and not isinstance(ego_vehicle, Vehicle)):
-            return 0
-        ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
-        lane = ego_vehicle.lane
-        if lane and lane.speed_limit is not None:
-            ego_target_speed = np.clip(ego_target_speed, 0, lane.speed_limit)
-        speed = ego_vehicle.speed
-        acceleration = self.COMFORT_ACC_MAX * (
-            1 - _power((0 if 0 > speed else speed) / abs(_not_zero(ego_target_speed)), self.DELTA))
-        if front_vehicle:
-            d = ego_vehicle.lane_distance_to(front_vehicle)
-            acceleration -= self.COMFORT_ACC_MAX * _power(
-                self.desired_gap(ego_vehicle, front_vehicle) / _not_zero(d), 2)
-        return acceleration
-
-    def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
-        if not (projected and type(ego_vehicle) is _FastSwapDriver and type(front_vehicle) is _FastSwapDriver):
-            return super().desired_gap(ego_vehicle, front_vehicle, projected)
-        ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
-        ce, se, dir_e = ego_vehicle._direction()
-        cf, sf, _ = front_vehicle._direction()
-        ve, vf = ego_vehicle.speed, front_vehicle.speed
-        # (velocity = speed * direction, element by element); the dot stays numpy's
-        dv = _dot(np.array([ve * ce - vf * cf, ve * se - vf * sf]), dir_e)
-        return self.DISTANCE_WANTED + ve * self.TIME_WANTED + ve * dv / (2 * math.sqrt(ab))
-
-    # -- MOBIL ----------------------------------------------------------------------------------
-    def change_lane_policy(self) -> None:
-        if self.lane_index != self.target_lane_index:
-            if self.lane_index[:2] == self.target_lane_index[:2]:
-                for v in self.road.vehicles:
-                    if (v is not self and v.lane_index != self.target_lane_index
-                            and isinstance(v, ControlledVehicle) and v.target_lane_index == self.target_lane_index):
-                        d = self.lane_distance_to(v)
-                        d_star = self.desired_gap(self, v)
-                        if 0 < d < d_star:
-                            self.target_lane_index = self.lane_index
-                            break
-            return
-        if not self.LANE_CHANGE_DELAY < self.timer:  # utils.do_every
-            return
-        self.timer = 0
-        x, y = self._xy
-        for lane_index in self.road.network.side_lanes(self.lane_index):
-            g = self._geom(lane_index)  # AbstractLane.is_reachable_from
-            if g.forbidden:
-                continue
-            s, r = (x - g.sx) + 0.0, (y - g.sy) + 0.0
-            if not (abs(r) <= 2 * g.width and 0 <= s < g.length + g.vlen):
-                continue
-            if abs(self.speed) < 1:
-                continue
-            if self.mobil(lane_index):
-                self.target_lane_index = lane_index
-
-    def mobil(self, lane_index) -> bool:
-        # acceleration() and _neighbours() have no side effects: the values highway-env computes
-        # but does not use on the branch taken are skipped
-        new_preceding, new_following = self._neighbours(lane_index)
-        new_following_pred_a = self.acceleration(ego_vehicle=new_following, front_vehicle=self)
-        if new_following_pred_a < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
-            return False
-        self_pred_a = self.acceleration(ego_vehicle=self, front_vehicle=new_preceding)
-        if self.route and self.route[0][2] is not None:
-            a, b = lane_index[2] - self.target_lane_index[2], self.route[0][2] - self.target_lane_index[2]
-            if (a > 0) - (a < 0) != (b > 0) - (b < 0):  # np.sign
-                return False
-            elif self_pred_a < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
-                return False
-        else:
-            new_following_a = self.acceleration(ego_vehicle=new_following, front_vehicle=new_preceding)
-            old_preceding, old_following = self._neighbours()
-            self_a = self.acceleration(ego_vehicle=self, front_vehicle=old_preceding)
-            old_following_a = self.acceleration(ego_vehicle=old_following, front_vehicle=self)
-            old_following_pred_a = self.acceleration(ego_vehicle=old_following, front_vehicle=old_preceding)
-            jerk = self_pred_a - self_a + self.POLITENESS * (
-                new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
-            if jerk < self.LANE_CHANGE_MIN_ACC_GAIN:
-                return False
-        return True
-
     # -- act: SwapDriver's negotiation, then IDMVehicle.act --------------------------------------
-    def act(self, action=None) -> None:
-        self._negotiate()
+    def act(self, other: _FastCar) -> None:
+        allowed = self.clock >= self.lead_in
+        if self.negotiate:
+            if self.lane == self.goal:
+                self.target_speed = self.desired_speed
+            elif self.asserts:
+                lead = other.speed + (self.neg_dv if self.target != self.goal else 0.0)
+                self.target_speed = min(self.v_cap, max(self.desired_speed, lead))
+            else:
+                other_done = other.lane == other.goal
+                lag = other.speed - (0.0 if other_done else self.neg_dv)
+                self.target_speed = max(self.v_floor, min(self.desired_speed, lag))
+                sx = self.lanes[self.lane][0]
+                allowed = allowed and (other_done or abs(((other.x - sx) + 0.0) - ((self.x - sx) + 0.0)) > 25.0)
+        self.enable_lane_change = allowed
         if self.crashed:
             return
-        action = {}
-        g = self._geom(self.target_lane_index)  # follow_road: only at the end of the lane
-        if (self._xy[0] - g.sx) + 0.0 > g.length - g.vlen / 2:
-            ControlledVehicle.follow_road(self)
-        if self.enable_lane_change:
-            self.change_lane_policy()
-        action["steering"] = _clip(self.steering_control(self.target_lane_index),
-                                   -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE)
-        front_vehicle, rear_vehicle = self._neighbours(self.lane_index)
-        acceleration = self.acceleration(self, front_vehicle, rear_vehicle)
-        if self.lane_index != self.target_lane_index:
-            front_vehicle, rear_vehicle = self._neighbours(self.target_lane_index)
-            acceleration = min(acceleration, self.acceleration(self, front_vehicle, rear_vehicle))
-        action["acceleration"] = _clip(acceleration, -self.ACC_MAX, self.ACC_MAX)
-        self.action = action  # Vehicle.act
-
-    # -- lateral control ------------------------------------------------------------------------
-    def _heading_cascade(self, lane_heading: float, lateral_speed: float) -> float:
-        """ControlledVehicle.steering_control from the lateral-speed command on."""
-        speed = _not_zero(self.speed)
+        sx, _, length, _, vlen = self.lanes[self.target]
+        if (self.x - sx) + 0.0 > length - vlen / 2:  # ControlledVehicle.follow_road
+            raise _LeftRoad
+        if allowed:
+            self.change_lane_policy(other)
+        # steering: SwapDriver.steering_control (min-jerk) or ControlledVehicle's (stock)
+        target, clock, speed = self.target, self.clock, self.speed
+        lateral = (self.y - self.lanes[target][1]) + 0.0
+        if self.minjerk:
+            if target != self.ref_lane:
+                self.ref_lane, self.ref_start, self.ref_offset = target, clock, lateral
+            tau = (clock - self.ref_start) / self.lc_time
+            tau = 0.0 if tau < 0.0 else (1.0 if tau > 1.0 else tau)  # np.clip: NaN passes
+            shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+            rate = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.lc_time if tau < 1.0 else 0.0
+            ref, dref = self.ref_offset * (1.0 - shape), -self.ref_offset * rate
+            lateral_speed = dref - self.kp_lat * (lateral - ref)
+        else:
+            lateral_speed = -self.kp_lat * lateral
+        speed = _not_zero(speed)
         u = lateral_speed / speed
         heading_command = float(_arcsin(-1.0 if u < -1.0 else (1.0 if u > 1.0 else u)))
         c = -_QUARTER_PI if heading_command < -_QUARTER_PI else (
             _QUARTER_PI if heading_command > _QUARTER_PI else heading_command)
-        heading_rate_command = self.KP_HEADING * _wrap_to_pi(lane_heading + c - self.heading)
-        u = self.LENGTH / 2 / speed * heading_rate_command
+        h = 0.0 + c - self.heading  # the lane's heading (0.0) + the clipped command
+        u = self.half_len / speed * (self.kp_heading * (((h + _PI) % _TWO_PI) - _PI))  # utils.wrap_to_pi
         slip_angle = float(_arcsin(-1.0 if u < -1.0 else (1.0 if u > 1.0 else u)))
-        steering_angle = float(_arctan(2 * float(_tan(slip_angle))))
-        return _clip(steering_angle, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE)
+        steering = float(_arctan(2 * float(_tan(slip_angle))))
+        m = self.max_steer
+        self.steering = -m if steering < -m else (m if steering > m else steering)
+        # IDM on the current lane, and on the target lane while changing
+        front, _ = self.front_rear(other, self.lane)
+        acceleration = self.accel(self, front)
+        if self.lane != target:
+            front, _ = self.front_rear(other, target)
+            acceleration = min(acceleration, self.accel(self, front))
+        m = self.acc_max
+        self.acc = -m if acceleration < -m else (m if acceleration > m else acceleration)
 
-    def steering_control(self, target_lane_index) -> float:
-        g = self._geom(target_lane_index)
-        lateral = (self._xy[1] - g.sy) + 0.0
-        if not self.minjerk:
-            return self._heading_cascade(g.heading, -self.KP_LATERAL * lateral)
-        if target_lane_index != self._ref_lane:
-            self._ref_lane, self._ref_start, self._ref_offset = target_lane_index, self._clock, lateral
-        tau = float(_clip((self._clock - self._ref_start) / self.lc_time, 0.0, 1.0))
-        shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-        rate = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.lc_time if tau < 1.0 else 0.0
-        ref, dref = self._ref_offset * (1.0 - shape), -self._ref_offset * rate
-        return self._heading_cascade(g.heading, dref - self.KP_LATERAL * (lateral - ref))
+    def change_lane_policy(self, other: _FastCar) -> None:
+        """``IDMVehicle.change_lane_policy`` and ``mobil`` with a route (MOBIL's mandatory mode)."""
+        if self.lane != self.target:
+            # abort if the other car is changing into the same lane within the desired gap ahead
+            if other.lane != self.target and other.target == self.target:
+                sx = self.lanes[self.lane][0]
+                d = ((other.x - sx) + 0.0) - ((self.x - sx) + 0.0)
+                if 0 < d < self.gap(self, other):
+                    self.target = self.lane
+            return
+        if not self.lc_delay < self.timer:  # utils.do_every
+            return
+        self.timer = 0
+        for lane in (self.lane - 1, self.lane + 1):  # RoadNetwork.side_lanes
+            if not 0 <= lane < len(self.lanes):
+                continue
+            sx, sy, length, width, vlen = self.lanes[lane]
+            s, r = (self.x - sx) + 0.0, (self.y - sy) + 0.0
+            if not (abs(r) <= 2 * width and 0 <= s < length + vlen) or abs(self.speed) < 1:  # is_reachable_from
+                continue
+            # mobil: the new follower's braking, the direction of the route, then our own braking
+            new_preceding, new_following = self.front_rear(other, lane)
+            if self.accel(new_following, self) < -self.b_safe:
+                continue
+            a, b = lane - self.target, self.goal - self.target
+            if (a > 0) - (a < 0) != (b > 0) - (b < 0):  # np.sign
+                continue
+            if not self.accel(self, new_preceding) < -self.b_safe:
+                self.target = lane
 
     # -- step: SwapDriver.step, IDMVehicle.step, Vehicle.step ------------------------------------
     def step(self, dt: float) -> None:
-        self._clock += dt
+        self.clock += dt
         self.timer += dt
-        self.clip_actions()
-        delta_f = self.action["steering"]
-        beta = float(_arctan(1 / 2 * float(_tan(delta_f))))
-        self._beta = (delta_f, beta)
-        heading_beta = self.heading + beta
         speed = self.speed
-        x, y = self._xy
-        x = x + speed * float(_cos(heading_beta)) * dt
-        y = y + speed * float(_sin(heading_beta)) * dt
-        if self.impact is not None:
-            x = float(x + self.impact[0])
-            y = float(y + self.impact[1])
-            self.crashed = True
-            self.impact = None
-        position = self.position
-        position[0] = x
-        position[1] = y
-        self._xy = (x, y)
-        self.heading += speed * float(_sin(beta)) / (self.LENGTH / 2) * dt
-        self._dir = None
-        self.speed = speed + self.action["acceleration"] * dt
-        self.on_state_update()
-
-    def on_state_update(self) -> None:
-        if not self.road:
-            return
-        # RoadNetwork.get_closest_lane_index: the first lane of least distance_with_heading
-        x, y = self._xy
+        steering, acc = (0.0, -1.0 * speed) if self.crashed else (self.steering, self.acc)  # clip_actions
+        if speed > self.max_speed:
+            acc = min(acc, 1.0 * (self.max_speed - speed))
+        elif speed < self.min_speed:
+            acc = max(acc, 1.0 * (self.min_speed - speed))
+        self.steering, self.acc = steering, acc
+        beta = float(_arctan(1 / 2 * float(_tan(steering))))
         heading = self.heading
+        x = self.x + speed * float(_cos(heading + beta)) * dt
+        y = self.y + speed * float(_sin(heading + beta)) * dt
+        if self.impact is not None:
+            x, y = x + self.impact[0], y + self.impact[1]
+            self.crashed, self.impact = True, None
+        heading = heading + speed * float(_sin(beta)) / self.half_len * dt
+        self.x, self.y, self.heading, self.speed, self.beta, self._dir = x, y, heading, speed + acc * dt, beta, None
+        self.lane = self.closest_lane(x, y, heading)  # Vehicle.on_state_update
+
+    def closest_lane(self, x: float, y: float, heading: float) -> int:
+        """``RoadNetwork.get_closest_lane_index``: the first lane of least distance_with_heading."""
+        angle = 1.0 * abs(((heading - 0.0 + _PI) % _TWO_PI) - _PI)  # every lane's heading is 0.0
         best = best_d = None
-        for g in self._ordered:
-            s, r = (x - g.sx) + 0.0, (y - g.sy) + 0.0
-            past, before = s - g.length, 0 - s  # max(past, 0) and max(before, 0) as Python's max
-            d = (abs(r) + (0 if 0 > past else past) + (0 if 0 > before else before)
-                 + 1.0 * abs(_wrap_to_pi(heading - g.heading)))
+        for i, (sx, sy, length, _, _) in enumerate(self.lanes):
+            s = (x - sx) + 0.0
+            past, before = s - length, 0 - s  # max(past, 0) and max(before, 0) as Python's max
+            d = abs((y - sy) + 0.0) + (0 if 0 > past else past) + (0 if 0 > before else before) + angle
             if d != d:  # np.argmin returns the first NaN
-                best = g
-                break
+                return i
             if best is None or d < best_d:
-                best, best_d = g, d
-        self.lane_index = best.index
-        self.lane = best.lane
-        if self.road.record_history:
-            self.history.appendleft(self.create_from(self))
+                best, best_d = i, d
+        return best
 
     # -- collisions -----------------------------------------------------------------------------
-    def _is_colliding(self, other, dt):
-        """RoadObject._is_colliding, with both its checks decided in Python when the answer is
-        "no contact now or within dt" by more than _MARGIN, else highway-env's own code."""
-        (x, y), (ox, oy) = self._xy, _pos(other)
-        dx, dy = ox - x, oy - y
+    def collide(self, other: _FastCar, dt: float) -> None:
+        """``RoadObject.handle_collisions(self, other, dt)``, with both its checks decided in Python
+        when the answer is "no contact now or within dt" by more than _MARGIN, else highway-env's."""
+        dx, dy = other.x - self.x, other.y - self.y
         r = (self.diagonal + other.diagonal) / 2 + self.speed * dt
-        d2 = dx * dx + dy * dy
-        if r >= 0 and d2 > (r + _MARGIN) * (r + _MARGIN):  # the spherical pre-check: far apart
-            return False, False, np.zeros(2)
-        if type(other) is _FastSwapDriver and self._separated(other, dt):
-            return False, False, None
-        return super()._is_colliding(other, dt)
+        if r >= 0 and dx * dx + dy * dy > (r + _MARGIN) * (r + _MARGIN):  # the spherical pre-check
+            return
+        if self._separated(other, dt):
+            return
+        for fast in (self, other):  # impact is None between steps
+            car = fast.car
+            car.position[0], car.position[1] = fast.x, fast.y
+            car.heading, car.speed, car.crashed, car.impact = fast.heading, fast.speed, fast.crashed, None
+        self.car.handle_collisions(other.car, dt)
+        for fast in (self, other):
+            fast.crashed = fast.car.crashed
+            fast.impact = None if fast.car.impact is None else tuple(fast.car.impact.tolist())
 
-    def _separated(self, other, dt) -> bool:
+    def _separated(self, other: _FastCar, dt: float) -> bool:
         """Whether utils.are_polygons_intersecting(polygons, displacements) surely returns
         (False, False, None): some edge normal of either rectangle separates them by more than
         _MARGIN even after sweeping self by its relative displacement over dt."""
-        (x, y), (ox, oy) = self._xy, other._xy
+        x, y, ox, oy = self.x, self.y, other.x, other.y
         if not (abs(x) < 1e4 and abs(y) < 1e4 and abs(ox) < 1e4 and abs(oy) < 1e4):
             return False
         ca, sa = math.cos(self.heading), math.sin(self.heading)  # only an estimate: any last bit will do
@@ -545,7 +483,7 @@ class _FastSwapDriver(SwapDriver):
         # displacement_a - displacement_b, with velocity = speed * (cos h, sin h)
         wx = (self.speed * ca - other.speed * cb) * dt
         wy = (self.speed * sa - other.speed * sb) * dt
-        la, wa, lb, wb = self.LENGTH / 2, self.WIDTH / 2, other.LENGTH / 2, other.WIDTH / 2
+        la, wa, lb, wb = self.half_len, self.half_width, other.half_len, other.half_width
         for nx, ny in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
             # half extents of each rectangle projected on the axis, and the centres' projections
             ha = la * abs(ca * nx + sa * ny) + wa * abs(-sa * nx + ca * ny)
@@ -558,19 +496,36 @@ class _FastSwapDriver(SwapDriver):
         return False
 
 
+def _simulate_fast(road: Road, n_record: int, sub: int, dt: float) -> tuple[tuple[list, list], bool]:
+    """simulate_trial's loop (Road.act then Road.step, ``sub`` times per record) on _FastCars."""
+    lanes = _axis_lanes(road)
+    a, b = (_FastCar(car, lanes) for car in road.vehicles)
+    rows: tuple[list, list] = ([], [])
+    crashed = False
+    for _ in range(n_record):
+        rows[0].append(a.state())
+        rows[1].append(b.state())
+        for _ in range(sub):
+            a.act(b)
+            b.act(a)
+            a.step(dt)
+            b.step(dt)
+            a.collide(b, dt)
+        crashed = crashed or a.crashed or b.crashed
+    return rows, crashed
+
+
 def _state(car: SwapDriver) -> tuple[float, float, float, float]:
     """[px, py, vx, vy] in the library frame (y left), velocity including the slip angle."""
-    steering = car.action["steering"]
-    last = getattr(car, "_beta", None)  # a fast car's last step computed this very value
-    beta = last[1] if last is not None and last[0] is steering else np.arctan(0.5 * np.tan(steering))
+    beta = np.arctan(0.5 * np.tan(car.action["steering"]))  # Vehicle.step's
     vx = car.speed * np.cos(car.heading + beta)
     vy = car.speed * np.sin(car.heading + beta)
     # + 0.0 turns -0.0 into 0.0 (cosmetic, but it keeps printed data tidy)
     return float(car.position[0]), -float(car.position[1]) + 0.0, float(vx), -float(vy) + 0.0
 
 
-def _setup(seed: int, regime: dict[str, Any], behaviour: str, minjerk: bool | None, lead_in: float,
-           reference: bool) -> tuple[Road, bool]:
+def _setup(seed: int, regime: dict[str, Any], behaviour: str, minjerk: bool | None,
+           lead_in: float) -> tuple[Road, bool]:
     """The trial's road with its two cars (ego first) at their initial state, and ``ego_yields``."""
     if behaviour not in BEHAVIOURS:
         raise ValueError(f"behaviour must be one of {BEHAVIOURS}, got {behaviour!r}")
@@ -584,13 +539,12 @@ def _setup(seed: int, regime: dict[str, Any], behaviour: str, minjerk: bool | No
     x_oth = x_ego + rng.uniform(-20.0, 20.0)
     ego_yields = bool(rng.uniform() < 1.0 / (1.0 + np.exp(-(x_oth - x_ego) / 3.0)))
     roles = ("yield", "assert") if ego_yields else ("assert", "yield")
-    driver_cls = SwapDriver if reference else _FastSwapDriver
     cars = []
     for lane_id, goal, x, role in ((0, 1, x_ego, roles[0]), (1, 0, x_oth, roles[1])):
         driver = sample_driver(rng)
         v = rng.uniform(*regime["v_init"])
         v0 = rng.uniform(*regime["v0"])
-        cars.append(driver_cls(road, lanes[lane_id].position(x, 0.0), v, v0, goal, driver, negotiate, role,
+        cars.append(SwapDriver(road, lanes[lane_id].position(x, 0.0), v, v0, goal, driver, negotiate, role,
                                float(regime["v_cap"]), minjerk, lead_in))
     cars[0].partner, cars[1].partner = cars[1], cars[0]
     road.vehicles = cars
@@ -609,27 +563,34 @@ def simulate_trial(seed: int, regime: dict[str, Any], behaviour: str = "negotiat
         minjerk: use the minimum-jerk lateral reference (default: with ``"negotiate"`` only).
         n_record: steps recorded, every ``record_dt`` seconds, simulated at ``sim_hz``.
         lead_in: seconds at the start during which neither car may change lanes.
-        reference: step the cars with highway-env's own methods (:class:`SwapDriver`, ~5x slower)
-            instead of :class:`_FastSwapDriver`; the result is the same bit for bit (for tests).
+        reference: step the cars with highway-env's own methods (:class:`SwapDriver`, ~10x slower)
+            instead of :class:`_FastCar`; the result is the same bit for bit (for tests). A trial
+            that reaches the end of the road (only far beyond 10 s) is run this way too.
 
     Returns:
         ``states`` ``[2, n_record, 4]`` (ego, other; px, py, vx, vy), ``crashed``, ``ego_yields``.
     """
-    road, ego_yields = _setup(seed, regime, behaviour, minjerk, lead_in, reference)
-    cars = road.vehicles
+    road, ego_yields = _setup(seed, regime, behaviour, minjerk, lead_in)
     sim_dt = 1.0 / sim_hz
     sub = int(round(record_dt / sim_dt))
     if sub < 1 or abs(sub * sim_dt - record_dt) > 1e-9:
         raise ValueError(f"record_dt={record_dt} must be a whole number of simulation steps 1/{sim_hz} s")
-    rows: tuple[list, list] = ([], [])
-    crashed = False
-    for _ in range(n_record):
-        for c, r in zip(cars, rows):
-            r.append(_state(c))
-        for _ in range(sub):
-            road.act()
-            road.step(sim_dt)
-        crashed = crashed or any(c.crashed for c in cars)
+    if not reference:
+        try:
+            rows, crashed = _simulate_fast(road, n_record, sub, sim_dt)
+        except _LeftRoad:
+            return simulate_trial(seed, regime, behaviour, minjerk, n_record, record_dt, sim_hz, lead_in,
+                                  reference=True)
+    else:
+        cars = road.vehicles
+        rows, crashed = ([], []), False
+        for _ in range(n_record):
+            for c, r in zip(cars, rows):
+                r.append(_state(c))
+            for _ in range(sub):
+                road.act()
+                road.step(sim_dt)
+            crashed = crashed or any(c.crashed for c in cars)
     states = np.array(rows, dtype=np.float64).reshape(2, n_record, 4)
     return {"states": states, "crashed": crashed, "ego_yields": ego_yields}
 

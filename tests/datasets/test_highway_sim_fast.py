@@ -1,7 +1,7 @@
-"""The fast lane-swap simulation (_FastSwapDriver) is highway-env's simulation, bit for bit.
+"""The fast lane-swap simulation (_FastCar) is highway-env's simulation, bit for bit.
 
 Each check runs the same thing twice: through ``SwapDriver`` (highway-env's own, unmodified
-methods: the reference) and through ``_FastSwapDriver`` (the re-implemented hot methods), and
+methods: the reference) and through ``_FastCar`` (the re-implemented, fused methods), and
 requires identical floats (the same bits, no tolerance). Whole trials cover both regimes and
 behaviours (crashes included); the method-level checks put the cars in random states that
 trials seldom reach (saturated commands, far off-lane, lane ties, bumpers touching).
@@ -16,7 +16,6 @@ pytest.importorskip("highway_env")
 
 from highway_env.road.lane import StraightLane  # noqa: E402
 from highway_env.road.road import Road, RoadNetwork  # noqa: E402
-from highway_env.vehicle.objects import RoadObject  # noqa: E402
 
 from robustgame.datasets import _highway_sim as sim  # noqa: E402
 
@@ -78,10 +77,15 @@ def test_many_trials_identical(regime, behaviour):
 
 # -- method level -------------------------------------------------------------------------------
 def _pair(seed: int, behaviour: str):
-    """The same trial set up twice: (reference cars, fast cars)."""
-    ref, _ = sim._setup(seed, sim.REGIMES["in"], behaviour, None, 2.0, True)
-    fast, _ = sim._setup(seed, sim.REGIMES["in"], behaviour, None, 2.0, False)
+    """The same trial set up twice: (reference cars, cars for the fast path)."""
+    ref, _ = sim._setup(seed, sim.REGIMES["in"], behaviour, None, 2.0)
+    fast, _ = sim._setup(seed, sim.REGIMES["in"], behaviour, None, 2.0)
     return ref.vehicles, fast.vehicles
+
+
+def _fast_cars(cars):
+    lanes = sim._axis_lanes(cars[0].road)
+    return [sim._FastCar(c, lanes) for c in cars]
 
 
 def _random_state(rng, near: bool):
@@ -99,11 +103,9 @@ def _random_state(rng, near: bool):
 
 
 def _put(cars, states) -> None:
-    """Put each car in a state; the lane comes from each class's own on_state_update."""
+    """Put each (reference) car in a state; the lane comes from highway-env's on_state_update."""
     for car, st in zip(cars, states):
         car.position[:] = (st["x"], st["y"])
-        if hasattr(car, "_dir"):
-            car._xy, car._dir, car._beta = (float(st["x"]), float(st["y"])), None, None
         car.heading, car.speed, car.target_speed = float(st["h"]), float(st["v"]), float(st["ts"])
         car.action = {"steering": float(st["steer"]), "acceleration": float(st["acc"])}
         car.timer, car._clock = float(st["timer"]), float(st["clock"])
@@ -114,56 +116,65 @@ def _put(cars, states) -> None:
 
 
 def _snapshot(cars):
-    return [(c.position.tolist(), c.heading, c.speed, c.lane_index, c.target_lane_index, c.timer, c._clock,
+    return [(c.position.tolist(), c.heading, c.speed, c.lane_index[2], c.target_lane_index[2], c.timer, c._clock,
              c.action["steering"], c.action["acceleration"], c.target_speed, c.enable_lane_change, c.crashed,
-             c._ref_lane, c._ref_start, c._ref_offset) for c in cars]
+             c._ref_lane[2], c._ref_start, c._ref_offset) for c in cars]
+
+
+def _fast_snapshot(cars):
+    return [([c.x, c.y], c.heading, c.speed, c.lane, c.target, c.timer, c.clock, c.steering, c.acc,
+             c.target_speed, c.enable_lane_change, c.crashed, c.ref_lane, c.ref_start, c.ref_offset) for c in cars]
 
 
 def test_methods_identical_on_random_states():
     rng = np.random.default_rng(0)
-    n_lane_tie = 0
+    n_lane_tie = n_changes = 0
     for trial in range(300):
         behaviour = sim.BEHAVIOURS[trial % 2]
         ref, fast = _pair(trial, behaviour)
         states = _random_state(rng, near=trial % 3 == 0)
-        _put(ref, states)
-        _put(fast, states)
-        assert [c.lane_index for c in ref] == [c.lane_index for c in fast]  # get_closest_lane_index
+        for cars in (ref, fast):
+            _put(cars, states)
+            for c in cars:  # a manoeuvre under way, with and without the min-jerk reference
+                c._ref_lane, c._ref_start, c._ref_offset = ("0", "1", 1), 0.5, 1.5
+                c.minjerk = bool(trial % 4 < 2)
+        r0, r1 = ref
+        f0, f1 = fast_cars = _fast_cars(fast)
+        for st in states:  # on_state_update's lane
+            want = r0.road.network.get_closest_lane_index(np.array([st["x"], st["y"]]), st["h"])
+            assert f0.closest_lane(st["x"], st["y"], st["h"]) == want[2]
         n_lane_tie += states[0]["y"] == 2.0 and states[0]["h"] == 0.0
-        (r0, r1), (f0, f1) = ref, fast
-        for lane in (None, ("0", "1", 0), ("0", "1", 1)):
-            got = f0._neighbours(lane)
-            want = r0.road.neighbour_vehicles(r0, lane)
-            assert [fast.index(v) if v else None for v in got] == [ref.index(v) if v else None for v in want]
-        assert _bits(f0.lane_distance_to(f1)) == _bits(r0.lane_distance_to(r1))
+        for lane in (0, 1):
+            got = f0.front_rear(f1, lane)
+            want = r0.road.neighbour_vehicles(r0, ("0", "1", lane))
+            assert [v is not None for v in got] == [v is not None for v in want]
+            assert all(w is None or w is r1 for w in want)
         for ego, front in ((0, 1), (1, 0), (0, None)):
             args_r = (ref[ego], ref[front] if front is not None else None)
-            args_f = (fast[ego], fast[front] if front is not None else None)
-            assert _bits(f0.acceleration(*args_f)) == _bits(r0.acceleration(*args_r))
+            args_f = (fast_cars[ego], fast_cars[front] if front is not None else None)
+            assert _bits(f0.accel(*args_f)) == _bits(r0.acceleration(*args_r))
             if front is not None:
-                assert _bits(f1.desired_gap(*args_f)) == _bits(r1.desired_gap(*args_r))
-        for idx in (("0", "1", 0), ("0", "1", 1)):
-            for c in (*ref, *fast):
-                c._ref_lane, c._ref_start, c._ref_offset = ("0", "1", 1), 0.5, 1.5
-            for c in (*ref, *fast):
-                c.minjerk = bool(trial % 4 < 2)
-            assert _bits(f0.steering_control(idx)) == _bits(r0.steering_control(idx))
-            assert _bits((f0._ref_lane, f0._ref_start, f0._ref_offset)) == \
-                _bits((r0._ref_lane, r0._ref_start, r0._ref_offset))
-        # a whole act + step of the road (collision checks included)
-        for cars in (ref, fast):
-            cars[0].road.act()
-            cars[0].road.step(0.05)
-        assert _bits(_snapshot(fast)) == _bits(_snapshot(ref))
-    assert n_lane_tie > 0
+                assert _bits(f1.gap(*args_f)) == _bits(r1.desired_gap(*args_r))
+        # a whole act + step of the road (negotiation, MOBIL, steering, IDM, kinematics, collisions)
+        ref[0].road.act()
+        ref[0].road.step(0.05)
+        f0.act(f1)
+        f1.act(f0)
+        f0.step(0.05)
+        f1.step(0.05)
+        f0.collide(f1, 0.05)
+        n_changes += any(c.target_lane_index != c.lane_index for c in ref)
+        assert _bits(_fast_snapshot(fast_cars)) == _bits(_snapshot(ref))
+        assert [f.state() for f in fast_cars] == [sim._state(c) for c in ref]
+    assert n_lane_tie > 0 and n_changes > 30
 
 
 def test_collision_checks_identical():
-    """_is_colliding (a Python pre-check with highway-env's as the fall-back) against RoadObject's."""
+    """_FastCar.collide (Python pre-checks, highway-env's code as the fall-back) against handle_collisions."""
     rng = np.random.default_rng(1)
-    ref, fast = _pair(0, "negotiate")
     decided_fast = contacts = 0
     for _ in range(1500):
+        ref, fast = _pair(0, "negotiate")
         x, y = rng.uniform(20, 1500), rng.uniform(-2, 6)
         st = [dict(x=x, y=y, h=rng.normal(0, 0.3)), dict(x=x + rng.uniform(-8, 8), y=y + rng.uniform(-4.5, 4.5),
                                                           h=rng.normal(0, 0.3))]
@@ -172,24 +183,32 @@ def test_collision_checks_identical():
             for c, s, v in zip(cars, st, speeds):
                 c.position[:] = (s["x"], s["y"])
                 c.heading, c.speed = float(s["h"]), float(v)
-                if hasattr(c, "_dir"):
-                    c._xy, c._dir = (float(s["x"]), float(s["y"])), None
-        want = RoadObject._is_colliding(ref[0], ref[1], 0.05)
-        got = fast[0]._is_colliding(fast[1], 0.05)
-        assert got[:2] == want[:2]
-        if want[1]:
-            assert np.array_equal(got[2], want[2])
-            contacts += 1
-        if fast[0]._separated(fast[1], 0.05):  # the Python check's "no contact" must be highway-env's
-            assert want[:2] == (False, False)
+        f0, f1 = _fast_cars(fast)
+        ref[0].handle_collisions(ref[1], 0.05)
+        separated = f0._separated(f1, 0.05)
+        f0.collide(f1, 0.05)
+        assert [f0.crashed, f1.crashed] == [ref[0].crashed, ref[1].crashed]
+        assert [f0.impact, f1.impact] == [None if c.impact is None else tuple(c.impact.tolist()) for c in ref]
+        contacts += ref[0].impact is not None
+        if separated:  # the Python check's "no contact" must be highway-env's
+            assert ref[0].impact is None and not ref[0].crashed
             decided_fast += 1
     assert contacts > 20 and decided_fast > 200  # both outcomes, and the Python check does decide
+
+
+def test_trial_leaving_the_road_runs_on_the_reference_path():
+    # 60 s at 37-44 m/s passes the end of the 2 km road, where highway-env's follow_road acts
+    kw = dict(n_record=60, record_dt=1.0)
+    road, _ = sim._setup(0, sim.REGIMES["ood"], "negotiate", None, 2.0)
+    with pytest.raises(sim._LeftRoad):
+        sim._simulate_fast(road, 60, 20, 0.05)
+    _check_trials([0], "ood", "negotiate", **kw)
 
 
 def test_fast_path_refuses_other_roads():
     net = RoadNetwork()
     net.add_lane("a", "b", StraightLane([0, 0], [100, 10]))
     road = Road(network=net)
-    driver = sim.sample_driver(np.random.RandomState(0))
+    road.vehicles = [object(), object()]
     with pytest.raises(ValueError, match="straight lanes along"):
-        sim._FastSwapDriver(road, [5.0, 0.5], 25.0, 25.0, 0, driver, True, "assert", 35.0, True)
+        sim._axis_lanes(road)
