@@ -130,6 +130,9 @@ class LanczosResult:
     residual_largest: float
     iterations: int
     converged: bool
+    #: the unit Ritz vector ``[dim]`` of ``smallest`` (with ``ritz_vector=True``), e.g. to start
+    #: the Lanczos run of a nearby operator
+    vector_smallest: Tensor | None = None
 
 
 def _tridiagonal_extremes(alphas: list[float], betas: list[float]) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -164,6 +167,8 @@ def lanczos_extremes(
     max_iter: int = 300,
     need: tuple[str, ...] = ("smallest", "largest"),
     seed: int = 0,
+    start: Tensor | None = None,
+    ritz_vector: bool = False,
 ) -> LanczosResult:
     """Smallest and largest eigenvalue of a symmetric operator ``matvec`` on vectors ``[dim]``.
 
@@ -173,9 +178,20 @@ def lanczos_extremes(
     residual bound of each end in ``need`` is at most ``tol · max(|θ_min|, |θ_max|)``, when
     the Krylov space becomes invariant (then the values are exact), or after ``max_iter``
     products. The basis is kept in ``dtype`` (float64 by default) whatever matvec's dtype.
+
+    ``start`` ``[dim]``: a guess of the wanted eigenvector (e.g. the Ritz vector of a nearby
+    operator, ``ritz_vector=True``), mixed in equal parts with the seeded random vector, so
+    every eigenvector keeps most of the share a random start gives it. On the lane change's
+    Schur complement, started from H_ff's smallest Ritz vector, it took 122 and 59 steps where
+    a random start took 207 and 160 (two runs), for the same eigenvalue to the tolerance.
     """
     gen = torch.Generator(device="cpu").manual_seed(seed)
     q = torch.randn(dim, generator=gen, dtype=torch.float64).to(device=device, dtype=dtype)
+    if start is not None:
+        if tuple(start.shape) != (dim,) or not bool(torch.isfinite(start).all()) or not float(start.norm()) > 0:
+            raise InvalidInputError(f"start must be a finite, nonzero vector [{dim}], got shape {list(start.shape)}")
+        start = start.detach().to(device=device, dtype=dtype)
+        q = start / start.norm() + q / q.norm()
     steps = min(max_iter, dim)
     # the basis lives in one preallocated [steps, dim] buffer, so that the re-orthogonalisation
     # reads a contiguous view Q = basis[:j + 1] instead of stacking j vectors anew every step
@@ -207,4 +223,18 @@ def lanczos_extremes(
             break
         betas.append(beta)
         basis[j + 1] = w / beta
-    return LanczosResult(lo, hi, r_lo, r_hi, len(alphas), converged)
+    vec = _smallest_ritz_vector(basis[: len(alphas)], alphas, betas) if ritz_vector else None
+    return LanczosResult(lo, hi, r_lo, r_hi, len(alphas), converged, vec)
+
+
+def _smallest_ritz_vector(basis: Tensor, alphas: list[float], betas: list[float]) -> Tensor:
+    """The unit Ritz vector ``[dim]`` of T's smallest eigenvalue: the basis ``[m, dim]`` times its
+    eigenvector of T."""
+    from scipy.linalg import eigh_tridiagonal
+
+    if len(alphas) == 1:
+        return basis[0].clone()
+    _, s = eigh_tridiagonal(np.asarray(alphas, dtype=np.float64), np.asarray(betas, dtype=np.float64),
+                            select="i", select_range=(0, 0))
+    v = basis.T @ torch.from_numpy(s[:, 0]).to(basis)
+    return v / v.norm()

@@ -233,13 +233,18 @@ def check_equilibrium(
         def h_aa(v: Tensor) -> Tensor:
             return orc.hvp_blocks(None, v, "a")[1]
 
+        low_f: list[Tensor | None] = [None]  # H_ff's smallest Ritz vector: where the Schur Lanczos starts
+
         def block(fn: Callable[[Tensor], Tensor], dim: int, s: int, need: tuple[str, ...] = ("smallest", "largest"),
-                  max_iter: int = lanczos_max_iter) -> tuple[float, float, bool]:
+                  max_iter: int = lanczos_max_iter, keep: bool = False, start: Tensor | None = None
+                  ) -> tuple[float, float, bool]:
             res = lanczos_extremes(lambda v: fn(v.to(dt)), dim, device=dev, tol=lanczos_tol,
-                                   max_iter=max_iter, need=need, seed=seed + s)
+                                   max_iter=max_iter, need=need, seed=seed + s, start=start, ritz_vector=keep)
+            if keep:
+                low_f[0] = res.vector_smallest
             return res.smallest, res.largest, res.converged
 
-        f_lo, f_hi, c1 = block(h_ff, nf, 0)
+        f_lo, f_hi, c1 = block(h_ff, nf, 0, keep=True)
         a_lo, a_hi, c2 = block(h_aa, na, 1)
         converged = c1 and c2
 
@@ -254,7 +259,8 @@ def check_equilibrium(
                 cg_worst[0] = max(cg_worst[0], cg.residual)
                 return hff_v + orc.hvp_blocks(None, cg.x, "f")[0]
 
-            lo, _, c3 = block(s_mv, nf, 2, need=("smallest",), max_iter=schur_max_iter)
+            # S = H_ff + H_fa (−H_aa)⁻¹ H_af ⪰ H_ff: its lowest direction is near H_ff's
+            lo, _, c3 = block(s_mv, nf, 2, need=("smallest",), max_iter=schur_max_iter, start=low_f[0])
             converged = converged and c3
             return lo
 

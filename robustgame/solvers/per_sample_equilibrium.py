@@ -365,7 +365,8 @@ def check_per_sample_minimax(
         def h_ff(v: Tensor) -> Tensor:
             return orc.hvp_blocks(v.to(dt), None, "f")[0]
 
-        res = lanczos_extremes(h_ff, nf, device=dev, tol=lanczos_tol, max_iter=lanczos_max_iter, seed=seed)
+        res = lanczos_extremes(h_ff, nf, device=dev, tol=lanczos_tol, max_iter=lanczos_max_iter, seed=seed,
+                               ritz_vector=max_second)
         f_lo, f_hi = res.smallest, res.largest
         converged = res.converged
         if max_second:
@@ -374,8 +375,9 @@ def check_per_sample_minimax(
                 w = block_solve(bt_v.reshape(n, d))
                 return hff_v + orc.hvp_blocks(None, w.reshape(-1), "f")[0]
 
+            # S = H_ff + Σ B_i (−A_i^FF)⁻¹ B_iᵀ ⪰ H_ff: its lowest direction is near H_ff's, so Lanczos starts there
             res_s = lanczos_extremes(s_mv, nf, device=dev, tol=lanczos_tol, max_iter=lanczos_max_iter,
-                                     need=("smallest",), seed=seed + 2)
+                                     need=("smallest",), seed=seed + 2, start=res.vector_smallest)
             schur, converged = res_s.smallest, converged and res_s.converged
         if not converged:
             notes.append("Lanczos stopped before reaching lanczos_tol; eigenvalues are approximate")

@@ -170,3 +170,34 @@ def test_default_lanczos_tolerance_resolves_the_verdict_to_a_tenth_of_its_tolera
     got = lanczos_extremes(lambda v: M @ v, n, tol=tol, need=("smallest",), seed=1)
     assert got.converged
     assert abs(got.smallest - eigs.min().item()) <= 0.1 * eig_rtol * 2.5e4
+
+
+def test_ritz_vector_and_a_warm_start() -> None:
+    """The returned Ritz vector of the smallest end is an eigenvector to its residual bound;
+    started from it, a perturbed operator's run converges in fewer steps to that operator's own
+    smallest eigenvalue (a warm start must not bias the answer)."""
+    from robustgame.errors import InvalidInputError
+
+    gen = torch.Generator().manual_seed(6)
+    n = 400
+    Q, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=torch.float64))
+    eigs = torch.cat([torch.rand(n - 3, generator=gen, dtype=torch.float64) * 5 - 0.3,
+                      torch.tensor([300.0, 1000.0, 2.5e4], dtype=torch.float64)])
+    M = Q @ torch.diag(eigs) @ Q.T
+    M = 0.5 * (M + M.T)
+    cold = lanczos_extremes(lambda v: M @ v, n, tol=1e-7, need=("smallest",), seed=1, ritz_vector=True)
+    v = cold.vector_smallest
+    assert v is not None and v.norm().item() == pytest.approx(1.0)
+    assert (M @ v - cold.smallest * v).norm().item() <= 1.01 * cold.residual_smallest + 1e-9
+    # a nearby operator (as S = H_ff + a PSD term is to H_ff): a small PSD update
+    P = torch.randn(n, 20, generator=gen, dtype=torch.float64)
+    M2 = M + 0.02 * P @ P.T
+    truth = torch.linalg.eigvalsh(M2)[0].item()
+    again = lanczos_extremes(lambda x: M2 @ x, n, tol=1e-7, need=("smallest",), seed=2)
+    warm = lanczos_extremes(lambda x: M2 @ x, n, tol=1e-7, need=("smallest",), seed=2, start=v)
+    assert again.converged and warm.converged
+    assert warm.iterations < again.iterations
+    for res in (again, warm):
+        assert abs(res.smallest - truth) <= 1e-7 * 2.5e4
+    with pytest.raises(InvalidInputError, match="start"):
+        lanczos_extremes(lambda x: M2 @ x, n, start=torch.zeros(n))
