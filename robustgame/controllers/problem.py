@@ -241,19 +241,36 @@ class MPCProblem:
         The bounds bind at t = 1..F only, but a start outside the box makes hard bounds
         infeasible or the plan meaningless; controllers with soft state bounds skip this.
         """
-        if not self.has_state_bounds:
+        box = self._x0_box(x0)
+        if box is None:
             return
-        lo, hi = self.x_min.to(x0), self.x_max.to(x0)
-        slack = 1e-9 * (1 + torch.maximum(lo.abs().nan_to_num(posinf=0.0), hi.abs().nan_to_num(posinf=0.0)))
-        out = (x0 < lo - slack) | (x0 > hi + slack)
-        bad = out.any(dim=1).nonzero().flatten()
-        if bad.numel():
+        out = (x0 < box[0]) | (x0 > box[1])
+        if bool(out.any()):
+            bad = out.any(dim=1).nonzero().flatten()
             channels = out.any(dim=0).nonzero().flatten().tolist()
             raise InvalidInputError(
                 f"x0 lies outside the state box [x_min, x_max] in batch row(s) {_rows(bad)} (channel(s) "
                 f"{channels}); move x0 inside, widen x_min/x_max, or soften the state bounds "
                 f"(soft_state_bounds=True)"
             )
+
+    def _x0_box(self, like: Tensor) -> tuple[Tensor, Tensor] | None:
+        """``(x_min − slack, x_max + slack)`` in ``like``'s dtype and device, with slack
+        ``1e-9·(1 + max(|x_min|, |x_max|))`` (finite bounds), or None without state bounds. Built
+        once per dtype and device (keyed by the bounds' versions, so an in-place edit rebuilds
+        it): it is checked on every controller call, and rebuilding it was most of the check."""
+        key = (like.dtype, str(like.device), tuple((M.data_ptr(), M._version) for M in (self.x_min, self.x_max)))
+        cache = self.__dict__.setdefault("_x0_box_cache", {})
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            if not self.has_state_bounds:
+                cache[key] = None
+            else:
+                lo, hi = self.x_min.to(like), self.x_max.to(like)
+                slack = 1e-9 * (1 + torch.maximum(lo.abs().nan_to_num(posinf=0.0), hi.abs().nan_to_num(posinf=0.0)))
+                cache[key] = (lo - slack, hi + slack)
+        return cache[key]
 
     # -- the cost ---------------------------------------------------------------------
     def rollout(self, x0: Tensor, u: Tensor, exogenous: Tensor | None = None) -> Tensor:

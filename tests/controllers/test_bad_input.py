@@ -85,6 +85,12 @@ def test_x0_outside_the_state_box(name: str) -> None:
     x0[0, 1] = 2.0  # on the boundary is inside
     x0[2, 1] = -2.0
     ctrl.solve(x0, torch.zeros(4, 5, 2, dtype=torch.float64))
+    # the box is cached per dtype: a float32 x0 and an in-place edit of the bounds are checked anew
+    with pytest.raises(InvalidInputError, match=r"batch row\(s\) 3 "):
+        ctrl.solve(torch.tensor([[0.0, 0.0]] * 3 + [[0.0, 2.1]]), torch.zeros(4, 5, 2))
+    ctrl.problem.x_max[1] = 1.5
+    with pytest.raises(InvalidInputError, match=r"batch row\(s\) 0 "):
+        ctrl.solve(x0, torch.zeros(4, 5, 2, dtype=torch.float64))
 
 
 @pytest.mark.parametrize("name", ["mpc_qp", "mpc_cvxpylayers"])
