@@ -2,7 +2,7 @@
 
 ``simulate_trial(..., reference=True)`` steps the cars with ``SwapDriver`` (highway-env's
 unmodified IDM/MOBIL/kinematics: the implementation before the fast path), the default with
-``_FastSwapDriver``. For each regime x behaviour the same seeds are simulated both ways,
+``_FastCar`` (the same arithmetic on Python floats, fused into a few methods per car and step). For each regime x behaviour the same seeds are simulated both ways,
 interleaved (old, new, then new, old on the next repeat), one thread; every pair of results is
 checked bit for bit (states, crashed, ego_yields). Writes ``benchmarks/results/lane_sim.md``.
 

@@ -286,7 +286,7 @@ class _FastCar:
         self._dir = None  # (cos h, sin h, np.array([cos h, sin h])) of the current heading
 
     def state(self) -> tuple[float, float, float, float]:
-        """:func:`_state`."""
+        """[px, py, vx, vy] as :func:`_state` computes them (beta: the last step's slip angle)."""
         h = self.heading + self.beta
         return self.x, -self.y + 0.0, self.speed * float(_cos(h)), -(self.speed * float(_sin(h))) + 0.0
 
