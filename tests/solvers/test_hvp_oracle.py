@@ -113,19 +113,25 @@ def _reference_lanczos(matvec, dim, tol, max_iter, need, seed):
     return lo, hi, len(alphas), False
 
 
+def _hessian_like(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Generator]:
+    """A Hessian-like symmetric ``[n, n]`` (a crowded bulk in [−0.3, 4.7] under three large
+    eigenvalues 300, 1000, 2.5e4), its eigenvalues, and the generator, for further draws."""
+    gen = torch.Generator().manual_seed(seed)
+    Q, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=torch.float64))
+    eigs = torch.cat([torch.rand(n - 3, generator=gen, dtype=torch.float64) * 5 - 0.3,
+                      torch.tensor([300.0, 1000.0, 2.5e4], dtype=torch.float64)])
+    M = Q @ torch.diag(eigs) @ Q.T
+    return 0.5 * (M + M.T), eigs, gen
+
+
 @pytest.mark.parametrize("tol, max_iter, need", [(1e-7, 300, ("smallest", "largest")), (1e-8, 300, ("smallest",)),
                                                  (1e-10, 40, ("smallest", "largest"))])
 def test_lanczos_matches_the_reference_loop(tol: float, max_iter: int, need: tuple[str, ...]) -> None:
     """A Hessian-like spectrum (a few large eigenvalues above a crowded bulk whose bottom end is
     slightly negative), where the smallest end converges slowly; with max_iter=40 and
     tol=1e-10 neither run converges and the capped estimates must still agree."""
-    gen = torch.Generator().manual_seed(4)
     n = 500
-    Q, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=torch.float64))
-    eigs = torch.cat([torch.rand(n - 3, generator=gen, dtype=torch.float64) * 5 - 0.3,
-                      torch.tensor([300.0, 1000.0, 2.5e4], dtype=torch.float64)])
-    M = Q @ torch.diag(eigs) @ Q.T
-    M = 0.5 * (M + M.T)
+    M, eigs, gen = _hessian_like(n, seed=4)
     got = lanczos_extremes(lambda v: M @ v, n, tol=tol, max_iter=max_iter, need=need, seed=2)
     lo, hi, its, conv = _reference_lanczos(lambda v: M @ v, n, tol, max_iter, need, 2)
     assert got.iterations == its and got.converged == conv
@@ -160,13 +166,8 @@ def test_default_lanczos_tolerance_resolves_the_verdict_to_a_tenth_of_its_tolera
     assert tol == pytest.approx(1e-5) and verdict_lanczos_tol(3e-7, eig_rtol) == 3e-7
     with pytest.raises(InvalidInputError, match="lanczos_tol"):
         verdict_lanczos_tol(0.0, eig_rtol)
-    gen = torch.Generator().manual_seed(5)
     n = 500
-    Q, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=torch.float64))
-    eigs = torch.cat([torch.rand(n - 3, generator=gen, dtype=torch.float64) * 5 - 0.3,
-                      torch.tensor([300.0, 1000.0, 2.5e4], dtype=torch.float64)])
-    M = Q @ torch.diag(eigs) @ Q.T
-    M = 0.5 * (M + M.T)
+    M, eigs, gen = _hessian_like(n, seed=5)
     got = lanczos_extremes(lambda v: M @ v, n, tol=tol, need=("smallest",), seed=1)
     assert got.converged
     assert abs(got.smallest - eigs.min().item()) <= 0.1 * eig_rtol * 2.5e4
@@ -178,13 +179,8 @@ def test_ritz_vector_and_a_warm_start() -> None:
     smallest eigenvalue (a warm start must not bias the answer)."""
     from robustgame.errors import InvalidInputError
 
-    gen = torch.Generator().manual_seed(6)
     n = 400
-    Q, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=torch.float64))
-    eigs = torch.cat([torch.rand(n - 3, generator=gen, dtype=torch.float64) * 5 - 0.3,
-                      torch.tensor([300.0, 1000.0, 2.5e4], dtype=torch.float64)])
-    M = Q @ torch.diag(eigs) @ Q.T
-    M = 0.5 * (M + M.T)
+    M, eigs, gen = _hessian_like(n, seed=6)
     cold = lanczos_extremes(lambda v: M @ v, n, tol=1e-7, need=("smallest",), seed=1, ritz_vector=True)
     v = cold.vector_smallest
     assert v is not None and v.norm().item() == pytest.approx(1.0)
