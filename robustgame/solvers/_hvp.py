@@ -135,9 +135,10 @@ class LanczosResult:
     vector_smallest: Tensor | None = None
 
 
-def _tridiagonal_extremes(alphas: list[float], betas: list[float]) -> tuple[tuple[float, float], tuple[float, float]]:
+def _tridiagonal_extremes(alphas: list[float], betas: list[float]) -> tuple[tuple[float, float], tuple[np.ndarray, np.ndarray]]:
     """The smallest and largest eigenvalue of the symmetric tridiagonal T (diagonal ``alphas``,
-    off-diagonal ``betas``) and the last components of their unit eigenvectors.
+    off-diagonal ``betas``) and their unit eigenvectors ``[m]`` (Lanczos needs their last
+    components, and the smallest one's Ritz vector at the end).
 
     Only the two wanted eigenpairs, by bisection and inverse iteration (LAPACK stebz/stein):
     O(m) each, where a dense eigendecomposition of T costs O(m³) and, redone at every Lanczos
@@ -146,15 +147,15 @@ def _tridiagonal_extremes(alphas: list[float], betas: list[float]) -> tuple[tupl
 
     m = len(alphas)
     if m == 1:
-        return (alphas[0], alphas[0]), (1.0, 1.0)
+        return (alphas[0], alphas[0]), (np.ones(1), np.ones(1))
     d, e = np.asarray(alphas, dtype=np.float64), np.asarray(betas, dtype=np.float64)
     try:
         lo, s_lo = eigh_tridiagonal(d, e, select="i", select_range=(0, 0))
         hi, s_hi = eigh_tridiagonal(d, e, select="i", select_range=(m - 1, m - 1))
     except np.linalg.LinAlgError:  # inverse iteration did not converge: the dense route
         theta, S = np.linalg.eigh(np.diag(d) + np.diag(e, 1) + np.diag(e, -1))
-        return (float(theta[0]), float(theta[-1])), (float(S[-1, 0]), float(S[-1, -1]))
-    return (float(lo[0]), float(hi[0])), (float(s_lo[-1, 0]), float(s_hi[-1, 0]))
+        return (float(theta[0]), float(theta[-1])), (S[:, 0], S[:, -1])
+    return (float(lo[0]), float(hi[0])), (s_lo[:, 0], s_hi[:, 0])
 
 
 def lanczos_extremes(
@@ -212,9 +213,9 @@ def lanczos_extremes(
         for _ in range(2):  # classical Gram-Schmidt twice is enough for full orthogonality
             w = w - Q.T @ (Q @ w)
         beta = float(w.norm())
-        theta, end_rows = _tridiagonal_extremes(alphas, betas)
+        theta, (s_lo, s_hi) = _tridiagonal_extremes(alphas, betas)
         lo, hi = theta[0], theta[1]
-        r_lo, r_hi = abs(beta * end_rows[0]), abs(beta * end_rows[1])
+        r_lo, r_hi = abs(beta * float(s_lo[-1])), abs(beta * float(s_hi[-1]))
         scale = max(abs(lo), abs(hi), 1e-300)
         invariant = beta <= 1e-12 * scale * max(1.0, math.sqrt(dim)) or j == dim - 1
         ok = all((r_lo if end == "smallest" else r_hi) <= tol * scale for end in need)
@@ -223,18 +224,8 @@ def lanczos_extremes(
             break
         betas.append(beta)
         basis[j + 1] = w / beta
-    vec = _smallest_ritz_vector(basis[: len(alphas)], alphas, betas) if ritz_vector else None
+    vec = None
+    if ritz_vector and alphas:  # the basis times the smallest eigenvector of the final T
+        vec = basis[: len(alphas)].T @ torch.from_numpy(np.ascontiguousarray(s_lo)).to(basis)
+        vec = vec / vec.norm()
     return LanczosResult(lo, hi, r_lo, r_hi, len(alphas), converged, vec)
-
-
-def _smallest_ritz_vector(basis: Tensor, alphas: list[float], betas: list[float]) -> Tensor:
-    """The unit Ritz vector ``[dim]`` of T's smallest eigenvalue: the basis ``[m, dim]`` times its
-    eigenvector of T."""
-    from scipy.linalg import eigh_tridiagonal
-
-    if len(alphas) == 1:
-        return basis[0].clone()
-    _, s = eigh_tridiagonal(np.asarray(alphas, dtype=np.float64), np.asarray(betas, dtype=np.float64),
-                            select="i", select_range=(0, 0))
-    v = basis.T @ torch.from_numpy(s[:, 0]).to(basis)
-    return v / v.norm()

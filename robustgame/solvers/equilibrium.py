@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from robustgame.errors import InvalidInputError
-from robustgame.solvers._hvp import conjugate_gradient, lanczos_extremes, verdict_lanczos_tol
+from robustgame.solvers._hvp import LanczosResult, conjugate_gradient, lanczos_extremes, verdict_lanczos_tol
 from robustgame.solvers._oracle import Method, Oracle, json_safe
 from robustgame.solvers.base import Closure, ParamsLike, as_param_set, td_leaves
 from robustgame.solvers.per_sample_equilibrium import PerSampleMinimaxReport, check_per_sample_minimax
@@ -233,20 +233,15 @@ def check_equilibrium(
         def h_aa(v: Tensor) -> Tensor:
             return orc.hvp_blocks(None, v, "a")[1]
 
-        low_f: list[Tensor | None] = [None]  # H_ff's smallest Ritz vector: where the Schur Lanczos starts
-
         def block(fn: Callable[[Tensor], Tensor], dim: int, s: int, need: tuple[str, ...] = ("smallest", "largest"),
-                  max_iter: int = lanczos_max_iter, keep: bool = False, start: Tensor | None = None
-                  ) -> tuple[float, float, bool]:
-            res = lanczos_extremes(lambda v: fn(v.to(dt)), dim, device=dev, tol=lanczos_tol,
-                                   max_iter=max_iter, need=need, seed=seed + s, start=start, ritz_vector=keep)
-            if keep:
-                low_f[0] = res.vector_smallest
-            return res.smallest, res.largest, res.converged
+                  max_iter: int = lanczos_max_iter, **kwargs) -> LanczosResult:
+            return lanczos_extremes(lambda v: fn(v.to(dt)), dim, device=dev, tol=lanczos_tol,
+                                    max_iter=max_iter, need=need, seed=seed + s, **kwargs)
 
-        f_lo, f_hi, c1 = block(h_ff, nf, 0, keep=True)
-        a_lo, a_hi, c2 = block(h_aa, na, 1)
-        converged = c1 and c2
+        res_f = block(h_ff, nf, 0, ritz_vector=True)  # its lowest Ritz vector starts the Schur run
+        res_a = block(h_aa, na, 1)
+        f_lo, f_hi, a_lo, a_hi = res_f.smallest, res_f.largest, res_a.smallest, res_a.largest
+        converged = res_f.converged and res_a.converged
 
         def schur_min() -> float:
             nonlocal converged
@@ -260,9 +255,9 @@ def check_equilibrium(
                 return hff_v + orc.hvp_blocks(None, cg.x, "f")[0]
 
             # S = H_ff + H_fa (−H_aa)⁻¹ H_af ⪰ H_ff: its lowest direction is near H_ff's
-            lo, _, c3 = block(s_mv, nf, 2, need=("smallest",), max_iter=schur_max_iter, start=low_f[0])
-            converged = converged and c3
-            return lo
+            res_s = block(s_mv, nf, 2, need=("smallest",), max_iter=schur_max_iter, start=res_f.vector_smallest)
+            converged = converged and res_s.converged
+            return res_s.smallest
 
     f_scale = max(abs(f_lo), abs(f_hi))
     a_scale = max(abs(a_lo), abs(a_hi))

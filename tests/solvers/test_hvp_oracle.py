@@ -151,7 +151,7 @@ def test_tridiagonal_extremes_match_a_dense_eigendecomposition(m: int) -> None:
     theta, S = np.linalg.eigh(np.diag(d) + np.diag(e, 1) + np.diag(e, -1))
     scale = np.abs(theta).max()
     assert abs(lo - theta[0]) <= 1e-13 * scale and abs(hi - theta[-1]) <= 1e-13 * scale
-    assert abs(abs(s_lo) - abs(S[-1, 0])) <= 1e-10 and abs(abs(s_hi) - abs(S[-1, -1])) <= 1e-10
+    assert abs(abs(s_lo[-1]) - abs(S[-1, 0])) <= 1e-10 and abs(abs(s_hi[-1]) - abs(S[-1, -1])) <= 1e-10
 
 
 def test_default_lanczos_tolerance_resolves_the_verdict_to_a_tenth_of_its_tolerance() -> None:
