@@ -78,32 +78,27 @@ def _quadratic(v: Tensor, W: Tensor) -> Tensor:
 
 
 def _condensed(problem: MPCProblem, dtype: torch.dtype, device: torch.device) -> _Condensed:
-    """:class:`_Condensed` for ``problem``, built in float64 once and kept on the problem (keyed by
-    dtype, device and the matrices' versions, so an in-place edit of a matrix rebuilds it)."""
+    """:class:`_Condensed` for ``problem``, built in float64 once and kept on the problem
+    (:meth:`MPCProblem.derived`: an in-place edit of a matrix rebuilds it)."""
     fields = (problem.A, problem.B, problem.C, problem.E, problem.Q, problem.Qf, problem.R)
-    key = (dtype, str(device), problem.horizon, tuple((M.data_ptr(), M._version) for M in fields))
-    cache = problem.__dict__.setdefault("_condensed_cache", {})
-    hit = cache.get(key)
-    if hit is not None:
-        return hit
-    A, B, C, E, Q, Qf, R = (M.detach().to(torch.float64) for M in fields)
-    F = problem.horizon
-    Phi, Gamma, Psi = prediction_matrices(A, B, E, F)  # x = Φ x0 + Γ U + Ψ Rf, [F·n, ·]
-    Cb = torch.block_diag(*[C] * F)  # [F·q, F·n]
-    track = torch.block_diag(*([Q] * (F - 1) + [Qf]))
-    effort = torch.block_diag(*[R] * F)
 
-    def weights(W: Tensor) -> Tensor:
-        return torch.diagonal(W).clone() if torch.equal(W, torch.diag(torch.diagonal(W))) else W
+    def build() -> _Condensed:
+        A, B, C, E, Q, Qf, R = (M.detach().to(torch.float64) for M in fields)
+        F = problem.horizon
+        Phi, Gamma, Psi = prediction_matrices(A, B, E, F)  # x = Φ x0 + Γ U + Ψ Rf, [F·n, ·]
+        Cb = torch.block_diag(*[C] * F)  # [F·q, F·n]
+        track = torch.block_diag(*([Q] * (F - 1) + [Qf]))
+        effort = torch.block_diag(*[R] * F)
 
-    from_r = None if not bool(E.any()) else (Cb @ Psi - torch.eye(Cb.shape[0], dtype=torch.float64)).T
-    mats = _Condensed((Cb @ Phi).T, (Cb @ Gamma).T, from_r, weights(track), weights(effort))
-    mats = _Condensed(*(None if M is None else M.to(dtype=dtype, device=device).contiguous()
-                        for M in (getattr(mats, f.name) for f in dataclasses.fields(mats))))
-    if len(cache) > 8:  # dtypes x devices: a handful; never grows without bound
-        cache.clear()
-    cache[key] = mats
-    return mats
+        def weights(W: Tensor) -> Tensor:
+            return torch.diagonal(W).clone() if torch.equal(W, torch.diag(torch.diagonal(W))) else W
+
+        from_r = None if not bool(E.any()) else (Cb @ Psi - torch.eye(Cb.shape[0], dtype=torch.float64)).T
+        mats = _Condensed((Cb @ Phi).T, (Cb @ Gamma).T, from_r, weights(track), weights(effort))
+        return _Condensed(*(None if M is None else M.to(dtype=dtype, device=device).contiguous()
+                            for M in (getattr(mats, f.name) for f in dataclasses.fields(mats))))
+
+    return problem.derived("condensed", fields, dtype, device, build, extra=(problem.horizon,))
 
 
 def _weighted_sq_norm(diff: Tensor, scale: Tensor | None) -> Tensor:

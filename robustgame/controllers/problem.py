@@ -26,7 +26,7 @@ rolled out from x0 with the true future as the exogenous input and tracked again
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import torch
 from torch import Tensor
@@ -256,20 +256,30 @@ class MPCProblem:
 
     def _x0_box(self, like: Tensor) -> tuple[Tensor, Tensor] | None:
         """``(x_min − slack, x_max + slack)`` in ``like``'s dtype and device, with slack
-        ``1e-9·(1 + max(|x_min|, |x_max|))`` (finite bounds), or None without state bounds. Built
-        once per dtype and device (keyed by the bounds' versions, so an in-place edit rebuilds
-        it): it is checked on every controller call, and rebuilding it was most of the check."""
-        key = (like.dtype, str(like.device), tuple((M.data_ptr(), M._version) for M in (self.x_min, self.x_max)))
-        cache = self.__dict__.setdefault("_x0_box_cache", {})
+        ``1e-9·(1 + max(|x_min|, |x_max|))`` (finite bounds), or None without state bounds; built
+        once (:meth:`derived`): it is checked on every controller call, and rebuilding it was
+        most of the check."""
+        def build() -> tuple[Tensor, Tensor] | None:
+            if not self.has_state_bounds:
+                return None
+            lo, hi = self.x_min.to(like), self.x_max.to(like)
+            slack = 1e-9 * (1 + torch.maximum(lo.abs().nan_to_num(posinf=0.0), hi.abs().nan_to_num(posinf=0.0)))
+            return lo - slack, hi + slack
+
+        return self.derived("x0_box", (self.x_min, self.x_max), like.dtype, like.device, build)
+
+    def derived(self, name: str, fields: Sequence[Tensor], dtype: torch.dtype, device: torch.device | str,
+                build: Callable[[], Any], extra: tuple = ()) -> Any:
+        """``build()``, kept on the problem under ``name`` per dtype, device, ``extra`` and the
+        versions of the tensors ``fields`` it is made from, so an in-place edit of one of them
+        builds it again. For what the hot path derives from the problem's matrices (at most a
+        handful of dtypes × devices are kept per name)."""
+        key = (dtype, str(device), extra, tuple((M.data_ptr(), M._version) for M in fields))
+        cache = self.__dict__.setdefault("_derived_cache", {}).setdefault(name, {})
         if key not in cache:
             if len(cache) > 8:
                 cache.clear()
-            if not self.has_state_bounds:
-                cache[key] = None
-            else:
-                lo, hi = self.x_min.to(like), self.x_max.to(like)
-                slack = 1e-9 * (1 + torch.maximum(lo.abs().nan_to_num(posinf=0.0), hi.abs().nan_to_num(posinf=0.0)))
-                cache[key] = (lo - slack, hi + slack)
+            cache[key] = build()
         return cache[key]
 
     # -- the cost ---------------------------------------------------------------------
