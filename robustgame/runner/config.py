@@ -35,7 +35,7 @@ from robustgame.errors import ConfigError
 from robustgame.registry import check_config_keys
 from robustgame.runner.derived import DERIVED_ARGS
 from robustgame.runner.sections import (  # noqa: F401 - the schema, re-exported
-    BASELINES, COMPONENT_SECTIONS, CONDITIONS, INNER_MAX_SCHEMES, ROBUST_SCHEMES, SCHEMES, AttackConfig, CheckpointConfig, Component,
+    BASELINES, COMPONENT_SECTIONS, CONDITIONS, INNER_MAX_SCHEMES, LR_SCHEDULES, ROBUST_SCHEMES, SCHEMES, AttackConfig, CheckpointConfig, Component,
     DataRef, EquilibriumConfig, EvaluationConfig, ExperimentConfig, GameConfig, InnerMaxConfig, SchemesConfig,
     SelectionConfig, TrainConfig, to_plain as _to_plain,
 )
@@ -194,6 +194,8 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
     for norm in cfg.attack.norms:
         if norm not in ("sign", "l2"):
             raise ConfigError(f"attack.norms: unknown norm {norm!r}; norms: ['sign', 'l2']")
+    if cfg.pgd.lr_schedule not in LR_SCHEDULES:
+        raise ConfigError(f"pgd.lr_schedule: unknown schedule {cfg.pgd.lr_schedule!r}; schedules: {list(LR_SCHEDULES)}")
     if len(set(cfg.schemes.run)) != len(cfg.schemes.run):
         raise ConfigError(f"schemes.run lists a scheme twice: {cfg.schemes.run}")
     for c in cfg.evaluation.conditions:

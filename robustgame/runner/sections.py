@@ -27,6 +27,8 @@ BASELINES: tuple[str, ...] = ("original", "data_added", "random")
 ROBUST_SCHEMES: tuple[str, ...] = ("robust", "robust_pgd", "robust_pgd_added")
 #: The robust schemes trained against the per-sample inner maximisation (the ``pgd`` section).
 INNER_MAX_SCHEMES: tuple[str, ...] = ("robust_pgd", "robust_pgd_added")
+#: Learning-rate schedules of the inner-max schemes' forecaster (``pgd.lr_schedule``).
+LR_SCHEDULES: tuple[str, ...] = ("constant", "cosine")
 #: Test conditions: the original test set, the OoD set, the final adversary of ``robust`` on the
 #: original test set (the paper's Synthetic Adversarial), a fresh per-sample attack on each
 #: scheme's frozen forecaster (SPEC §6), (where configured) windows of real series, and the
@@ -163,6 +165,9 @@ class InnerMaxConfig:
         step_size: ascent step in units of σ_H (``None``: 2.5·bound/K).
         restarts: random restarts per outer step (each sample keeps its best).
         batch_size: rows per outer step (``None``: full batch).
+        lr_schedule: ``constant`` (``lr`` throughout) or ``cosine`` (``lr`` annealed to 0 over
+            ``iterations``: lr·½(1 + cos(π t / iterations)) at step t), the usual way to let a
+            minibatch or sign-attack objective, noisy to the last step, settle.
     """
 
     iterations: int = 300
@@ -171,6 +176,7 @@ class InnerMaxConfig:
     step_size: float | None = None
     restarts: int = 1
     batch_size: int | None = None
+    lr_schedule: str = "constant"
 
 
 @dataclass

@@ -288,12 +288,22 @@ class InnerMaxTrainer(_OuterLoop):
         super().__init__(game_cost, data, cfg, seed, selection)
         self.optimizer = torch.optim.Adam(game_cost.forecaster.parameters(), lr=cfg.lr, foreach=True)
 
+    def learning_rate(self, step: int) -> float:
+        """The forecaster's learning rate at outer step ``step`` (0-based), from ``cfg.lr_schedule``.
+        A function of the step alone, so a resumed run continues the schedule exactly."""
+        if self.cfg.lr_schedule == "cosine":
+            return self.cfg.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.cfg.iterations))
+        return self.cfg.lr
+
     def step(self) -> dict[str, float]:
         """One outer step; returns 𝒥 at δ*, the forecaster's gradient norm, the regret and the
         perturbation penalty."""
         forecaster = self.game_cost.forecaster
         forecaster.train()
         batch = self._batch()
+        lr = self.learning_rate(self.iteration)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         t0 = time.perf_counter()
         out = self.game_cost(batch)
         loss = out.get(keys.LOSS_GAME)
@@ -305,7 +315,7 @@ class InnerMaxTrainer(_OuterLoop):
         row = {"game_cost": float(loss.detach()), "grad_norm_min": math.sqrt(grad_sq),
                "regret": float(out.get(keys.REGRET).detach().mean()),
                "perturbation_penalty": float(out.get(keys.PERTURBATION_PENALTY).detach().mean()),
-               "step_time_s": time.perf_counter() - t0}
+               "lr": lr, "step_time_s": time.perf_counter() - t0}
         return self._record(row, "the game cost 𝒥 at the inner maximiser")
 
     def _state(self) -> dict[str, Any]:
