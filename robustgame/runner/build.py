@@ -361,6 +361,6 @@ def needed_splits(cfg: ExperimentConfig) -> tuple[str, ...]:
     need = ["train", "test"]
     if "ood" in cfg.conditions:
         need.append("ood")
-    if "data_added" in cfg.schemes.run:
+    if {"data_added", "robust_pgd_added"} & set(cfg.schemes.run):  # both train on the fresh draws
         need.append("extra")
     return tuple(need)

@@ -108,3 +108,15 @@ def test_types_and_values_are_checked():
     del data["solver"]
     with pytest.raises(ConfigError, match="missing required section or key 'solver'"):
         config_from_dict(data)
+
+
+@pytest.mark.parametrize("run, extra", [(["original", "robust_pgd"], False), (["original", "data_added"], True),
+                                        (["original", "robust_pgd_added"], True)])
+def test_schemes_that_train_on_fresh_draws_get_the_extra_split(run, extra):
+    """``robust_pgd_added`` attacks Data Added's fresh draws, so it needs the ``extra`` split even
+    when Data Added itself does not run (it failed with KeyError: 'extra' before)."""
+    from robustgame.runner.build import needed_splits
+
+    cfg = load_config(CONFIGS / "lane_change_residual.yaml", [f"schemes.run=[{','.join(run)}]",
+                                                              "evaluation.conditions=[original,ood]"])
+    assert ("extra" in needed_splits(cfg)) is extra
