@@ -1,6 +1,6 @@
 """The component registry: components are made by *name*, never by import path.
 
-Six kinds of component exist (:data:`KINDS`). A class or factory joins the registry with
+Seven kinds of component exist (:data:`KINDS`). A class or factory joins the registry with
 the :func:`register` decorator; :func:`make` builds one from keyword arguments (as read
 from a configuration file); :func:`available` lists the names.
 
@@ -51,7 +51,7 @@ from robustgame.errors import (
 __all__ = ["KINDS", "ENTRY_POINT_GROUP", "ComponentSpec", "Registry", "register", "make", "available", "spec"]
 
 #: The kinds of component, each with its package of built-in implementations.
-KINDS: tuple[str, ...] = ("dataset", "forecaster", "adversary", "controller", "solver", "prior")
+KINDS: tuple[str, ...] = ("dataset", "forecaster", "adversary", "controller", "solver", "prior", "scheme")
 ENTRY_POINT_GROUP = "robustgame.plugins"
 _BUILTIN_PACKAGES = {
     "dataset": "robustgame.datasets",
@@ -60,6 +60,7 @@ _BUILTIN_PACKAGES = {
     "controller": "robustgame.controllers",
     "solver": "robustgame.solvers",
     "prior": "robustgame.priors",
+    "scheme": "robustgame.schemes",
 }
 
 T = TypeVar("T")

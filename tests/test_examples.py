@@ -263,7 +263,8 @@ DOCS = EXAMPLES.parent / "docs"
 #: pages whose ``.. code-block:: python`` blocks run as one script (the others show commands
 #: that start long runs)
 RUNNABLE_PAGES = ["getting_started.rst", "howto/plugin.rst", "howto/controller.rst", "howto/dataset.rst",
-                  "howto/closed_loop.rst", "howto/deploy.rst", "howto/inner_max.rst", "howto/residual.rst"]
+                  "howto/closed_loop.rst", "howto/deploy.rst", "howto/inner_max.rst", "howto/residual.rst",
+                  "howto/scheme.rst"]
 
 
 def python_blocks(text: str) -> list[str]:

@@ -361,6 +361,8 @@ def needed_splits(cfg: ExperimentConfig) -> tuple[str, ...]:
     need = ["train", "test"]
     if "ood" in cfg.conditions:
         need.append("ood")
-    if {"data_added", "robust_pgd_added"} & set(cfg.schemes.run):  # both train on the fresh draws
-        need.append("extra")
+    for s in cfg.schemes.run:  # e.g. Data Added's fresh draws, the "extra" split
+        from robustgame.runner.schemes import scheme_class
+
+        need += [split for split in scheme_class(s).splits if split not in need]
     return tuple(need)

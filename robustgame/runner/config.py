@@ -32,7 +32,7 @@ from typing import Any, Literal, Mapping, Sequence
 import yaml
 
 from robustgame.errors import ConfigError
-from robustgame.registry import check_config_keys
+from robustgame.registry import REGISTRY, check_config_keys
 from robustgame.runner.derived import DERIVED_ARGS
 from robustgame.runner.sections import (  # noqa: F401 - the schema, re-exported
     BASELINES, COMPONENT_SECTIONS, CONDITIONS, INNER_MAX_SCHEMES, LR_SCHEDULES, ROBUST_SCHEMES, SCHEMES, AttackConfig, CheckpointConfig, Component,
@@ -169,18 +169,28 @@ def _check_device(device: str) -> None:
 
 def _check_semantics(cfg: ExperimentConfig) -> None:
     _check_device(cfg.device)
+    registered = REGISTRY.available("scheme")
     for s in cfg.schemes.run:
-        if s not in SCHEMES:
-            close = difflib.get_close_matches(s, SCHEMES, n=1)
+        if s not in registered:
+            close = difflib.get_close_matches(s, registered, n=1)
             raise ConfigError(f"schemes.run: unknown scheme {s!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
-                              + f"; schemes: {list(SCHEMES)}")
+                              + f"; schemes: {registered} (a scheme of your own registers with "
+                              f"@robustgame.register('scheme', name))")
+    for s, options in cfg.schemes.options.items():
+        if s not in cfg.schemes.run:
+            raise ConfigError(f"schemes.options has options for {s!r}, which is not in schemes.run {cfg.schemes.run}")
+        if not isinstance(options, dict):
+            raise ConfigError(f"schemes.options.{s} must be a mapping of keyword arguments, got {options!r}")
+        accepted = REGISTRY.spec("scheme", s).parameters()
+        if accepted is not None:
+            check_config_keys(options, accepted, f"schemes.options.{s}")
     if "adversarial" in cfg.evaluation.conditions and "robust" not in cfg.schemes.run:
         raise ConfigError("evaluation.conditions has 'adversarial' (the final adversary of the 'robust' game) but "
                           "schemes.run has no 'robust'; add the scheme or remove the condition")
     if "oracle" in cfg.schemes.run and cfg.schemes.oracle is None:
         raise ConfigError("schemes.run has 'oracle' but schemes.oracle names no training set; set e.g. "
                           "schemes.oracle: {split: ood, dataset: {seed: 1000}} (a draw of the shifted distribution)")
-    pgd_schemes = [s for s in cfg.schemes.run if s in INNER_MAX_SCHEMES]
+    pgd_schemes = [s for s in cfg.schemes.run if REGISTRY.spec("scheme", s).factory.needs_bound]
     pgd_names = f"the {' and '.join(map(repr, pgd_schemes))} scheme{'s' if len(pgd_schemes) > 1 else ''}"
     needs_box = [n for n, on in ((pgd_names, bool(pgd_schemes)),
                                  ("the 'attack' condition", "attack" in cfg.evaluation.conditions)) if on]

@@ -6,9 +6,10 @@ seconds inside it:
 
 1. ``pretrain`` — the forecaster, with MSE on the original training set;
 2. ``finetune_<scheme>`` for each baseline (and ``oracle``) — from the pre-trained forecaster,
-   with MSE on the scheme's training set (:mod:`robustgame.runner.schemes`);
+   with MSE on the scheme's training set (:mod:`robustgame.schemes.finetuned`);
 3. ``robust`` — the paper's game with the network adversary and the configured solver;
-4. ``robust_pgd`` — the forecaster against the per-sample inner maximisation (SPEC §6);
+4. ``robust_pgd`` — the forecaster against the per-sample inner maximisation (SPEC §6), and any
+   other scheme in ``schemes.run`` (each a registered :class:`~robustgame.schemes.SchemeBase`);
 5. ``evaluate`` — per-sample costs of every scheme on every test condition;
 6. ``equilibrium`` — the equilibrium checks of the robust schemes;
 7. the report: ``results.json``, ``table.md``, the figures, and one self-describing file per
@@ -35,17 +36,17 @@ import yaml
 
 from robustgame.errors import ConfigError
 from robustgame.runner.build import Experiment, check_data_refs
-from robustgame.runner.config import BASELINES, INNER_MAX_SCHEMES, ExperimentConfig, config_from_dict, load_config
+from robustgame.runner.config import INNER_MAX_SCHEMES, SCHEMES, ExperimentConfig, config_from_dict, load_config
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
 from robustgame.runner.phases.base import RunContext, RunInterrupted, StopFlag, log
 from robustgame.runner.phases.equilibrium import Equilibrium
 from robustgame.runner.phases.evaluate import Evaluate
-from robustgame.runner.phases.game import RobustGame, RobustPGD
-from robustgame.runner.phases.training import Finetune, Pretrain
+from robustgame.runner.phases.training import Pretrain
 from robustgame.runner.preflight import preflight
 from robustgame.runner.progress import no_progress
 from robustgame.runner.phases.report import write_report
 from robustgame.runner.rundir import RunDir
+from robustgame.runner.schemes import build_scheme
 
 __all__ = ["run_experiment", "phases_for", "RunInterrupted", "OUTPUT_FILES", "CHECKPOINT", "RESUMABLE"]
 
@@ -55,15 +56,27 @@ CHECKPOINT = RunDir.CHECKPOINT
 _FORMAT_VERSION = 2
 
 
+class _SchemePhase:
+    """A scheme as a phase of the run: named by its ``phase_name``."""
+
+    def __init__(self, scheme) -> None:
+        self.scheme = scheme
+        self.name = scheme.phase_name
+
+    def run(self, ctx: RunContext) -> None:
+        self.scheme.run(ctx)
+
+
 def phases_for(cfg: ExperimentConfig) -> list:
-    """The phases a configuration runs, in order."""
-    run = cfg.schemes.run
-    phases: list = [Pretrain()]
-    phases += [Finetune(s) for s in run if s in BASELINES or s == "oracle"]
-    if "robust" in run:
-        phases.append(RobustGame())
-    phases += [RobustPGD(s) for s in INNER_MAX_SCHEMES if s in run]
-    return phases + [Evaluate(), Equilibrium()]
+    """The phases a configuration runs, in order: pre-training, the schemes by ``stage`` (the
+    MSE fine-tuned ones first, in ``schemes.run`` order; then the games, the built-in ones in
+    their own order and any others in ``schemes.run`` order), evaluation, the equilibrium checks."""
+    schemes = [build_scheme(cfg, s) for s in cfg.schemes.run]
+    builtin = {s: i for i, s in enumerate(SCHEMES)}
+    order = {s.name: (s.stage, builtin.get(s.name, len(builtin)) if s.stage > 0 else 0, k)
+             for k, s in enumerate(schemes)}
+    schemes.sort(key=lambda s: order[s.name])
+    return [Pretrain(), *(_SchemePhase(s) for s in schemes), Evaluate(), Equilibrium()]
 
 
 def _new_state(cfg: ExperimentConfig) -> dict[str, Any]:

@@ -43,14 +43,29 @@ CONDITION_LABELS = {"original": "Original", "ood": "OoD", "adversarial": "Synthe
 _SPARE_COLOURS = ("tab:brown", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
 
 
+def _registered_style(name: str) -> tuple[str | None, str | None]:
+    """The ``label`` and ``color`` a registered scheme declares (``None`` where it does not, or
+    where no scheme of that name is registered: a results file from elsewhere)."""
+    from robustgame.registry import REGISTRY
+    from robustgame.errors import UnknownComponentError
+
+    try:
+        cls = REGISTRY.spec("scheme", name).factory
+    except UnknownComponentError:
+        return None, None
+    return getattr(cls, "label", None), getattr(cls, "color", None)
+
+
 def scheme_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:
     """``name -> (label, colour)`` for every scheme in ``names``: SCHEME_STYLE's where it has one,
-    else the name as label and a colour no other scheme in ``names`` uses."""
+    else the registered scheme's ``label`` and ``color``, else the name as label and a colour no
+    other scheme in ``names`` uses."""
     names = list(names)
-    used = {SCHEME_STYLE[n][1] for n in names if n in SCHEME_STYLE}
+    styles = {n: SCHEME_STYLE.get(n) or _registered_style(n) for n in names}
+    used = {c for _, c in styles.values() if c is not None}
     spare = iter([c for c in _SPARE_COLOURS if c not in used] + [f"C{i}" for i in range(10)])
-    return {n: SCHEME_STYLE[n] if n in SCHEME_STYLE else (n.replace("_", " ").capitalize(), next(spare))
-            for n in names}
+    return {n: (label or n.replace("_", " ").capitalize(), colour or next(spare))
+            for n, (label, colour) in styles.items()}
 
 
 def _save(fig, path: str | Path) -> None:
@@ -215,7 +230,8 @@ def plot_training(game_log: Mapping[str, Sequence[float]], mse_logs: Mapping[str
             axes[1].semilogy(np.arange(1, g.size + 1), np.maximum(g, 1e-16), color=colour, label=label)
     axes[1].set_title("gradient norms")
     axes[1].set_xlabel("iteration")
-    axes[1].legend(fontsize=8, frameon=False)
+    if axes[1].get_legend_handles_labels()[0]:  # a run without a game has no gradient norms
+        axes[1].legend(fontsize=8, frameon=False)
     mse_styles = scheme_styles([n for n in mse_logs if n != "pretrain"])
     for name, losses in mse_logs.items():
         if len(losses):

@@ -24,28 +24,36 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
-from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE
+from robustgame.runner.plots import CONDITION_LABELS, scheme_styles
 from robustgame.runner import stats
 from robustgame.runner.rundir import RESULT_KEYS, RunDir, config_as_json
 
-__all__ = ["compare", "build_results", "format_table", "load_results", "RESULT_KEYS"]
+__all__ = ["compare", "comparisons", "scheme_roles", "build_results", "format_table", "load_results", "RESULT_KEYS"]
 
+
+
+def scheme_roles(schemes: Mapping[str, Any], roles: Mapping[str, str] | None) -> dict[str, str]:
+    """Each scheme's role; without ``roles`` (an older results.json), the built-in schemes'."""
+    if roles is not None:
+        return dict(roles)
+    return {s: "baseline" if s in BASELINES else "robust" if s in ROBUST_SCHEMES else "reference" for s in schemes}
 
 
 def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
-            robust: str | None = None) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
+            robust: str | None = None, roles: Mapping[str, str] | None = None
+            ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
     """Improvement % and paired Wilcoxon p-values (``robust`` first, so ``alternative="less"``
     means the robust scheme's costs are lower) of a robust scheme against each baseline run
-    (default: ``robust``, else ``robust_pgd``; empty if neither ran)."""
+    (default: the first robust scheme, ``robust`` before ``robust_pgd``; empty if none ran).
+    ``roles`` gives each scheme's role (default: the built-in schemes')."""
+    role = scheme_roles(schemes, roles)
     if robust is None:
-        robust = next((r for r in ROBUST_SCHEMES if r in schemes), None)
+        robust = next((r for r in (*ROBUST_SCHEMES, *schemes) if r in schemes and role.get(r) == "robust"), None)
     imp: dict[str, dict[str, float]] = {}
     pv: dict[str, dict[str, float]] = {}
     if robust is None:
         return imp, pv
-    for b in BASELINES:
-        if b not in schemes:
-            continue
+    for b in [b for b in schemes if role.get(b) == "baseline"]:
         imp[b], pv[b] = {}, {}
         for cond, r in schemes[robust].items():
             base = schemes[b][cond]
@@ -54,14 +62,14 @@ def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative:
     return imp, pv
 
 
-def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided"
-                ) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
+def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
+                roles: Mapping[str, str] | None = None) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
     """Every robust scheme that ran against every baseline that ran (see :func:`compare`)."""
+    role = scheme_roles(schemes, roles)
     out = {}
-    for r in ROBUST_SCHEMES:
-        if r in schemes:
-            imp, pv = compare(schemes, alternative, r)
-            out[r] = {b: {c: {"improvement_pct": imp[b][c], "wilcoxon_p": pv[b][c]} for c in imp[b]} for b in imp}
+    for r in [r for r in schemes if role.get(r) == "robust"]:
+        imp, pv = compare(schemes, alternative, r, role)
+        out[r] = {b: {c: {"improvement_pct": imp[b][c], "wilcoxon_p": pv[b][c]} for c in imp[b]} for b in imp}
     return out
 
 
@@ -94,15 +102,17 @@ def _finite(obj: Any) -> Any:
 
 
 def build_results(config: dict[str, Any], schemes: dict, equilibrium: dict, timing: dict,
-                  alternative: str = "two-sided", **extra: Any) -> dict[str, Any]:
+                  alternative: str = "two-sided", roles: Mapping[str, str] | None = None, **extra: Any) -> dict[str, Any]:
     """Assemble ``results.json`` (``config`` with ±inf written as ``"inf"``/``"-inf"``,
-    non-finite numbers elsewhere as ``null``); ``extra`` entries (``equilibrium_pgd``,
-    ``selection``, ``environment``) are added as given."""
-    comps = comparisons(schemes, alternative)
-    primary = comps[next(iter(comps))] if comps else {}  # robust, else robust_pgd (ROBUST_SCHEMES order)
+    non-finite numbers elsewhere as ``null``); ``roles``: each scheme's role (default: the
+    built-in schemes'); ``extra`` entries (``equilibrium_pgd``, ``selection``, ``environment``)
+    are added as given."""
+    comps = comparisons(schemes, alternative, roles)
+    primary = comps[next(iter(comps))] if comps else {}  # the first robust scheme: robust, else robust_pgd
     imp = {b: {c: v["improvement_pct"] for c, v in row.items()} for b, row in primary.items()}
     pv = {b: {c: v["wilcoxon_p"] for c, v in row.items()} for b, row in primary.items()}
-    out = {"config": config_as_json(config), "schemes": schemes, "improvement_pct": imp, "wilcoxon_p": pv,
+    out = {"config": config_as_json(config), "schemes": schemes, "roles": scheme_roles(schemes, roles),
+           "improvement_pct": imp, "wilcoxon_p": pv,
            "comparisons": _finite(comps), "headroom": _finite(headroom(schemes)),
            "equilibrium": _finite(equilibrium), "timing_s": timing}
     out.update({k: _finite(v) for k, v in extra.items()})
@@ -114,7 +124,7 @@ def _label(c: str) -> str:
 
 
 def _scheme(s: str) -> str:
-    return SCHEME_STYLE.get(s, (s,))[0]
+    return scheme_styles([s])[s][0]
 
 
 def _fmt(x: float) -> str:
@@ -142,15 +152,16 @@ def format_table(results: Mapping[str, Any]) -> str:
     first = next(iter(schemes.values()))
     header = "| scheme | " + " | ".join(f"{_label(c)} (n={len(first[c]['per_sample'])})" for c in conds) + " |"
     lines += [header, "|---" * (len(conds) + 1) + "|"]
-    for s, row in schemes.items():
-        cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]" for c in conds]
-        name = _scheme(s)
-        lines.append(f"| {'**' + name + '**' if s in ROBUST_SCHEMES else name} | " + " | ".join(cells) + " |")
     comps = results.get("comparisons") or ({"robust": {b: {c: {"improvement_pct": results["improvement_pct"][b][c],
                                                                "wilcoxon_p": results["wilcoxon_p"][b][c]}
                                                            for c in results["improvement_pct"][b]}
                                                        for b in results["improvement_pct"]}}
                                            if results.get("improvement_pct") else {})
+    robust = set(comps) | {s for s, r in (results.get("roles") or {}).items() if r == "robust"}
+    for s, row in schemes.items():
+        cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]" for c in conds]
+        name = _scheme(s)
+        lines.append(f"| {'**' + name + '**' if s in robust else name} | " + " | ".join(cells) + " |")
     alt = cfg.get("evaluation", {}).get("alternative", "two-sided")
     for r, by_base in comps.items():
         if not by_base:
@@ -173,6 +184,9 @@ def format_table(results: Mapping[str, Any]) -> str:
                        ("equilibrium_pgd", "Per-sample minimax check on the final Robust (PGD) point")):
         eq = results.get(key) or {}
         if not eq:
+            continue
+        if eq.get("skipped"):
+            lines += ["", "Equilibrium checks: skipped (equilibrium.enabled is false)."]
             continue
         lines += ["", f"{title}:", ""]
         for k in ("is_local_nash", "is_local_minimax", "verdict", "failed", "grad_norm_min", "grad_norm_max",

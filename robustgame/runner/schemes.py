@@ -1,4 +1,5 @@
-"""The training sets of the schemes (SPEC §4 and §6).
+"""The runner's side of the training schemes (:mod:`robustgame.schemes`): making them from the
+configuration, their roles in the comparison, and what their training sets share.
 
 Every scheme but Original and Oracle trains on the original set plus ``n_added`` more rows:
 Data Added on fresh draws of the training distribution, Random on noisy copies of training
@@ -11,17 +12,45 @@ drawn from the shifted distribution (``schemes.oracle``), to measure how much he
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Iterable
 
 import torch
 from tensordict import TensorDict
 
-from robustgame import keys
-from robustgame.errors import ConfigError
-from robustgame.runner.build import Experiment, seed_for
-from robustgame.runner.config import ROBUST_SCHEMES
-from robustgame.runner.train import ADV_MASK
+from robustgame.registry import make, spec
+from robustgame.schemes.base import SchemeBase
 
-__all__ = ["added_rows", "scheme_training_set"]
+if TYPE_CHECKING:
+    from robustgame.runner.build import Experiment
+    from robustgame.runner.config import ExperimentConfig
+
+__all__ = ["added_rows", "build_scheme", "n_added", "scheme_class", "scheme_training_set", "with_role"]
+
+
+def scheme_class(name: str) -> type[SchemeBase]:
+    """The class registered as scheme ``name`` (suggests close names if unknown)."""
+    return spec("scheme", name).factory
+
+
+def build_scheme(cfg: "ExperimentConfig", name: str) -> SchemeBase:
+    """The scheme ``name``, made with its options from ``schemes.options``."""
+    scheme = make("scheme", name, **cfg.schemes.options.get(name, {}))
+    if not isinstance(scheme, SchemeBase):
+        raise TypeError(f"scheme {name!r} is registered as {type(scheme).__name__}, which is not a SchemeBase; "
+                        f"subclass robustgame.schemes.SchemeBase")
+    scheme.name = name
+    return scheme
+
+
+def with_role(names: Iterable[str], role: str) -> list[str]:
+    """The schemes of ``names`` whose role is ``role`` (``baseline``, ``robust``, ``reference``), in order."""
+    return [n for n in names if scheme_class(n).role == role]
+
+
+def n_added(exp: "Experiment") -> int:
+    """``schemes.n_added``, or the number of training rows where it is ``None``."""
+    n = exp.cfg.schemes.n_added
+    return exp.data.splits["train"].batch_size[0] if n is None else n
 
 
 def added_rows(n_train: int, n_added: int, seed: int) -> torch.Tensor:
@@ -32,40 +61,7 @@ def added_rows(n_train: int, n_added: int, seed: int) -> torch.Tensor:
     return torch.cat([torch.randperm(n_train, generator=g) for _ in range(reps)])[:n_added]
 
 
-def scheme_training_set(scheme: str, exp: Experiment) -> TensorDict:
-    """The training set of one scheme; the original rows come first.
-
-    Random's noisy copies and the robust schemes' adversarial rows are copies of the same
-    training rows (both drawn by :func:`added_rows` from one seed), so these schemes differ only
-    in how those histories are perturbed and in the loss. The robust schemes' sets carry
-    ``adv_mask`` (True on the added rows).
-    """
-    from robustgame.datasets.schemes import data_added, random_noise
-
-    cfg, splits = exp.cfg, exp.data.splits
-    train = splits["train"].select(keys.HISTORY, keys.FUTURE, keys.X0)
-    n = train.batch_size[0]
-    n_added = n if cfg.schemes.n_added is None else cfg.schemes.n_added
-    if scheme == "original":
-        return train
-    if scheme == "data_added":
-        return data_added(train, splits["extra"], n_added)
-    if scheme == "oracle":
-        return exp.data_ref(cfg.schemes.oracle, "schemes.oracle").select(keys.HISTORY, keys.FUTURE, keys.X0)
-    rows_seed = seed_for(cfg.seed, "added-rows")
-    if scheme == "random":
-        noise_channels = exp.channels if cfg.schemes.noise_channels == "adversary" else None
-        g = torch.Generator().manual_seed(rows_seed)  # random_noise draws the rows first, as added_rows does
-        return random_noise(train.cpu(), n_added, exp.data.normalizer, g, std=cfg.schemes.noise_std,
-                            channels=noise_channels).to(train.device)
-    if scheme in ROBUST_SCHEMES:  # their added rows are the adversary's
-        if scheme == "robust_pgd_added":  # Data Added's rows, attacked
-            out = data_added(train, splits["extra"], n_added)
-        else:
-            idx = added_rows(n, n_added, rows_seed).to(train.device)
-            out = torch.cat([train, train[idx].clone()], dim=0)
-        mask = torch.zeros(out.batch_size[0], dtype=torch.bool, device=out.device)
-        mask[n:] = True
-        out.set(ADV_MASK, mask)
-        return out
-    raise ConfigError(f"unknown scheme {scheme!r}")
+def scheme_training_set(scheme: str, exp: "Experiment") -> TensorDict:
+    """The training set of the scheme named ``scheme`` in ``exp``'s configuration; the original
+    rows come first. The robust schemes' sets carry ``adv_mask`` (True on the added rows)."""
+    return build_scheme(exp.cfg, scheme).training_set(exp)

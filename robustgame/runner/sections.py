@@ -16,7 +16,8 @@ __all__ = ["SCHEMES", "BASELINES", "ROBUST_SCHEMES", "INNER_MAX_SCHEMES", "CONDI
            "EvaluationConfig", "EquilibriumConfig", "CheckpointConfig", "ExperimentConfig", "to_plain"]
 
 
-#: The training schemes: SPEC §4's four in the paper's order, then SPEC §6's ``robust_pgd``
+#: The built-in training schemes (:mod:`robustgame.schemes`; any registered scheme may run), in
+#: the order of the tables: SPEC §4's four in the paper's order, then SPEC §6's ``robust_pgd``
 #: (the forecaster trained against the per-sample inner maximisation), ``robust_pgd_added`` (the
 #: same, with Data Added's fresh draws as the rows it attacks) and ``oracle`` (trained on data
 #: from the shifted distribution, to measure headroom).
@@ -122,6 +123,8 @@ class SchemesConfig:
             shifted distribution (e.g. ``{split: ood, dataset: {seed: 1000, n_ood: 4000}}``):
             fine-tuned like the baselines on it, it measures how much of the Original-to-oracle
             gap each scheme closes.
+        options: per scheme of ``run``, the keyword arguments it is made with (a scheme of your
+            own may take some; the built-in ones read their sections: ``game``, ``pgd``, ...).
     """
 
     run: list[str] = field(default_factory=lambda: list(SCHEMES[:4]))
@@ -129,6 +132,7 @@ class SchemesConfig:
     noise_std: float = 1.0
     noise_channels: Literal["all", "adversary"] = "all"
     oracle: DataRef | None = None
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 @dataclass

@@ -31,7 +31,7 @@ import numpy as np
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import TooFewSamplesWarning
 from robustgame.runner import stats
-from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
+from robustgame.runner.report import scheme_roles
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
@@ -80,8 +80,10 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
             m, (lo, hi) = stats.mean_ci(per_seed, "t")
             table[s][c] = {"mean": m, "ci95": [lo, hi], "per_seed": per_seed}
     out["schemes"] = table
-    by_robust = {r: _robust_vs_baselines(r, table, res, conds, alpha, alternative)
-                 for r in ROBUST_SCHEMES if r in table}
+    roles = scheme_roles(table, res[0].get("roles"))  # results.json says; older ones: the built-in schemes'
+    baselines = [b for b in table if roles.get(b) == "baseline"]
+    by_robust = {r: _robust_vs_baselines(r, baselines, table, res, conds, alpha, alternative)
+                 for r in table if roles.get(r) == "robust"}
     out["robust_schemes"] = by_robust
     if by_robust:  # the first robust scheme's comparisons also at the top level, as before
         out.update(next(iter(by_robust.values())))
@@ -104,10 +106,11 @@ def _per_sample(r: Mapping[str, Any], scheme: str, c: str) -> list[float] | None
     return entry.get("per_sample") if isinstance(entry, Mapping) else None
 
 
-def _robust_vs_baselines(robust: str, table, res, conds, alpha: float, alternative: str) -> dict[str, Any]:
+def _robust_vs_baselines(robust: str, baselines: list[str], table, res, conds, alpha: float, alternative: str
+                         ) -> dict[str, Any]:
     imp, imp_seed, share, across, pooled = {}, {}, {}, {}, {}
     floor = min_attainable_p(len(res), alternative)
-    for b in [b for b in BASELINES if b in table]:
+    for b in baselines:
         imp[b], imp_seed[b], share[b], across[b], pooled[b] = {}, {}, {}, {}, {}
         for c in conds:
             rm, bm = table[robust][c]["per_seed"], table[b][c]["per_seed"]
@@ -188,7 +191,10 @@ def _label(values: Mapping[str, Any]) -> str:
 
 def format_summary(summary: Mapping[str, Any]) -> str:
     """``summary.md``: headline comparisons per grid point, then every scheme's means."""
-    from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE
+    from robustgame.runner.plots import CONDITION_LABELS, scheme_styles
+
+    def label(s: str) -> str:
+        return scheme_styles([s])[s][0]
 
     a = summary["alpha"]
     lines = [f"## Sweep of {summary.get('name') or 'experiment'}: {len(summary['points'])} grid points × "
@@ -221,9 +227,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                           f"{floor:.3g} (every seed on one side), so it cannot reach p < {a}; read the per-seed "
                           f"shares, or sweep ≥ 6 seeds (floor 0.031) — ≥ 8 for a test with real power."]
         conds = list(next(iter(pts[0]["schemes"].values())))
-        robusts = [r for r in ROBUST_SCHEMES if any(r in (p.get("robust_schemes") or {}) for p in pts)]
+        robusts = list(dict.fromkeys(r for p in pts for r in (p.get("robust_schemes") or {})))
         for r in robusts:
-            rname = SCHEME_STYLE.get(r, (r,))[0]
+            rname = label(r)
             lines += ["", f"| grid point | {rname} vs | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds)
                       + " |", "|---|---" + "|---" * len(conds) + "|"]
             for p in pts:
@@ -239,7 +245,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                                      f"p {_fmt_p(ac['p'])}" + ("" if po is None else
                                                                f" · pooled {'lower' if po['z'] < 0 else 'higher'}, "
                                                                f"p {_fmt_p(po['p'])}"))
-                    lines.append(f"| {_label(p['values'])} (n={p['n_seeds']}) | {SCHEME_STYLE.get(b, (b,))[0]} | "
+                    lines.append(f"| {_label(p['values'])} (n={p['n_seeds']}) | {label(b)} | "
                                  + " | ".join(cells) + " |")
         lines += ["", "Mean over seeds of each run's mean per-sample cost, with the 95 % Student-t interval across "
                       "seeds (lower is better):", "",
@@ -249,7 +255,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             for s, row in p["schemes"].items():
                 cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]"
                          for c in conds]
-                lines.append(f"| {_label(p['values'])} | {SCHEME_STYLE.get(s, (s,))[0]} | " + " | ".join(cells) + " |")
+                lines.append(f"| {_label(p['values'])} | {label(s)} | " + " | ".join(cells) + " |")
         nash = [(p, p["local_nash"]) for p in pts if p["local_nash"]["n"]]
         if nash:
             lines += ["", "Equilibrium check (runs whose final Robust parameters pass as a local Nash point): "
@@ -269,7 +275,7 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
     grid keys with more than one value (rows: the first), each cell annotated with the share
     of significant seeds and of seeds where Robust's mean is lower; one panel per combination of any further keys. Returns whether a
     figure was written (it needs a swept key and at least one finished run)."""
-    from robustgame.runner.plots import CONDITION_LABELS, SCHEME_STYLE, _save
+    from robustgame.runner.plots import CONDITION_LABELS, _save, scheme_styles
     import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
 
@@ -326,7 +332,7 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
         if fixed:
             ax.set_title(", ".join(f"{k}={v}" for k, v in fixed.items()), fontsize=9)
     n_seeds = len(summary["seeds"])
-    fig.suptitle(f"{summary.get('name') or ''}: Robust vs {SCHEME_STYLE.get(baseline, (baseline,))[0]} on "
+    fig.suptitle(f"{summary.get('name') or ''}: Robust vs {scheme_styles([baseline])[baseline][0]} on "
                  f"{CONDITION_LABELS.get(condition, condition)}, improvement of the mean over {n_seeds} seeds\n"
                  f"(blue: Robust better; lower = seeds where Robust's mean is lower; sig = of those, "
                  f"Wilcoxon p < {summary['alpha']})",

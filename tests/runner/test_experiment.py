@@ -42,8 +42,10 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == results
-    assert set(on_disk) == {"config", "schemes", "improvement_pct", "wilcoxon_p", "comparisons", "headroom",
+    assert set(on_disk) == {"config", "schemes", "roles", "improvement_pct", "wilcoxon_p", "comparisons", "headroom",
                             "equilibrium", "equilibrium_pgd", "selection", "environment", "timing_s"}
+    assert on_disk["roles"] == {"original": "baseline", "data_added": "baseline", "random": "baseline",
+                                "robust": "robust", "robust_pgd": "robust", "oracle": "reference"}
     assert on_disk["comparisons"]["robust"]["original"]["ood"]["wilcoxon_p"] == on_disk["wilcoxon_p"]["original"]["ood"]
     assert set(on_disk["schemes"]) == SCHEMES
     for scheme, conds in on_disk["schemes"].items():

@@ -1,6 +1,6 @@
-"""The two robust schemes: the paper's game (``robust``) and the forecaster against the
-per-sample inner maximisation (``robust_pgd``), both with optional model selection on
-validation data."""
+"""How the robust schemes train (:mod:`robustgame.schemes.games` says on what): the paper's game
+(``robust``) and the forecaster against the per-sample inner maximisation (``robust_pgd``), both
+with optional model selection on validation data."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ from robustgame import keys
 from robustgame.runner.build import Experiment, build_solver, seed_for
 from robustgame.runner.evaluate import attack_histories, per_sample_costs, prepare_condition
 from robustgame.runner.phases.base import RunContext
-from robustgame.runner.schemes import scheme_training_set
 from robustgame.runner.selection import Selection
 from robustgame.runner.train import GameTrainer, InnerMaxTrainer, true_plan_costs
 
@@ -93,8 +92,9 @@ def _warn_if_growing(ctx: RunContext, penalty: list[float]) -> None:
         warnings.warn(msg, UnboundedAdversaryWarning, stacklevel=2)
 
 
-def _training_set(exp: Experiment, scheme: str):
-    td = scheme_training_set(scheme, exp)
+def _training_set(exp: Experiment, scheme):
+    """The scheme's training set with the true plan's control cost of every row (𝒥's baseline)."""
+    td = scheme.training_set(exp)
     td.set(keys.COST_TRUE_PLAN, true_plan_costs(exp.controller, td, exp.cfg.evaluation.batch_size))
     return td
 
@@ -111,11 +111,13 @@ def _record(ctx: RunContext, name: str, trainer) -> None:
 
 
 class RobustGame:
-    """``robust``: from the pre-trained forecaster, the paper's game on the original set plus
-    ``n_added`` copies of training histories that the network adversary perturbs, with the
-    configured solver."""
+    """``robust``: from the pre-trained forecaster, the paper's game on the scheme's training set
+    (the original set plus ``n_added`` copies of training histories that the network adversary
+    perturbs), with the configured solver."""
 
-    name = "robust"
+    def __init__(self, scheme) -> None:
+        self.scheme = scheme
+        self.name = scheme.phase_name
 
     def run(self, ctx: RunContext) -> None:
         exp = ctx.exp
@@ -127,14 +129,14 @@ class RobustGame:
         adversary = exp.adversary()
         game_cost = exp.game_cost(f, adversary)
         solver = build_solver(exp.cfg, f, adversary)
-        trainer = GameTrainer(game_cost, solver, _training_set(exp, self.name), exp.cfg.game,
+        trainer = GameTrainer(game_cost, solver, _training_set(exp, self.scheme), exp.cfg.game,
                               seed_for(exp.cfg.seed, "robust-batches"))
         trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
         ctx.run_steps(self.name, trainer)
         if exp.cfg.adversary.args.get("bound") is None:
             _warn_if_growing(ctx, trainer.log.get("perturbation_penalty", []))
         trainer.finalize()
-        ctx.state["models"]["robust"] = f.state_dict()
+        ctx.state["models"][self.scheme.name] = f.state_dict()
         ctx.state["models"]["adversary"] = adversary.state_dict()
         _record(ctx, self.name, trainer)
 
@@ -143,12 +145,13 @@ class RobustPGD:
     """``robust_pgd``: from the pre-trained forecaster, Adam steps on 𝒥 at the per-sample
     inner maximiser δ* of the added rows (SPEC §6), with the same λ's, box and added rows.
 
-    ``RobustPGD("robust_pgd_added")`` is the same training on Data Added's rows: the fresh draws
-    are the rows the inner maximisation attacks (:func:`~robustgame.runner.schemes.scheme_training_set`).
+    The scheme says what it trains on: ``robust_pgd_added`` is the same training on Data Added's
+    rows, the fresh draws being the rows the inner maximisation attacks.
     """
 
-    def __init__(self, name: str = "robust_pgd") -> None:
-        self.name = name
+    def __init__(self, scheme) -> None:
+        self.scheme = scheme
+        self.name = scheme.phase_name
 
     def run(self, ctx: RunContext) -> None:
         exp = ctx.exp
@@ -157,10 +160,10 @@ class RobustPGD:
         pgd = exp.inner_max(steps=pc.steps, restarts=pc.restarts, norm="sign", step_size=pc.step_size,
                             seed=seed_for(exp.cfg.seed, f"{self.name}-inner"))
         game_cost = exp.game_cost(f, pgd)
-        trainer = InnerMaxTrainer(game_cost, _training_set(exp, self.name), pc,
+        trainer = InnerMaxTrainer(game_cost, _training_set(exp, self.scheme), pc,
                                   seed_for(exp.cfg.seed, f"{self.name}-batches"))
         trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
         ctx.run_steps(self.name, trainer)
         trainer.finalize()
-        ctx.state["models"][self.name] = f.state_dict()
+        ctx.state["models"][self.scheme.name] = f.state_dict()
         _record(ctx, self.name, trainer)

@@ -11,7 +11,7 @@ from robustgame import keys
 from robustgame.atomic_io import atomic_path
 from robustgame.runner import plots, report, stats
 from robustgame.runner.build import Experiment, forecaster_spec, seed_for
-from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
+from robustgame.runner.schemes import scheme_class
 from robustgame.runner.environment import environment_info
 from robustgame.runner.phases.evaluate import condition_names
 from robustgame.runner.rundir import RunDir
@@ -30,9 +30,9 @@ def forecaster_file(exp: Experiment, state_dict: dict, scheme: str) -> dict[str,
             "state_dict": state_dict}
 
 
-def _selection(state: dict) -> dict[str, Any]:
+def _selection(state: dict, schemes: list[str]) -> dict[str, Any]:
     logs = state["logs"]
-    return {s: logs[f"{s}_selection"] for s in ROBUST_SCHEMES if logs.get(f"{s}_selection")}
+    return {s: logs[f"{s}_selection"] for s in schemes if logs.get(f"{s}_selection")}
 
 
 def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str, Any]:
@@ -45,11 +45,12 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     schemes = {s: {c: stats.summarize(ev[s][c], method, **kw) for c in conds} for s in cfg.schemes.run}
     timing = {k: float(v) for k, v in state["timing"].items()}
     timing["total"] = float(sum(timing.values()))
-    extra = {"selection": _selection(state), "environment": environment_info()}
+    roles = {s: scheme_class(s).role for s in cfg.schemes.run}
+    extra = {"selection": _selection(state, cfg.schemes.run), "environment": environment_info()}
     if state.get("equilibrium_pgd") is not None:
         extra["equilibrium_pgd"] = state["equilibrium_pgd"]
     results = report.build_results(cfg.to_dict(), schemes, dict(state["equilibrium"] or {}), timing,
-                                   cfg.evaluation.alternative, **extra)
+                                   cfg.evaluation.alternative, roles, **extra)
     for s in cfg.schemes.run:
         _save_model(rd, s, forecaster_file(exp, state["models"][s], s))
     rd.write_json(rd.RESULTS, results)
@@ -58,7 +59,7 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     _plot_trajectories(rd, exp, state)
     logs = state["logs"]
     mse = {"pretrain": logs.get("pretrain", {}).get("loss", [])}
-    for s in (*BASELINES, "oracle"):
+    for s in cfg.schemes.run:  # the MSE fine-tuned schemes
         if f"finetune_{s}" in logs:
             mse[s] = logs[f"finetune_{s}"]["loss"]
     game_log = logs.get("robust") or logs.get("robust_pgd") or {}
@@ -84,7 +85,9 @@ def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict) -> None:
     td = base[idx]
     x0, future = td.get(keys.X0), td.get(keys.FUTURE)
     fc, costs = {}, {}
-    shown = [s for s in ("original", "random", "robust", "robust_pgd", "robust_pgd_added", "data_added") if s in cfg.schemes.run]
+    builtin = ("original", "random", "robust", "robust_pgd", "robust_pgd_added", "data_added")
+    shown = [s for s in builtin if s in cfg.schemes.run]  # the oracle's forecasts would crowd the figure
+    shown += [s for s in cfg.schemes.run if s not in builtin and scheme_class(s).role != "reference"]
     with torch.no_grad():
         for s in shown:
             f = exp.forecaster(state["models"][s], eval_mode=True)

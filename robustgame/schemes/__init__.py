@@ -1,0 +1,14 @@
+"""Training schemes: how each compared forecaster is trained, registered by name (kind ``"scheme"``).
+
+Built in (SPEC §4, §6): the baselines ``original``, ``data_added`` and ``random`` (MSE
+fine-tuning on their own training sets), the robust schemes ``robust`` (the paper's game),
+``robust_pgd`` and ``robust_pgd_added`` (the per-sample inner maximisation), and the
+``oracle`` reference (trained on the shifted distribution). A new one subclasses
+:class:`SchemeBase` (or :class:`~robustgame.schemes.finetuned.FinetunedScheme` for a baseline
+on its own data) and registers with ``@register("scheme", name)``; ``schemes.run`` then names it,
+and the runner trains, evaluates and compares it like the built-in ones (by its ``role``).
+"""
+
+from robustgame.schemes.base import ROLES, SchemeBase
+
+__all__ = ["ROLES", "SchemeBase"]
