@@ -108,15 +108,16 @@ def _per_sample(r: Mapping[str, Any], scheme: str, c: str) -> list[float] | None
 
 def _robust_vs_baselines(robust: str, baselines: list[str], table, res, conds, alpha: float, alternative: str
                          ) -> dict[str, Any]:
-    imp, imp_seed, share, across, pooled = {}, {}, {}, {}, {}
+    imp, imp_seed, p_seed, share, across, pooled = {}, {}, {}, {}, {}, {}
     floor = min_attainable_p(len(res), alternative)
     for b in baselines:
-        imp[b], imp_seed[b], share[b], across[b], pooled[b] = {}, {}, {}, {}, {}
+        imp[b], imp_seed[b], p_seed[b], share[b], across[b], pooled[b] = {}, {}, {}, {}, {}, {}
         for c in conds:
             rm, bm = table[robust][c]["per_seed"], table[b][c]["per_seed"]
             imp[b][c] = _finite_or_none(stats.improvement_pct(table[robust][c]["mean"], table[b][c]["mean"]))
             imp_seed[b][c] = [_finite_or_none(stats.improvement_pct(r, q)) for r, q in zip(rm, bm)]
             pvals = [_run_p(r, robust, b, c) for r in res]
+            p_seed[b][c] = [_finite_or_none(p) for p in pvals]
             wins = [bool(r_ < q_ and p is not None and p < alpha) for r_, q_, p in zip(rm, bm, pvals)]
             share[b][c] = {"share": sum(wins) / len(wins), "count": int(sum(wins)), "n": len(wins)}
             p = stats.wilcoxon_p(rm, bm, alternative) if len(res) >= 2 else None
@@ -127,7 +128,8 @@ def _robust_vs_baselines(robust: str, baselines: list[str], table, res, conds, a
                 pooled[b][c] = stats.stratified_wilcoxon_p(strata, alternative)
             else:  # a run without per-sample costs (or unpaired ones): no pooled test
                 pooled[b][c] = None
-    return {"improvement_pct": imp, "improvement_pct_per_seed": imp_seed, "significant_share": share,
+    return {"improvement_pct": imp, "improvement_pct_per_seed": imp_seed, "wilcoxon_p_per_seed": p_seed,
+            "significant_share": share,
             "across_seeds": across, "pooled_over_seeds": pooled}
 
 
@@ -256,6 +258,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                 cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]"
                          for c in conds]
                 lines.append(f"| {_label(p['values'])} | {label(s)} | " + " | ".join(cells) + " |")
+        lines += _per_seed_lines(pts, conds, a, label, CONDITION_LABELS)
         nash = [(p, p["local_nash"]) for p in pts if p["local_nash"]["n"]]
         if nash:
             lines += ["", "Equilibrium check (runs whose final Robust parameters pass as a local Nash point): "
@@ -267,6 +270,29 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         lines += ["", "Not finished (start the same sweep again to run them): "
                   + ", ".join(f"{m['point']}/seed{m['seed']}" for m in summary["missing"])]
     return "\n".join(lines) + "\n"
+
+
+def _per_seed_lines(pts, conds, alpha: float, label, condition_labels) -> list[str]:
+    """Per grid point, robust scheme and baseline: every seed's improvement and its run's own
+    paired Wilcoxon p, bold where the robust scheme's mean is lower and p < ``alpha``."""
+    lines = ["", "### Per seed", "",
+             f"Each cell: the run's improvement of the mean and its paired Wilcoxon p over test examples; bold: "
+             f"lower mean and p < {alpha}."]
+    for p in pts:
+        for r, q in (p.get("robust_schemes") or {}).items():
+            for b, by_cond in q.get("wilcoxon_p_per_seed", {}).items():
+                lines += ["", f"{label(r)} vs {label(b)}" + (f", {_label(p['values'])}" if p["values"] else "") + ":", "",
+                          "| seed | " + " | ".join(condition_labels.get(c, c) for c in conds) + " |",
+                          "|---" + "|---" * len(conds) + "|"]
+                for k, seed in enumerate(p["seeds"]):
+                    cells = []
+                    for c in conds:
+                        imp, pv = q["improvement_pct_per_seed"][b][c][k], by_cond[c][k]
+                        text = f"{_fmt(imp)} % ({_fmt_p(pv)})"
+                        win = imp is not None and imp > 0 and pv is not None and pv < alpha
+                        cells.append(f"**{text}**" if win else text)
+                    lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str = "random",

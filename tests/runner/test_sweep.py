@@ -27,7 +27,7 @@ from robustgame.runner.sweep import (  # noqa: E402
     ERROR_FILE, execute_run, parse_grid, parse_seeds, plan_sweep, plan_sweeps, run_state, run_sweep,
 )
 from robustgame.runner.stats import stratified_wilcoxon_p  # noqa: E402
-from robustgame.runner.sweep_summary import min_attainable_p, summarize  # noqa: E402
+from robustgame.runner.sweep_summary import _fmt, _fmt_p, _label, min_attainable_p, summarize  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "arima_quick.yaml"
 # the runner tests' tiny ARIMA set-up, without the equilibrium check and the real series (seconds per run)
@@ -155,6 +155,8 @@ def _check_summary(summary, plan, alpha):
                 rm = np.array([runs[k]["schemes"]["robust"][c]["mean"] for k in seeds])
                 bm = np.array([runs[k]["schemes"][b][c]["mean"] for k in seeds])
                 assert p["improvement_pct"][b][c] == pytest.approx(100 * (bm.mean() - rm.mean()) / abs(bm.mean()))
+                assert p["wilcoxon_p_per_seed"][b][c] == [runs[k]["wilcoxon_p"][b][c] for k in seeds]
+                assert p["improvement_pct_per_seed"][b][c] == pytest.approx((100 * (bm - rm) / np.abs(bm)).tolist())
                 wins = sum(bool(rm[i] < bm[i] and runs[k]["wilcoxon_p"][b][c] < alpha) for i, k in enumerate(seeds))
                 assert p["significant_share"][b][c] == {"share": wins / 2, "count": wins, "n": 2}
                 ac = p["across_seeds"][b][c]
@@ -174,6 +176,16 @@ def test_the_summary_matches_the_runs_results(swept):
     assert (plan.out / "sensitivity.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (plan.out / "summary.md").read_text()
     assert "Rests on 4 of 4 runs" in md and "underpowered" in md
+    # the per-seed tables: one row per seed with the run's own improvement and p, bold where it wins
+    by_point = _results(plan)
+    point = summary["points"][0]
+    res = by_point[point["point"]][1]
+    imp, pv = point["improvement_pct_per_seed"]["random"]["ood"][1], res["wilcoxon_p"]["random"]["ood"]
+    block = md.split(f"Robust vs Random, {_label(point['values'])}:")[1].split("\n\n")[1]
+    row = next(line for line in block.splitlines() if line.startswith("| 1 |"))
+    cell = row.split(" | ")[1 + list(point["schemes"]["robust"]).index("ood")].strip(" |")
+    assert cell.strip("*") == f"{_fmt(imp)} % ({_fmt_p(pv)})"
+    assert cell.startswith("**") == (imp > 0 and pv < 0.05)
 
 
 @pytest.mark.parametrize("alpha", [0.5, 1.0])
