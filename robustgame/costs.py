@@ -24,7 +24,7 @@ from robustgame import keys
 from robustgame._validation import read_input
 from robustgame.adversaries.per_sample import PerSampleAdversary
 from robustgame.controllers.base import ControllerBase
-from robustgame.controllers.problem import MPCProblem, prediction_matrices
+from robustgame.controllers.problem import MPCProblem
 from robustgame.errors import InvalidInputError, ShapeError
 
 __all__ = ["control_cost", "GameCost"]
@@ -35,70 +35,15 @@ def control_cost(problem: MPCProblem | ControllerBase, u: Tensor, x0: Tensor, fu
     problem's linear dynamics (the true future ``[N, F, q]`` as exogenous input) and score
     stage + terminal tracking of the true future plus control effort.
 
-    The numbers of :meth:`MPCProblem.control_cost` (a loop over time steps), computed in
-    condensed form: the tracking errors of all steps are linear in (x0, u, s_F), so they are three
-    matrix products with matrices built once per problem (:func:`_condensed`), and the weights
-    are one more (or an elementwise product where Q, Qf and R are diagonal). It is the game's
-    inner-loop cost, evaluated on every pass of 𝒥; the loop's 2F small products and their
-    backward dominated 𝒥 outside the controller. Sums run in another order, so float32 values
-    differ from the loop's at rounding level (tests/test_costs.py bounds the difference).
-    Given a controller whose class defines its own ``control_cost``, that is used instead.
+    :meth:`MPCProblem.control_cost <robustgame.controllers.problem.MPCProblem.control_cost>` (the
+    condensed form), of the problem itself or of a controller's ``problem``; given a controller
+    whose class defines its own ``control_cost``, that is used instead.
     """
     if isinstance(problem, ControllerBase):
         if type(problem).control_cost is not ControllerBase.control_cost:  # a controller's own J^C
             return problem.control_cost(u, x0, future)
         problem = problem.problem
-    mats = _condensed(problem, u.dtype, u.device)
-    N = u.shape[0]
-    u_flat, r_flat = u.reshape(N, -1), future.reshape(N, -1)
-    err = x0 @ mats.from_x0 + u_flat @ mats.from_u  # [N, F·q]: C x_t − r_t, t = 1..F, step-major
-    err = err - r_flat if mats.from_r is None else err + r_flat @ mats.from_r
-    return _quadratic(err, mats.track) + _quadratic(u_flat, mats.effort)
-
-
-@dataclass(frozen=True)
-class _Condensed:
-    """The matrices of :func:`control_cost` for one problem, dtype and device (row-vector form).
-
-    ``err = x0 @ from_x0 + U @ from_u + Rf @ from_r`` ``[N, F·q]`` (``from_r = None``: E = 0, so
-    ``err = ... − Rf``); ``track [F·q, F·q]`` = blockdiag(Q, .., Q, Qf), ``effort [F·m, F·m]`` =
-    blockdiag(R, .., R), each stored as its diagonal ``[F·q]`` / ``[F·m]`` where it is diagonal.
-    """
-
-    from_x0: Tensor  # [n, F·q]
-    from_u: Tensor  # [F·m, F·q]
-    from_r: Tensor | None  # [F·q, F·q]
-    track: Tensor
-    effort: Tensor
-
-
-def _quadratic(v: Tensor, W: Tensor) -> Tensor:
-    """Per-row vᵀ W v ``[N]`` for v ``[N, d]``; W ``[d, d]``, or its diagonal ``[d]``."""
-    return (v * v * W).sum(1) if W.ndim == 1 else ((v @ W) * v).sum(1)
-
-
-def _condensed(problem: MPCProblem, dtype: torch.dtype, device: torch.device) -> _Condensed:
-    """:class:`_Condensed` for ``problem``, built in float64 once and kept on the problem
-    (:meth:`MPCProblem.derived`: an in-place edit of a matrix rebuilds it)."""
-    fields = (problem.A, problem.B, problem.C, problem.E, problem.Q, problem.Qf, problem.R)
-
-    def build() -> _Condensed:
-        A, B, C, E, Q, Qf, R = (M.detach().to(torch.float64) for M in fields)
-        F = problem.horizon
-        Phi, Gamma, Psi = prediction_matrices(A, B, E, F)  # x = Φ x0 + Γ U + Ψ Rf, [F·n, ·]
-        Cb = torch.block_diag(*[C] * F)  # [F·q, F·n]
-        track = torch.block_diag(*([Q] * (F - 1) + [Qf]))
-        effort = torch.block_diag(*[R] * F)
-
-        def weights(W: Tensor) -> Tensor:
-            return torch.diagonal(W).clone() if torch.equal(W, torch.diag(torch.diagonal(W))) else W
-
-        from_r = None if not bool(E.any()) else (Cb @ Psi - torch.eye(Cb.shape[0], dtype=torch.float64)).T
-        mats = _Condensed((Cb @ Phi).T, (Cb @ Gamma).T, from_r, weights(track), weights(effort))
-        return _Condensed(*(None if M is None else M.to(dtype=dtype, device=device).contiguous()
-                            for M in (getattr(mats, f.name) for f in dataclasses.fields(mats))))
-
-    return problem.derived("condensed", fields, dtype, device, build, extra=(problem.horizon,))
+    return problem.control_cost(u, x0, future)
 
 
 def _weighted_sq_norm(diff: Tensor, scale: Tensor | None) -> Tensor:

@@ -143,8 +143,8 @@ PROBLEMS = {
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("name", sorted(PROBLEMS))
 def test_control_cost_matches_the_problems_loop_in_value_and_gradient(name: str, dtype) -> None:
-    # costs.control_cost computes J^C in condensed form (matrix products built once per problem);
-    # MPCProblem.control_cost is the plain loop over time steps. They differ only by rounding.
+    # control_cost computes J^C in condensed form (matrix products built once per problem);
+    # p.cost(p.rollout(...)) is the plain loop over time steps. They differ only by rounding.
     p = MPCProblem.create(**PROBLEMS[name])
     g = torch.Generator().manual_seed(0)
     N = 300
@@ -153,7 +153,7 @@ def test_control_cost_matches_the_problems_loop_in_value_and_gradient(name: str,
     future = (3 * torch.randn(N, p.horizon, p.q, generator=g, dtype=dtype)).requires_grad_(True)
     w = torch.randn(N, generator=g, dtype=dtype)
     results = []
-    for cost in (p.control_cost(u, x0, future), control_cost(p, u, x0, future)):
+    for cost in (p.cost(p.rollout(x0, u, future), u, future), control_cost(p, u, x0, future)):
         grads = torch.autograd.grad((w * cost).sum(), [u, x0, future])
         results.append((cost, *grads))
     tol = 2e-6 if dtype == torch.float32 else 1e-13  # relative to the largest entry
@@ -161,6 +161,30 @@ def test_control_cost_matches_the_problems_loop_in_value_and_gradient(name: str,
         assert ref.dtype == fast.dtype == dtype
         err = ((ref - fast).abs().max() / ref.abs().max()).item()
         assert err < tol, f"{what}: relative difference {err:.2e}"
+
+
+DENSE_C_E_QF = dict(A=[[0.9, 0.2, 0], [-0.1, 0.8, 0.3], [0, 0.1, 1.1]], B=[[1, 0], [0, 1], [0.5, -0.5]],
+                    C=[[1, 0.3, 0], [0, -0.5, 1]], E=[[0.3, 0], [0, -0.2], [0.1, 0.4]],
+                    Q=[[2, 0.5], [0.5, 1]], Qf=[[5, -1], [-1, 3]], R=[[0.5, 0.1], [0.1, 0.3]], horizon=6)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("fields", [PROBLEMS["scalar_with_E_C_Qf"], DENSE_C_E_QF], ids=["diagonal", "dense"])
+def test_costs_control_cost_is_the_problems_own(fields, dtype) -> None:
+    # robustgame.costs.control_cost only delegates: bit-identical to MPCProblem.control_cost,
+    # given the problem or a controller holding it, in value and gradient
+    p = MPCProblem.create(**fields)
+    ctrl = _ClosedFormLQ(p)
+    g = torch.Generator().manual_seed(2)
+    u = torch.randn(40, p.horizon, p.m, generator=g, dtype=dtype).requires_grad_(True)
+    x0 = torch.randn(40, p.n, generator=g, dtype=dtype)
+    future = torch.randn(40, p.horizon, p.q, generator=g, dtype=dtype)
+    own = p.control_cost(u, x0, future)
+    (own_grad,) = torch.autograd.grad(own.sum(), u)
+    for of in (p, ctrl):
+        got = control_cost(of, u, x0, future)
+        (got_grad,) = torch.autograd.grad(got.sum(), u)
+        assert torch.equal(got, own) and torch.equal(got_grad, own_grad)
 
 
 def test_the_condensed_matrices_follow_an_in_place_edit_of_the_problem() -> None:
@@ -174,7 +198,7 @@ def test_the_condensed_matrices_follow_an_in_place_edit_of_the_problem() -> None
     p.R[0, 1] = p.R[1, 0] = 0.2
     after = control_cost(p, u, x0, future)
     assert not torch.allclose(before, after)
-    torch.testing.assert_close(after, p.control_cost(u, x0, future), rtol=2e-6, atol=0)
+    torch.testing.assert_close(after, p.cost(p.rollout(x0, u, future), u, future), rtol=2e-6, atol=0)
 
 
 def test_every_term_of_the_game_cost_by_hand() -> None:

@@ -166,7 +166,9 @@ class ControllerBase(TensorDictModuleBase):
         return tensordict
 
     def control_cost(self, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
-        """J^C(u; x0, s_F) ``[N]`` under this controller's problem (see :class:`MPCProblem`)."""
+        """J^C(u; x0, s_F) ``[N]`` under this controller's problem (:meth:`MPCProblem.control_cost`).
+
+        A subclass may override it; :func:`robustgame.costs.control_cost` then uses the override."""
         return self.problem.control_cost(u, x0, future)
 
     def extra_repr(self) -> str:

@@ -19,12 +19,15 @@ whose state bounds cannot be met is an :class:`~robustgame.errors.InfeasibleProb
 instead (same solution whenever the hard problem is feasible and the penalty is large
 enough), for training against adversarial forecasts that can make hard bounds infeasible.
 
-The same rollout and cost score a plan against the *truth* (J^C in SPEC §1): the plan u is
-rolled out from x0 with the true future as the exogenous input and tracked against it.
+The same cost scores a plan against the *truth* (J^C in SPEC §1, :meth:`MPCProblem.control_cost`):
+the plan u is rolled out from x0 with the true future as the exogenous input and tracked
+against it. ``control_cost`` computes it in condensed form; ``cost(rollout(x0, u, future), u,
+future)`` is the plain loop over time steps it is tested against.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -287,8 +290,8 @@ class MPCProblem:
         """States ``[N, T+1, n]`` reached from x0 ``[N, n]`` with controls u ``[N, T, m]``.
 
         ``exogenous`` ``[N, T, q]`` enters through E (``exogenous[:, t]`` is r_{t+1}). The plain
-        loop over time steps, kept as the reference that the game's condensed
-        :func:`robustgame.costs.control_cost` is tested against.
+        loop over time steps: with :meth:`cost`, the reference that the condensed
+        :meth:`control_cost` is tested against.
         """
         A, B, E = (M.to(u) for M in (self.A, self.B, self.E))
         xs = [x0]
@@ -301,7 +304,11 @@ class MPCProblem:
         return torch.stack(xs, dim=1)
 
     def cost(self, x: Tensor, u: Tensor, reference: Tensor) -> Tensor:
-        """Per-sample tracking cost ``[N]`` of states ``[N, F+1, n]`` and controls ``[N, F, m]``."""
+        """Per-sample tracking cost ``[N]`` of states ``[N, F+1, n]`` and controls ``[N, F, m]``.
+
+        ``cost(rollout(x0, u, future), u, future)`` is J^C step by step: the reference that the
+        condensed :meth:`control_cost` is tested against.
+        """
         C, Q, Qf, R = (M.to(u) for M in (self.C, self.Q, self.Qf, self.R))
         err = x[:, 1:] @ C.T - reference  # [N, F, q]; err[:, t-1] = C x_t − r_t
         stage = torch.einsum("nti,ij,ntj->n", err[:, :-1], Q, err[:, :-1])
@@ -310,8 +317,69 @@ class MPCProblem:
         return stage + terminal + effort
 
     def control_cost(self, u: Tensor, x0: Tensor, future: Tensor) -> Tensor:
-        """J^C(u; x0, s_F) ``[N]``: roll u out against the true future and score it."""
-        return self.cost(self.rollout(x0, u, future), u, future)
+        """J^C(u; x0, s_F) ``[N]``: the plan u ``[N, F, m]`` rolled out from x0 ``[N, n]`` (the true
+        future ``[N, F, q]`` as exogenous input), scored on stage + terminal tracking of the true
+        future plus control effort.
+
+        The numbers of ``cost(rollout(x0, u, future), u, future)``, computed in condensed form:
+        the tracking errors of all steps are linear in (x0, u, s_F), so they are three matrix
+        products with matrices built once per problem (:meth:`_cost_matrices`), and the weights
+        are one more (or an elementwise product where Q, Qf and R are diagonal). It is the game's
+        inner-loop cost, evaluated on every pass of 𝒥; the loop's 2F small products and their
+        backward dominated 𝒥 outside the controller. Sums run in another order, so float32 values
+        differ from the loop's at rounding level (tests/test_costs.py bounds the difference).
+        """
+        mats = self._cost_matrices(u.dtype, u.device)
+        N = u.shape[0]
+        u_flat, r_flat = u.reshape(N, -1), future.reshape(N, -1)
+        err = x0 @ mats.from_x0 + u_flat @ mats.from_u  # [N, F·q]: C x_t − r_t, t = 1..F, step-major
+        err = err - r_flat if mats.from_r is None else err + r_flat @ mats.from_r
+        return _quadratic(err, mats.track) + _quadratic(u_flat, mats.effort)
+
+    def _cost_matrices(self, dtype: torch.dtype, device: torch.device | str) -> _CostMatrices:
+        """:class:`_CostMatrices` of this problem, built in float64 once and kept on the problem
+        (:meth:`derived`: an in-place edit of a matrix rebuilds it)."""
+        fields = (self.A, self.B, self.C, self.E, self.Q, self.Qf, self.R)
+
+        def build() -> _CostMatrices:
+            A, B, C, E, Q, Qf, R = (M.detach().to(torch.float64) for M in fields)
+            F = self.horizon
+            Phi, Gamma, Psi = prediction_matrices(A, B, E, F)  # x = Φ x0 + Γ U + Ψ Rf, [F·n, ·]
+            Cb = torch.block_diag(*[C] * F)  # [F·q, F·n]
+            track = torch.block_diag(*([Q] * (F - 1) + [Qf]))
+            effort = torch.block_diag(*[R] * F)
+
+            def weights(W: Tensor) -> Tensor:
+                return torch.diagonal(W).clone() if torch.equal(W, torch.diag(torch.diagonal(W))) else W
+
+            from_r = None if not bool(E.any()) else (Cb @ Psi - torch.eye(Cb.shape[0], dtype=torch.float64)).T
+            mats = _CostMatrices((Cb @ Phi).T, (Cb @ Gamma).T, from_r, weights(track), weights(effort))
+            return _CostMatrices(*(None if M is None else M.to(dtype=dtype, device=device).contiguous()
+                                   for M in (getattr(mats, f.name) for f in dataclasses.fields(mats))))
+
+        return self.derived("cost_matrices", fields, dtype, device, build, extra=(self.horizon,))
+
+
+@dataclass(frozen=True)
+class _CostMatrices:
+    """The matrices of :meth:`MPCProblem.control_cost` for one problem, dtype and device
+    (row-vector form).
+
+    ``err = x0 @ from_x0 + U @ from_u + Rf @ from_r`` ``[N, F·q]`` (``from_r = None``: E = 0, so
+    ``err = ... − Rf``); ``track [F·q, F·q]`` = blockdiag(Q, .., Q, Qf), ``effort [F·m, F·m]`` =
+    blockdiag(R, .., R), each stored as its diagonal ``[F·q]`` / ``[F·m]`` where it is diagonal.
+    """
+
+    from_x0: Tensor  # [n, F·q]
+    from_u: Tensor  # [F·m, F·q]
+    from_r: Tensor | None  # [F·q, F·q]
+    track: Tensor
+    effort: Tensor
+
+
+def _quadratic(v: Tensor, W: Tensor) -> Tensor:
+    """Per-row vᵀ W v ``[N]`` for v ``[N, d]``; W ``[d, d]``, or its diagonal ``[d]``."""
+    return (v * v * W).sum(1) if W.ndim == 1 else ((v @ W) * v).sum(1)
 
 
 def prediction_matrices(A: Tensor, B: Tensor, E: Tensor, F: int) -> tuple[Tensor, Tensor, Tensor]:
