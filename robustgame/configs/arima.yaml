@@ -76,8 +76,12 @@ game:
   scale_by_std: true     # norms of J in units of the training data's std
 
 pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
-  iterations: 500          # forecaster Adam steps from the pre-trained forecaster
-  lr: 1.0e-3
+  # iterations and lr were chosen on the validation score alone (clean + 10-step attack on the
+  # selection split), over development seeds 10-12 that no reported run uses: of lr 1e-3/2e-3/4e-3
+  # x 500/1000 iterations (and a cosine schedule), lr 2e-3 for 1000 scored best, 0.2681 against
+  # 0.2856 for the earlier 1e-3 for 500, whose validation score was still falling (docs/reproduction.md)
+  iterations: 1000         # forecaster Adam steps from the pre-trained forecaster (early stopping may end it sooner)
+  lr: 2.0e-3
   steps: 7               # K projected sign-gradient ascent steps on J per outer step, random start
   step_size: null        # 2.5 * bound / K (Madry et al.)
   restarts: 1

@@ -77,8 +77,11 @@ game:
   scale_by_std: true     # norms of J in units of the training data's std
 
 pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
-  iterations: 300          # forecaster Adam steps from the pre-trained forecaster
-  lr: 1.0e-3
+  # iterations and lr were chosen on the validation score alone over development seeds 10-12 that
+  # no reported run uses: of lr 1e-3/2e-3/4e-3 x 300/600 iterations, lr 2e-3 for 600 scored best
+  # (0.2557 against 0.2704 for the earlier 1e-3 for 300, whose score was still falling)
+  iterations: 600          # forecaster Adam steps from the pre-trained forecaster (early stopping may end it sooner)
+  lr: 2.0e-3
   steps: 7               # K projected sign-gradient ascent steps on J per outer step, random start
   step_size: null        # 2.5 * bound / K (Madry et al.)
   restarts: 1

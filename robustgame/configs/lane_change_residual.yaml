@@ -88,7 +88,10 @@ game:
   scale_by_std: true     # norms of J in units of the training data's per-channel std
 
 pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
-  iterations: 700          # forecaster Adam steps from the pre-trained forecaster
+  # 1400 rather than 700, chosen on the validation score alone over development seeds 10-12:
+  # robust_pgd_added's best iterate scored 3.6 % better (it was still improving at 700), and
+  # robust_pgd stops early either way (its score 0.2 % better)
+  iterations: 1400         # forecaster Adam steps from the pre-trained forecaster (early stopping may end it sooner)
   lr: 1.0e-3
   steps: 7               # K projected sign-gradient ascent steps on J per outer step, random start
   step_size: null        # 2.5 * bound / K (Madry et al.)
