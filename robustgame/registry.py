@@ -274,7 +274,8 @@ def register(
     """Register a class or factory as the component ``name`` of ``kind``.
 
     Args:
-        kind: ``"dataset"``, ``"forecaster"``, ``"adversary"``, ``"controller"``, ``"solver"`` or ``"prior"``.
+        kind: one of :data:`KINDS`: ``"dataset"``, ``"forecaster"``, ``"adversary"``, ``"controller"``,
+            ``"solver"``, ``"prior"`` or ``"scheme"``.
         name: the name configurations use.
         defaults: keyword arguments used unless :func:`make` is given others.
         override: replace an existing registration instead of raising.

@@ -187,6 +187,24 @@ def test_costs_control_cost_is_the_problems_own(fields, dtype) -> None:
         assert torch.equal(got, own) and torch.equal(got_grad, own_grad)
 
 
+class _ScaledCost(_ClosedFormLQ):
+    """A controller with a J^C of its own: twice the problem's."""
+
+    def control_cost(self, u, x0, future):
+        return 2.0 * self.problem.control_cost(u, x0, future)
+
+
+def test_a_controller_with_its_own_control_cost_is_scored_by_it() -> None:
+    # GameCost's J^C goes through costs.control_cost: a controller's own definition wins over the problem's
+    p = MPCProblem.create(**PROBLEMS["double_integrator"])
+    g = torch.Generator().manual_seed(3)
+    u, x0 = torch.randn(6, p.horizon, p.m, generator=g), torch.randn(6, p.n, generator=g)
+    future = torch.randn(6, p.horizon, p.q, generator=g)
+    loop = p.cost(p.rollout(x0, u, future), u, future)
+    torch.testing.assert_close(control_cost(_ScaledCost(p), u, x0, future), 2.0 * loop, rtol=2e-6, atol=0)
+    torch.testing.assert_close(control_cost(_ClosedFormLQ(p), u, x0, future), loop, rtol=2e-6, atol=0)
+
+
 def test_the_condensed_matrices_follow_an_in_place_edit_of_the_problem() -> None:
     # the matrices are cached on the problem; editing a matrix in place must rebuild them
     p = MPCProblem.create(**PROBLEMS["double_integrator"])

@@ -361,8 +361,8 @@ def needed_splits(cfg: ExperimentConfig) -> tuple[str, ...]:
     need = ["train", "test"]
     if "ood" in cfg.conditions:
         need.append("ood")
-    for s in cfg.schemes.run:  # e.g. Data Added's fresh draws, the "extra" split
-        from robustgame.runner.schemes import scheme_class
+    from robustgame.runner.schemes import scheme_class  # the schemes' module imports this one
 
+    for s in cfg.schemes.run:  # e.g. Data Added's fresh draws, the "extra" split
         need += [split for split in scheme_class(s).splits if split not in need]
     return tuple(need)

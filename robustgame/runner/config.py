@@ -169,6 +169,8 @@ def _check_device(device: str) -> None:
 
 def _check_semantics(cfg: ExperimentConfig) -> None:
     _check_device(cfg.device)
+    from robustgame.runner.schemes import RESERVED_NAMES, scheme_class
+
     registered = REGISTRY.available("scheme")
     for s in cfg.schemes.run:
         if s not in registered:
@@ -176,6 +178,13 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
             raise ConfigError(f"schemes.run: unknown scheme {s!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
                               + f"; schemes: {registered} (a scheme of your own registers with "
                               f"@robustgame.register('scheme', name))")
+        if s in RESERVED_NAMES:
+            raise ConfigError(f"schemes.run: {s!r} is the name of one of the run's own phases or models "
+                              f"{RESERVED_NAMES}; register the scheme under another name")
+        scheme_class(s)  # a SchemeBase with a valid role and stage
+    if len(set(cfg.schemes.run)) != len(cfg.schemes.run):
+        twice = sorted({s for s in cfg.schemes.run if cfg.schemes.run.count(s) > 1})
+        raise ConfigError(f"schemes.run names {twice} more than once; list each scheme once")
     for s, options in cfg.schemes.options.items():
         if s not in cfg.schemes.run:
             raise ConfigError(f"schemes.options has options for {s!r}, which is not in schemes.run {cfg.schemes.run}")
@@ -190,7 +199,7 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
     if "oracle" in cfg.schemes.run and cfg.schemes.oracle is None:
         raise ConfigError("schemes.run has 'oracle' but schemes.oracle names no training set; set e.g. "
                           "schemes.oracle: {split: ood, dataset: {seed: 1000}} (a draw of the shifted distribution)")
-    pgd_schemes = [s for s in cfg.schemes.run if REGISTRY.spec("scheme", s).factory.needs_bound]
+    pgd_schemes = [s for s in cfg.schemes.run if scheme_class(s).needs_bound]
     pgd_names = f"the {' and '.join(map(repr, pgd_schemes))} scheme{'s' if len(pgd_schemes) > 1 else ''}"
     needs_box = [n for n, on in ((pgd_names, bool(pgd_schemes)),
                                  ("the 'attack' condition", "attack" in cfg.evaluation.conditions)) if on]

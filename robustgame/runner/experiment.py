@@ -76,7 +76,28 @@ def phases_for(cfg: ExperimentConfig) -> list:
     order = {s.name: (s.stage, builtin.get(s.name, len(builtin)) if s.stage > 0 else 0, k)
              for k, s in enumerate(schemes)}
     schemes.sort(key=lambda s: order[s.name])
-    return [Pretrain(), *(_SchemePhase(s) for s in schemes), Evaluate(), Equilibrium()]
+    phases = [Pretrain(), *(_SchemePhase(s) for s in schemes), Evaluate(), Equilibrium()]
+    _check_order(schemes, phases)
+    return phases
+
+
+def _check_order(schemes: list, phases: list) -> None:
+    """Every scheme's ``requires`` runs before it, and no two phases share a name (a finished
+    phase is recognised by its name, so a second one of that name would be skipped)."""
+    seen: list[str] = []
+    for s in schemes:
+        for r in s.requires:
+            if r not in [t.name for t in schemes]:
+                raise ConfigError(f"scheme {s.name!r} reads the model of {r!r}, which is not in schemes.run; add it")
+            if r not in seen:
+                raise ConfigError(f"scheme {s.name!r} (stage {s.stage}) reads the model of {r!r}, which runs after it; "
+                                  f"give {type(s).__name__} a later stage than {r!r}'s")
+        seen.append(s.name)
+    names = [p.name for p in phases]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f"two phases of this run are called {twice}: a scheme's phase_name must differ from every "
+                          f"other scheme's and from pretrain, evaluate and equilibrium")
 
 
 def _new_state(cfg: ExperimentConfig) -> dict[str, Any]:
@@ -151,6 +172,11 @@ def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict
     if late:
         raise ConfigError(f"cannot change {', '.join(late)} on resume: phase {done_phase(late[0])!r} is already done")
     cur = state.get("current")
+    if ("pgd.iterations" in changed and new.pgd.lr_schedule == "cosine" and cur is not None
+            and cur["phase"] in INNER_MAX_SCHEMES):
+        raise ConfigError(f"cannot change pgd.iterations while phase {cur['phase']!r} is running with "
+                          f"pgd.lr_schedule=cosine: the schedule is a function of step/iterations, so its learning "
+                          f"rate would jump; resume with pgd.iterations={saved.pgd.iterations}, or start a new run")
     limits = {"robust": new.game.iterations, **{s: new.pgd.iterations for s in INNER_MAX_SCHEMES}}
     if cur is not None and cur["phase"] in limits and int(cur["trainer"]["iteration"]) > limits[cur["phase"]]:
         key = "game.iterations" if cur["phase"] == "robust" else "pgd.iterations"

@@ -23,23 +23,11 @@ from matplotlib.ticker import NullLocator  # noqa: E402
 
 from robustgame.runner.checkpoint import atomic_path  # noqa: E402
 
-__all__ = ["SCHEME_STYLE", "CONDITION_LABELS", "scheme_styles", "cost_scale", "plot_costs", "plot_trajectories",
-           "plot_training"]
+__all__ = ["CONDITION_LABELS", "scheme_styles", "cost_scale", "plot_costs", "plot_trajectories", "plot_training"]
 
-#: Label and colour per scheme. The paper's four: Original blue, Data Added orange, Random
-#: green, Robust red; then ours, each a colour of its own.
-SCHEME_STYLE = {
-    "original": ("Original", "tab:blue"),
-    "data_added": ("Data Added", "tab:orange"),
-    "random": ("Random", "tab:green"),
-    "robust": ("Robust", "tab:red"),
-    "robust_pgd": ("Robust (PGD)", "tab:purple"),
-    "robust_pgd_added": ("Robust (PGD, added data)", "tab:pink"),
-    "oracle": ("Oracle", "black"),
-}
 CONDITION_LABELS = {"original": "Original", "ood": "OoD", "adversarial": "Synthetic Adversarial", "real": "Real series",
                     "attack": "Fresh attack", "closed_loop": "Closed loop", "closed_loop_ood": "Closed loop, OoD"}
-#: colours for schemes that SCHEME_STYLE does not know (plugins, new schemes), in order of appearance
+#: colours for schemes that declare none (or are not registered here), in order of appearance
 _SPARE_COLOURS = ("tab:brown", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
 
 
@@ -57,11 +45,11 @@ def _registered_style(name: str) -> tuple[str | None, str | None]:
 
 
 def scheme_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:
-    """``name -> (label, colour)`` for every scheme in ``names``: SCHEME_STYLE's where it has one,
-    else the registered scheme's ``label`` and ``color``, else the name as label and a colour no
-    other scheme in ``names`` uses."""
+    """``name -> (label, colour)`` for every scheme in ``names``: the registered scheme's
+    ``label`` and ``color`` (the paper's four: Original blue, Data Added orange, Random green,
+    Robust red), else the name as label and a colour no other scheme in ``names`` uses."""
     names = list(names)
-    styles = {n: SCHEME_STYLE.get(n) or _registered_style(n) for n in names}
+    styles = {n: _registered_style(n) for n in names}
     used = {c for _, c in styles.values() if c is not None}
     spare = iter([c for c in _SPARE_COLOURS if c not in used] + [f"C{i}" for i in range(10)])
     return {n: (label or n.replace("_", " ").capitalize(), colour or next(spare))

@@ -23,20 +23,12 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-from robustgame.runner.config import BASELINES, ROBUST_SCHEMES
 from robustgame.runner.plots import CONDITION_LABELS, scheme_styles
 from robustgame.runner import stats
 from robustgame.runner.rundir import RESULT_KEYS, RunDir, config_as_json
+from robustgame.runner.schemes import robust_order, scheme_roles
 
 __all__ = ["compare", "comparisons", "scheme_roles", "build_results", "format_table", "load_results", "RESULT_KEYS"]
-
-
-
-def scheme_roles(schemes: Mapping[str, Any], roles: Mapping[str, str] | None) -> dict[str, str]:
-    """Each scheme's role; without ``roles`` (an older results.json), the built-in schemes'."""
-    if roles is not None:
-        return dict(roles)
-    return {s: "baseline" if s in BASELINES else "robust" if s in ROBUST_SCHEMES else "reference" for s in schemes}
 
 
 def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
@@ -44,11 +36,11 @@ def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative:
             ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
     """Improvement % and paired Wilcoxon p-values (``robust`` first, so ``alternative="less"``
     means the robust scheme's costs are lower) of a robust scheme against each baseline run
-    (default: the first robust scheme, ``robust`` before ``robust_pgd``; empty if none ran).
-    ``roles`` gives each scheme's role (default: the built-in schemes')."""
+    (default: the first of :func:`~robustgame.runner.schemes.robust_order`, the built-in ones
+    first; empty if none ran). ``roles`` gives each scheme's role (default: the built-in schemes')."""
     role = scheme_roles(schemes, roles)
     if robust is None:
-        robust = next((r for r in (*ROBUST_SCHEMES, *schemes) if r in schemes and role.get(r) == "robust"), None)
+        robust = next(iter(robust_order(schemes, role)), None)
     imp: dict[str, dict[str, float]] = {}
     pv: dict[str, dict[str, float]] = {}
     if robust is None:
@@ -64,10 +56,11 @@ def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative:
 
 def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
                 roles: Mapping[str, str] | None = None) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
-    """Every robust scheme that ran against every baseline that ran (see :func:`compare`)."""
+    """Every robust scheme that ran against every baseline that ran (see :func:`compare`), in
+    :func:`~robustgame.runner.schemes.robust_order`: the first is the headline one."""
     role = scheme_roles(schemes, roles)
     out = {}
-    for r in [r for r in schemes if role.get(r) == "robust"]:
+    for r in robust_order(schemes, role):
         imp, pv = compare(schemes, alternative, r, role)
         out[r] = {b: {c: {"improvement_pct": imp[b][c], "wilcoxon_p": pv[b][c]} for c in imp[b]} for b in imp}
     return out
@@ -108,7 +101,7 @@ def build_results(config: dict[str, Any], schemes: dict, equilibrium: dict, timi
     built-in schemes'); ``extra`` entries (``equilibrium_pgd``, ``selection``, ``environment``)
     are added as given."""
     comps = comparisons(schemes, alternative, roles)
-    primary = comps[next(iter(comps))] if comps else {}  # the first robust scheme: robust, else robust_pgd
+    primary = comps[next(iter(comps))] if comps else {}  # the headline robust scheme (robust_order's first)
     imp = {b: {c: v["improvement_pct"] for c, v in row.items()} for b, row in primary.items()}
     pv = {b: {c: v["wilcoxon_p"] for c, v in row.items()} for b, row in primary.items()}
     out = {"config": config_as_json(config), "schemes": schemes, "roles": scheme_roles(schemes, roles),

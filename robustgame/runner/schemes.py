@@ -1,35 +1,68 @@
 """The runner's side of the training schemes (:mod:`robustgame.schemes`): making them from the
-configuration, their roles in the comparison, and what their training sets share.
-
-Every scheme but Original and Oracle trains on the original set plus ``n_added`` more rows:
-Data Added on fresh draws of the training distribution, Random on noisy copies of training
-histories, ``robust`` and ``robust_pgd`` on copies of the *same* training rows, which their
-adversary perturbs (flagged in ``adv_mask``), and ``robust_pgd_added`` on Data Added's fresh
-draws, which its adversary perturbs (robustness and more data together). Oracle trains on a set
-drawn from the shifted distribution (``schemes.oracle``), to measure how much headroom there is.
+configuration and checking them, their roles and order in the comparison, and the rows the
+schemes that add ``n_added`` examples share (Random copies them with noise, the robust schemes
+hand them to their adversary).
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Iterable
+from typing import TYPE_CHECKING, Iterable, Mapping
 
 import torch
 from tensordict import TensorDict
 
+from robustgame.errors import ConfigError
 from robustgame.registry import make, spec
-from robustgame.schemes.base import SchemeBase
+from robustgame.schemes.base import ROLES, SchemeBase
 
 if TYPE_CHECKING:
     from robustgame.runner.build import Experiment
     from robustgame.runner.config import ExperimentConfig
 
-__all__ = ["added_rows", "build_scheme", "n_added", "scheme_class", "scheme_training_set", "with_role"]
+__all__ = ["RESERVED_NAMES", "added_rows", "build_scheme", "n_added", "robust_order", "scheme_class", "scheme_roles",
+           "scheme_training_set"]
+
+#: Names no scheme may have: the run's own phases (``pretrain``, ``evaluate``, ``equilibrium``)
+#: and models (``pretrained``, every scheme's start; ``adversary``, the paper game's).
+RESERVED_NAMES: tuple[str, ...] = ("pretrain", "pretrained", "adversary", "evaluate", "equilibrium")
+
+#: The built-in robust schemes in the order the headline comparison prefers them.
+_BUILTIN_ROBUST: tuple[str, ...] = ("robust", "robust_pgd", "robust_pgd_added")
+_BUILTIN_BASELINES: tuple[str, ...] = ("original", "data_added", "random")
 
 
 def scheme_class(name: str) -> type[SchemeBase]:
-    """The class registered as scheme ``name`` (suggests close names if unknown)."""
-    return spec("scheme", name).factory
+    """The class registered as scheme ``name``, checked to be a usable :class:`SchemeBase`
+    (an unknown name suggests close ones)."""
+    cls = spec("scheme", name).factory
+    if not (isinstance(cls, type) and issubclass(cls, SchemeBase)):
+        raise ConfigError(f"scheme {name!r} is registered as {cls!r}, which is not a subclass of "
+                          f"robustgame.schemes.SchemeBase; register the class, not a factory function")
+    if cls.role not in ROLES:
+        raise ConfigError(f"scheme {name!r} has role {cls.role!r}; a scheme's role is one of {ROLES}")
+    if not isinstance(cls.stage, int) or isinstance(cls.stage, bool) or cls.stage < 0:
+        raise ConfigError(f"scheme {name!r} has stage {cls.stage!r}; a stage is an integer >= 0 (0: needs only the "
+                          f"pre-trained forecaster, 1: may read the stage-0 schemes' models)")
+    return cls
+
+
+def scheme_roles(schemes: Iterable[str], roles: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Each scheme's role, as ``roles`` (a results.json's) gives it; without ``roles`` (an older
+    results.json), the built-in schemes' (any other name counts as a reference)."""
+    if roles is not None:
+        return {s: roles.get(s, "reference") for s in schemes}
+    return {s: "baseline" if s in _BUILTIN_BASELINES else "robust" if s in _BUILTIN_ROBUST else "reference"
+            for s in schemes}
+
+
+def robust_order(schemes: Iterable[str], roles: Mapping[str, str]) -> list[str]:
+    """The robust schemes of ``schemes``: the built-in ones first (``robust``, ``robust_pgd``,
+    ``robust_pgd_added``), then the others in the order given. The first is the one a run's
+    headline comparison (``improvement_pct``) and a sweep's top-level numbers are about."""
+    names = list(schemes)
+    robust = [s for s in names if roles.get(s) == "robust"]
+    return [s for s in _BUILTIN_ROBUST if s in robust] + [s for s in robust if s not in _BUILTIN_ROBUST]
 
 
 def build_scheme(cfg: "ExperimentConfig", name: str) -> SchemeBase:
@@ -40,11 +73,6 @@ def build_scheme(cfg: "ExperimentConfig", name: str) -> SchemeBase:
                         f"subclass robustgame.schemes.SchemeBase")
     scheme.name = name
     return scheme
-
-
-def with_role(names: Iterable[str], role: str) -> list[str]:
-    """The schemes of ``names`` whose role is ``role`` (``baseline``, ``robust``, ``reference``), in order."""
-    return [n for n in names if scheme_class(n).role == role]
 
 
 def n_added(exp: "Experiment") -> int:

@@ -31,7 +31,7 @@ import numpy as np
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import TooFewSamplesWarning
 from robustgame.runner import stats
-from robustgame.runner.report import scheme_roles
+from robustgame.runner.schemes import robust_order, scheme_roles
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
@@ -83,9 +83,9 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
     roles = scheme_roles(table, res[0].get("roles"))  # results.json says; older ones: the built-in schemes'
     baselines = [b for b in table if roles.get(b) == "baseline"]
     by_robust = {r: _robust_vs_baselines(r, baselines, table, res, conds, alpha, alternative)
-                 for r in table if roles.get(r) == "robust"}
+                 for r in robust_order(table, roles)}
     out["robust_schemes"] = by_robust
-    if by_robust:  # the first robust scheme's comparisons also at the top level, as before
+    if by_robust:  # the headline robust scheme's comparisons also at the top level, as before
         out.update(next(iter(by_robust.values())))
     nash = [r.get("equilibrium", {}).get("is_local_nash") for r in res]
     known = [bool(v) for v in nash if isinstance(v, bool)]
@@ -275,6 +275,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 def _per_seed_lines(pts, conds, alpha: float, label, condition_labels) -> list[str]:
     """Per grid point, robust scheme and baseline: every seed's improvement and its run's own
     paired Wilcoxon p, bold where the robust scheme's mean is lower and p < ``alpha``."""
+    if not any(p.get("robust_schemes") for p in pts):
+        return []
     lines = ["", "### Per seed", "",
              f"Each cell: the run's improvement of the mean and its paired Wilcoxon p over test examples; bold: "
              f"lower mean and p < {alpha}."]

@@ -13,8 +13,8 @@ if TYPE_CHECKING:  # the runner imports the schemes, never the other way round a
 __all__ = ["SchemeBase", "ROLES"]
 
 #: What a scheme is in the comparison: ``baseline`` (every robust scheme is compared against
-#: it), ``robust`` (compared against every baseline), ``reference`` (reported and used for the
-#: headroom, compared with nothing: the oracle).
+#: it), ``robust`` (compared against every baseline), ``reference`` (reported, compared with
+#: nothing; the built-in ``oracle`` is also the end of the headroom scale).
 ROLES: tuple[str, ...] = ("baseline", "robust", "reference")
 
 
@@ -36,8 +36,13 @@ class SchemeBase:
         role: one of :data:`ROLES`.
         label: the name in tables and figures (``None``: the registered name, capitalised).
         color: a matplotlib colour for figures (``None``: one no other scheme uses).
-        stage: 0 for schemes that do not depend on a game (the MSE fine-tuned ones, trained
-            first), 1 for the games; the phases run by stage, then in ``schemes.run`` order.
+        stage: 0 for schemes that need only the pre-trained forecaster (the MSE fine-tuned
+            ones, trained first), 1 for those that may read a stage-0 scheme's model (the games);
+            within a stage the built-in schemes run in their own order, the others in
+            ``schemes.run`` order.
+        requires: schemes whose models :meth:`run` reads (``ctx.state["models"][name]``); each
+            must be in ``schemes.run`` and run before this one (an earlier stage), which the
+            runner checks before anything runs. An instance may set its own (from its options).
         splits: splits of the run's dataset the scheme trains on beyond ``train`` (e.g.
             ``("extra",)`` for fresh draws of the training distribution).
         needs_bound: whether the scheme needs a threat model (``adversary.bound``).
@@ -49,6 +54,7 @@ class SchemeBase:
     stage: ClassVar[int] = 1
     splits: ClassVar[tuple[str, ...]] = ()
     needs_bound: ClassVar[bool] = False
+    requires: tuple[str, ...] = ()
 
     def __init__(self) -> None:
         # a scheme with options takes them as keyword arguments of its own __init__; the

@@ -128,6 +128,20 @@ def test_resume_may_change_the_length_of_an_unfinished_game_only(tmp_path, tiny)
         run_experiment(None, out, overrides=["game.iterations=8"], resume=True, progress=False)
 
 
+def test_a_cosine_schedule_refuses_a_new_length_mid_phase(tmp_path, tiny):
+    # lr(t) = lr·½(1 + cos(π t / iterations)): a new length would make the learning rate jump
+    out = tmp_path / "cosine"
+    cfg = tiny("schemes.run=[original, robust_pgd]", "pgd.lr_schedule=cosine", "equilibrium.enabled=false",
+               "evaluation.conditions=[original]", "evaluation.extra={}")
+    with pytest.raises(RunInterrupted):
+        run_experiment(cfg, out, progress=False, stop_after=("robust_pgd", 2))
+    with pytest.raises(ConfigError, match=r"cannot change pgd.iterations while phase 'robust_pgd' is running with "
+                                          r"pgd.lr_schedule=cosine.*pgd.iterations=4"):
+        run_experiment(None, out, overrides=["pgd.iterations=6"], resume=True, progress=False)
+    results = run_experiment(None, out, resume=True, progress=False)
+    assert results["config"]["pgd"]["iterations"] == 4
+
+
 def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished, tiny):
     out, _ = finished
     with pytest.raises(RunFolderError, match="already holds a run"):

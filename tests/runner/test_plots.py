@@ -71,4 +71,6 @@ def test_other_cars_history_is_unlike_every_scheme(tmp_path, monkeypatch):
     other = by_label["other history"]
     added = next(ln for lab, ln in by_label.items() if lab.startswith("Data Added"))
     assert other.get_linestyle() != added.get_linestyle()
-    assert mcolors.to_rgb(other.get_color()) not in {mcolors.to_rgb(c) for _, c in plots.SCHEME_STYLE.values()}
+    builtin = plots.scheme_styles(["original", "data_added", "random", "robust", "robust_pgd", "robust_pgd_added",
+                                   "oracle"])
+    assert mcolors.to_rgb(other.get_color()) not in {mcolors.to_rgb(c) for _, c in builtin.values()}

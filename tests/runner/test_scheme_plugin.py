@@ -28,6 +28,7 @@ class CopyOf(SchemeBase):
     def __init__(self, source: str = "original", scale: float = 1.0) -> None:
         super().__init__()
         self.source, self.scale = source, scale
+        self.requires = (source,)  # the runner checks that it runs first
 
     def run(self, ctx) -> None:
         f = ctx.exp.forecaster(ctx.state["models"][self.source])
@@ -96,3 +97,102 @@ def test_scheme_configuration_errors_name_the_problem(registered, tiny):
         tiny(f"schemes.run=[original, {NAME}]", f"schemes.options={{{NAME}: {{scal: 2.0}}}}")
     with pytest.raises(ConfigError, match=r"'epochs' in schemes.options.original. Accepted: \(none\)"):  # the built-in ones take none
         tiny("schemes.run=[original]", "evaluation.conditions=[original]", "schemes.options={original: {epochs: 3}}")
+
+
+class EarlyCopy(CopyOf):
+    """The same, at stage 0: it would run before the scheme it reads."""
+
+    stage = 0
+
+
+def _registered(kind_name_obj):
+    """Register (kind, name, obj) triples for one test, then remove them."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def ctx():
+        for kind, name, obj in kind_name_obj:
+            rg.register(kind, name)(obj)
+        try:
+            yield
+        finally:
+            for kind, name, _ in kind_name_obj:
+                REGISTRY.unregister(kind, name)
+    return ctx()
+
+
+def test_a_scheme_must_run_after_the_schemes_it_reads(registered, tmp_path, tiny):
+    from robustgame.runner.experiment import phases_for
+
+    with _registered([("scheme", "test_early_copy", EarlyCopy)]):
+        cfg = tiny("schemes.run=[test_early_copy, original]", "evaluation.conditions=[original]", "evaluation.extra={}")
+        with pytest.raises(ConfigError, match=r"'test_early_copy' \(stage 0\) reads the model of 'original', which "
+                                              r"runs after it; give EarlyCopy a later stage"):
+            phases_for(cfg)
+        cfg = tiny(f"schemes.run=[original, {NAME}]", f"schemes.options={{{NAME}: {{source: random}}}}",
+                   "evaluation.conditions=[original]", "evaluation.extra={}")
+        with pytest.raises(ConfigError, match=rf"'{NAME}' reads the model of 'random', which is not in schemes.run"):
+            phases_for(cfg)
+        # listed first, a stage-1 scheme still runs after the stage-0 one it reads
+        names = [p.name for p in phases_for(tiny(f"schemes.run=[{NAME}, original]", "evaluation.conditions=[original]",
+                                                 "evaluation.extra={}"))]
+        assert names == ["pretrain", "finetune_original", NAME, "evaluate", "equilibrium"]
+
+
+class NotAScheme:
+    role, stage, needs_bound = "robust", 1, False
+
+
+class BadRole(CopyOf):
+    role = "robst"
+
+
+class SamePhase(CopyOf):
+    phase_name = "evaluate"
+
+
+def test_schemes_that_cannot_run_are_named_errors_before_anything_runs(tiny):
+    def factory(**kwargs):
+        return NotAScheme()
+
+    with _registered([("scheme", "test_factory", factory), ("scheme", "test_bad_role", BadRole),
+                      ("scheme", "pretrained", CopyOf), ("scheme", "test_same_phase", SamePhase)]):
+        base = ["evaluation.conditions=[original]", "evaluation.extra={}"]
+        with pytest.raises(ConfigError, match=r"'test_factory' is registered as .*not a subclass of "
+                                              r"robustgame.schemes.SchemeBase"):
+            tiny("schemes.run=[original, test_factory]", *base)
+        with pytest.raises(ConfigError, match=r"'test_bad_role' has role 'robst'; a scheme's role is one of "
+                                              r"\('baseline', 'robust', 'reference'\)"):
+            tiny("schemes.run=[original, test_bad_role]", *base)
+        with pytest.raises(ConfigError, match=r"'pretrained' is the name of one of the run's own phases or models"):
+            tiny("schemes.run=[original, pretrained]", *base)
+        with pytest.raises(ConfigError, match=r"names \['original'\] more than once"):
+            tiny("schemes.run=[original, original]", *base)
+        from robustgame.runner.experiment import phases_for
+
+        with pytest.raises(ConfigError, match=r"two phases of this run are called \['evaluate'\]"):
+            phases_for(tiny("schemes.run=[original, test_same_phase]", *base))
+
+
+class SecondRobust(CopyOf):
+    label = "Second"
+
+
+def test_the_headline_comparison_is_the_built_in_robust_scheme_whatever_the_order(tmp_path, tiny):
+    from robustgame.runner.report import build_results, format_table
+
+    rng = np.random.default_rng(0)
+    per = {s: rng.random(12).tolist() for s in ("original", "test_second", "robust_pgd", "robust")}
+    schemes = {s: {"original": {"mean": float(np.mean(v)), "ci95": [0.0, 1.0], "per_sample": v}} for s, v in per.items()}
+    roles = {"original": "baseline", "test_second": "robust", "robust_pgd": "robust", "robust": "robust"}
+    with _registered([("scheme", "test_second", SecondRobust)]):
+        res = build_results({"name": "t"}, schemes, {}, {}, "two-sided", roles)
+    assert list(res["comparisons"]) == ["robust", "robust_pgd", "test_second"]
+    robust, orig = np.array(per["robust"]), np.array(per["original"])
+    assert res["improvement_pct"]["original"]["original"] == pytest.approx(100 * (orig.mean() - robust.mean()) / orig.mean())
+    # a results.json from before roles existed: the built-in schemes' roles, the others compared with nothing
+    old = {k: v for k, v in res.items() if k != "roles"}
+    old["schemes"] = {s: v for s, v in schemes.items() if s != "test_second"}
+    old["comparisons"] = {r: c for r, c in res["comparisons"].items() if r != "test_second"}
+    table = format_table(old)
+    assert "| **Robust** |" in table and "| **Robust (PGD)** |" in table and "| Original |" in table

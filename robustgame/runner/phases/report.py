@@ -11,7 +11,7 @@ from robustgame import keys
 from robustgame.atomic_io import atomic_path
 from robustgame.runner import plots, report, stats
 from robustgame.runner.build import Experiment, forecaster_spec, seed_for
-from robustgame.runner.schemes import scheme_class
+from robustgame.runner.schemes import build_scheme, scheme_class
 from robustgame.runner.environment import environment_info
 from robustgame.runner.phases.evaluate import condition_names
 from robustgame.runner.rundir import RunDir
@@ -30,9 +30,10 @@ def forecaster_file(exp: Experiment, state_dict: dict, scheme: str) -> dict[str,
             "state_dict": state_dict}
 
 
-def _selection(state: dict, schemes: list[str]) -> dict[str, Any]:
+def _selection(state: dict, phases: dict[str, str]) -> dict[str, Any]:
+    """Each scheme's validation-selection record, logged under its phase's name."""
     logs = state["logs"]
-    return {s: logs[f"{s}_selection"] for s in schemes if logs.get(f"{s}_selection")}
+    return {s: logs[f"{p}_selection"] for s, p in phases.items() if logs.get(f"{p}_selection")}
 
 
 def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str, Any]:
@@ -46,7 +47,8 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     timing = {k: float(v) for k, v in state["timing"].items()}
     timing["total"] = float(sum(timing.values()))
     roles = {s: scheme_class(s).role for s in cfg.schemes.run}
-    extra = {"selection": _selection(state, cfg.schemes.run), "environment": environment_info()}
+    phases = {s: build_scheme(cfg, s).phase_name for s in cfg.schemes.run}
+    extra = {"selection": _selection(state, phases), "environment": environment_info()}
     if state.get("equilibrium_pgd") is not None:
         extra["equilibrium_pgd"] = state["equilibrium_pgd"]
     results = report.build_results(cfg.to_dict(), schemes, dict(state["equilibrium"] or {}), timing,
@@ -59,9 +61,9 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     _plot_trajectories(rd, exp, state)
     logs = state["logs"]
     mse = {"pretrain": logs.get("pretrain", {}).get("loss", [])}
-    for s in cfg.schemes.run:  # the MSE fine-tuned schemes
-        if f"finetune_{s}" in logs:
-            mse[s] = logs[f"finetune_{s}"]["loss"]
+    for s, p in phases.items():  # the MSE fine-tuned schemes: their phase logs an MSE loss
+        if "loss" in logs.get(p, {}) and "game_cost" not in logs[p]:
+            mse[s] = logs[p]["loss"]
     game_log = logs.get("robust") or logs.get("robust_pgd") or {}
     plots.plot_training(game_log, mse, rd / "training.png", logs.get("robust_converged_at"))
     return results
