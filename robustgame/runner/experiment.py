@@ -84,15 +84,15 @@ def phases_for(cfg: ExperimentConfig) -> list:
 def _check_order(schemes: list, phases: list) -> None:
     """Every scheme's ``requires`` runs before it, and no two phases share a name (a finished
     phase is recognised by its name, so a second one of that name would be skipped)."""
-    seen: list[str] = []
+    run, seen = {t.name for t in schemes}, set()
     for s in schemes:
         for r in s.requires:
-            if r not in [t.name for t in schemes]:
+            if r not in run:
                 raise ConfigError(f"scheme {s.name!r} reads the model of {r!r}, which is not in schemes.run; add it")
             if r not in seen:
                 raise ConfigError(f"scheme {s.name!r} (stage {s.stage}) reads the model of {r!r}, which runs after it; "
                                   f"give {type(s).__name__} a later stage than {r!r}'s")
-        seen.append(s.name)
+        seen.add(s.name)
     names = [p.name for p in phases]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:

@@ -14,6 +14,7 @@ from tensordict import TensorDict
 
 from robustgame.errors import ConfigError
 from robustgame.registry import make, spec
+from robustgame.runner.sections import BASELINES, ROBUST_SCHEMES
 from robustgame.schemes.base import ROLES, SchemeBase
 
 if TYPE_CHECKING:
@@ -27,9 +28,6 @@ __all__ = ["RESERVED_NAMES", "added_rows", "build_scheme", "n_added", "robust_or
 #: and models (``pretrained``, every scheme's start; ``adversary``, the paper game's).
 RESERVED_NAMES: tuple[str, ...] = ("pretrain", "pretrained", "adversary", "evaluate", "equilibrium")
 
-#: The built-in robust schemes in the order the headline comparison prefers them.
-_BUILTIN_ROBUST: tuple[str, ...] = ("robust", "robust_pgd", "robust_pgd_added")
-_BUILTIN_BASELINES: tuple[str, ...] = ("original", "data_added", "random")
 
 
 def scheme_class(name: str) -> type[SchemeBase]:
@@ -52,7 +50,7 @@ def scheme_roles(schemes: Iterable[str], roles: Mapping[str, str] | None = None)
     results.json), the built-in schemes' (any other name counts as a reference)."""
     if roles is not None:
         return {s: roles.get(s, "reference") for s in schemes}
-    return {s: "baseline" if s in _BUILTIN_BASELINES else "robust" if s in _BUILTIN_ROBUST else "reference"
+    return {s: "baseline" if s in BASELINES else "robust" if s in ROBUST_SCHEMES else "reference"
             for s in schemes}
 
 
@@ -62,15 +60,14 @@ def robust_order(schemes: Iterable[str], roles: Mapping[str, str]) -> list[str]:
     headline comparison (``improvement_pct``) and a sweep's top-level numbers are about."""
     names = list(schemes)
     robust = [s for s in names if roles.get(s) == "robust"]
-    return [s for s in _BUILTIN_ROBUST if s in robust] + [s for s in robust if s not in _BUILTIN_ROBUST]
+    return [s for s in ROBUST_SCHEMES if s in robust] + [s for s in robust if s not in ROBUST_SCHEMES]
 
 
 def build_scheme(cfg: "ExperimentConfig", name: str) -> SchemeBase:
-    """The scheme ``name``, made with its options from ``schemes.options``."""
+    """The scheme ``name`` (its class checked by :func:`scheme_class`), made with its options
+    from ``schemes.options``."""
+    scheme_class(name)
     scheme = make("scheme", name, **cfg.schemes.options.get(name, {}))
-    if not isinstance(scheme, SchemeBase):
-        raise TypeError(f"scheme {name!r} is registered as {type(scheme).__name__}, which is not a SchemeBase; "
-                        f"subclass robustgame.schemes.SchemeBase")
     scheme.name = name
     return scheme
 

@@ -46,8 +46,9 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     schemes = {s: {c: stats.summarize(ev[s][c], method, **kw) for c in conds} for s in cfg.schemes.run}
     timing = {k: float(v) for k, v in state["timing"].items()}
     timing["total"] = float(sum(timing.values()))
-    roles = {s: scheme_class(s).role for s in cfg.schemes.run}
-    phases = {s: build_scheme(cfg, s).phase_name for s in cfg.schemes.run}
+    built = {s: build_scheme(cfg, s) for s in cfg.schemes.run}
+    roles = {s: b.role for s, b in built.items()}
+    phases = {s: b.phase_name for s, b in built.items()}
     extra = {"selection": _selection(state, phases), "environment": environment_info()}
     if state.get("equilibrium_pgd") is not None:
         extra["equilibrium_pgd"] = state["equilibrium_pgd"]
