@@ -36,7 +36,7 @@ import yaml
 
 from robustgame.errors import ConfigError
 from robustgame.runner.build import Experiment, check_data_refs
-from robustgame.runner.config import INNER_MAX_SCHEMES, SCHEMES, ExperimentConfig, config_from_dict, load_config
+from robustgame.runner.config import SCHEMES, ExperimentConfig, config_from_dict, load_config
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
 from robustgame.runner.phases.base import RunContext, RunInterrupted, StopFlag, log
 from robustgame.runner.phases.equilibrium import Equilibrium
@@ -130,15 +130,27 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix}: {b!r} (saved) vs {a!r} (given)"]
 
 
-#: Settings a resumed run may change (``robustgame run --out DIR --resume key=value``), with the
-#: phase whose work they affect: a change is refused once that phase is done. Everything else
-#: would make the finished phases disagree with the configuration.
-RESUMABLE: dict[str, str | tuple[str, ...] | None] = {
-    "game.iterations": "robust", "game.tol": "robust", "game.min_iterations": "robust",
-    "pgd.iterations": INNER_MAX_SCHEMES,
+#: Settings a resumed run may change (``robustgame run --out DIR --resume key=value``), with
+#: what they affect: the phases of the paper-game schemes (``"game"``), of the inner-max schemes
+#: (``"inner_max"``: every scheme that trains like ``robust_pgd``, a plugin subclass too), the
+#: ``"equilibrium"`` phase, or nothing that is saved (``None``). A change is refused once such a
+#: phase is done; everything else would make the finished phases disagree with the configuration.
+RESUMABLE: dict[str, str | None] = {
+    "game.iterations": "game", "game.tol": "game", "game.min_iterations": "game",
+    "pgd.iterations": "inner_max",
     "equilibrium.enabled": "equilibrium", "equilibrium.n_samples": "equilibrium", "equilibrium.options": "equilibrium",
     "checkpoint.every_s": None, "threads": None, "evaluation.batch_size": None, "evaluation.n_trajectories": None,
 }
+
+
+def _affected_phases(cfg: ExperimentConfig) -> dict[str, tuple[str, ...]]:
+    """The phase names behind each :data:`RESUMABLE` kind in this configuration's run."""
+    from robustgame.schemes.games import InnerMax, PaperGame
+
+    schemes = [build_scheme(cfg, s) for s in cfg.schemes.run]
+    return {"game": tuple(s.phase_name for s in schemes if isinstance(s, PaperGame)),
+            "inner_max": tuple(s.phase_name for s in schemes if isinstance(s, InnerMax)),
+            "equilibrium": ("equilibrium",)}
 
 
 def _changed_paths(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -163,25 +175,27 @@ def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict
     if bad:
         raise ConfigError(f"a resumed run cannot change {', '.join(bad)} (finished phases depend on it); resumable "
                           f"settings: {', '.join(RESUMABLE)}. Start a new run with --out elsewhere instead")
+    affected = _affected_phases(saved)
+
     def done_phase(key: str) -> str | None:
-        phases = RESUMABLE[key]
-        phases = (phases,) if isinstance(phases, str) else phases or ()
-        return next((p for p in phases if p in state["done"]), None)
+        kind = RESUMABLE[key]
+        return next((p for p in affected.get(kind, ()) if p in state["done"]), None)
 
     late = [k for k in changed if done_phase(k) is not None]
     if late:
         raise ConfigError(f"cannot change {', '.join(late)} on resume: phase {done_phase(late[0])!r} is already done")
     cur = state.get("current")
     if ("pgd.iterations" in changed and new.pgd.lr_schedule == "cosine" and cur is not None
-            and cur["phase"] in INNER_MAX_SCHEMES):
+            and cur["phase"] in affected["inner_max"]):
         raise ConfigError(f"cannot change pgd.iterations while phase {cur['phase']!r} is running with "
                           f"pgd.lr_schedule=cosine: the schedule is a function of step/iterations, so its learning "
                           f"rate would jump; resume with pgd.iterations={saved.pgd.iterations}, or start a new run")
-    limits = {"robust": new.game.iterations, **{s: new.pgd.iterations for s in INNER_MAX_SCHEMES}}
-    if cur is not None and cur["phase"] in limits and int(cur["trainer"]["iteration"]) > limits[cur["phase"]]:
-        key = "game.iterations" if cur["phase"] == "robust" else "pgd.iterations"
+    limits = {**{p: ("game.iterations", new.game.iterations) for p in affected["game"]},
+              **{p: ("pgd.iterations", new.pgd.iterations) for p in affected["inner_max"]}}
+    if cur is not None and cur["phase"] in limits and int(cur["trainer"]["iteration"]) > limits[cur["phase"]][1]:
+        key = limits[cur["phase"]][0]
         raise ConfigError(f"phase {cur['phase']!r} already ran {int(cur['trainer']['iteration'])} steps, more than "
-                          f"{key}={limits[cur['phase']]}; resume with at least that many")
+                          f"{key}={limits[cur['phase']][1]}; resume with at least that many")
 
     def get(d, path):
         for part in path.split("."):

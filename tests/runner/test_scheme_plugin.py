@@ -196,3 +196,27 @@ def test_the_headline_comparison_is_the_built_in_robust_scheme_whatever_the_orde
     old["comparisons"] = {r: c for r, c in res["comparisons"].items() if r != "test_second"}
     table = format_table(old)
     assert "| **Robust** |" in table and "| **Robust (PGD)** |" in table and "| Original |" in table
+
+
+def test_a_plugin_inner_max_scheme_guards_its_resumable_settings(tmp_path, tiny):
+    """A plugin that trains like ``robust_pgd`` (a subclass of the built-in) reads ``pgd``: once
+    its phase is done, a resumed run may not change ``pgd.iterations``, and a run stopped inside
+    it may not be resumed with fewer steps than it already took, as for the built-in."""
+    from robustgame.runner import RunInterrupted
+    from robustgame.schemes.games import InnerMax
+
+    name = "test_my_pgd"
+    rg.register("scheme", name)(type("MyPGD", (InnerMax,), {"label": "My PGD"}))
+    try:
+        cfg = tiny(f"schemes.run=[original, {name}]", "evaluation.conditions=[original]", "evaluation.extra={}",
+                   "equilibrium.enabled=false")
+        out = tmp_path / "run"
+        with pytest.raises(RunInterrupted):
+            run_experiment(cfg, out, progress=False, stop_after=(name, 3))
+        with pytest.raises(ConfigError, match=rf"phase '{name}' already ran 3 steps, more than pgd.iterations=2"):
+            run_experiment(None, out, overrides=["pgd.iterations=2"], resume=True, progress=False)
+        run_experiment(None, out, resume=True, progress=False)
+        with pytest.raises(ConfigError, match=rf"cannot change pgd.iterations on resume: phase '{name}' is already done"):
+            run_experiment(None, out, overrides=["pgd.iterations=8"], resume=True, progress=False)
+    finally:
+        REGISTRY.unregister("scheme", name)
