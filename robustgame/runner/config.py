@@ -182,6 +182,9 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
             raise ConfigError(f"schemes.run: {s!r} is the name of one of the run's own phases or models "
                               f"{RESERVED_NAMES}; register the scheme under another name")
         scheme_class(s)  # a SchemeBase with a valid role and stage
+    if cfg.pgd.ema_decay is not None and not 0.0 < cfg.pgd.ema_decay < 1.0:
+        raise ConfigError(f"pgd.ema_decay must be in (0, 1) (e.g. 0.99, an average over about 100 steps) or null, "
+                          f"got {cfg.pgd.ema_decay}")
     if len(set(cfg.schemes.run)) != len(cfg.schemes.run):
         twice = sorted({s for s in cfg.schemes.run if cfg.schemes.run.count(s) > 1})
         raise ConfigError(f"schemes.run names {twice} more than once; list each scheme once")

@@ -172,6 +172,12 @@ class InnerMaxConfig:
         lr_schedule: ``constant`` (``lr`` throughout) or ``cosine`` (``lr`` annealed to 0 over
             ``iterations``: lr·½(1 + cos(π t / iterations)) at step t), the usual way to let a
             minibatch or sign-attack objective, noisy to the last step, settle.
+        ema_decay: ``None`` (train and keep the iterates themselves) or a decay d in (0, 1): keep an
+            exponential moving average of the forecaster's parameters, θ̄ ← d·θ̄ + (1 − d)·θ after
+            every step (from θ̄ = θ at the first), and make it what model selection scores and the
+            scheme keeps. Weight averaging is the adversarial-training field's usual remedy for
+            an iterate that a minibatch, sign-step objective keeps moving (Gowal et al., 2020);
+            1/(1 − d) steps is roughly the window it averages over.
     """
 
     iterations: int = 300
@@ -181,6 +187,7 @@ class InnerMaxConfig:
     restarts: int = 1
     batch_size: int | None = None
     lr_schedule: str = "constant"
+    ema_decay: float | None = None
 
 
 @dataclass

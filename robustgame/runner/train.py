@@ -17,6 +17,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from robustgame import keys
 from robustgame.costs import GameCost, control_cost
@@ -172,15 +173,25 @@ class _OuterLoop:
         _select(self, row)
         return row
 
+    def kept(self) -> dict[str, torch.nn.Module]:
+        """The modules whose parameters the scheme keeps and model selection scores: the
+        players themselves here; :class:`InnerMaxTrainer` may keep a moving average instead."""
+        return self.players()
+
     def snapshot(self) -> dict[str, Any]:
-        """The players' parameters now (what model selection keeps of an iterate)."""
-        return {name: m.state_dict() for name, m in self.players().items()}
+        """The kept parameters now (what model selection keeps of an iterate)."""
+        return {name: m.state_dict() for name, m in self.kept().items()}
 
     def finalize(self) -> None:
-        """Load the iterate that model selection chose (no-op without selection)."""
-        if self.selection is not None and self.selection.best_state is not None:
-            for name, m in self.players().items():
-                m.load_state_dict(self.selection.best_state[name])
+        """Load what the scheme keeps into the players: the iterate that model selection chose,
+        else the kept modules' parameters at the last step."""
+        best = None if self.selection is None else self.selection.best_state
+        kept = self.kept()
+        for name, m in self.players().items():
+            if best is not None:
+                m.load_state_dict(best[name])
+            elif kept[name] is not m:
+                m.load_state_dict(kept[name].state_dict())
 
     def _state(self) -> dict[str, Any]:
         return {}
@@ -190,7 +201,8 @@ class _OuterLoop:
 
     def state_dict(self) -> dict[str, Any]:
         return {"iteration": self.iteration, "converged_at": self.converged_at, "stopped_at": self.stopped_at,
-                **self.snapshot(), "generator": self.generator.get_state(), "log": self.log,
+                **{name: m.state_dict() for name, m in self.players().items()},
+                "generator": self.generator.get_state(), "log": self.log,
                 "selection": None if self.selection is None else self.selection.state_dict(), **self._state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -273,7 +285,9 @@ class InnerMaxTrainer(_OuterLoop):
     Each step: draw the batch; ``game_cost`` (whose adversary is a per-sample maximiser)
     finds δ* for the rows flagged in ``adv_mask`` and evaluates 𝒥 there with δ* held fixed;
     one Adam step of the forecaster on that 𝒥 (Danskin's theorem: its gradient at the
-    maximiser is the gradient of the max).
+    maximiser is the gradient of the max). With ``cfg.ema_decay`` it also keeps a moving
+    average of the forecaster's parameters (:meth:`kept`), which model selection scores and
+    :meth:`finalize` loads.
 
     Args:
         game_cost: 𝒥 with a per-sample maximiser as its adversary.
@@ -287,6 +301,15 @@ class InnerMaxTrainer(_OuterLoop):
                  selection: Selection | None = None) -> None:
         super().__init__(game_cost, data, cfg, seed, selection)
         self.optimizer = torch.optim.Adam(game_cost.forecaster.parameters(), lr=cfg.lr, foreach=True)
+        # θ̄ ← d·θ̄ + (1 − d)·θ after each step (torch's own EMA; its first update copies θ).
+        # Parameters only: the forecasters' buffers are fixed statistics, and averaging a constant
+        # in floating point would not return it exactly.
+        self.average = None if cfg.ema_decay is None else AveragedModel(
+            game_cost.forecaster, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay), use_buffers=False)
+
+    def kept(self) -> dict[str, torch.nn.Module]:
+        """The forecaster's moving average with ``cfg.ema_decay``, else the forecaster itself."""
+        return {"forecaster": self.game_cost.forecaster if self.average is None else self.average.module}
 
     def learning_rate(self, step: int) -> float:
         """The forecaster's learning rate at outer step ``step`` (0-based), from ``cfg.lr_schedule``.
@@ -311,6 +334,8 @@ class InnerMaxTrainer(_OuterLoop):
         loss.backward()
         grad_sq = sum(float(p.grad.detach().pow(2).sum()) for p in forecaster.parameters() if p.grad is not None)
         self.optimizer.step()
+        if self.average is not None:
+            self.average.update_parameters(forecaster)
         self.iteration += 1
         row = {"game_cost": float(loss.detach()), "grad_norm_min": math.sqrt(grad_sq),
                "regret": float(out.get(keys.REGRET).detach().mean()),
@@ -321,10 +346,13 @@ class InnerMaxTrainer(_OuterLoop):
     def _state(self) -> dict[str, Any]:
         inner = getattr(self.game_cost.adversary, "generator", None)  # the maximiser's random starts
         return {"optimizer": self.optimizer.state_dict(),
-                "inner_generator": None if inner is None else inner.get_state()}
+                "inner_generator": None if inner is None else inner.get_state(),
+                "average": None if self.average is None else self.average.state_dict()}
 
     def _load_state(self, state: dict[str, Any]) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.average is not None:
+            self.average.load_state_dict(state["average"])
         inner = getattr(self.game_cost.adversary, "generator", None)
         if inner is not None and state.get("inner_generator") is not None:
             inner.set_state(state["inner_generator"])

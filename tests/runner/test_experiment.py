@@ -142,6 +142,27 @@ def test_a_cosine_schedule_refuses_a_new_length_mid_phase(tmp_path, tiny):
     assert results["config"]["pgd"]["iterations"] == 4
 
 
+def test_a_moving_average_resumes_from_its_checkpoint_exactly(tmp_path, tiny):
+    # pgd.ema_decay: the average lives in the checkpoint (torch.load with weights_only=True), so a
+    # run stopped inside robust_pgd keeps the same forecaster as one that was not; and the average
+    # is what the scheme keeps, so the costs differ from a run without it
+    cfg = tiny("schemes.run=[original, robust_pgd]", "pgd.ema_decay=0.5", "selection.data=null",
+               "equilibrium.enabled=false", "evaluation.conditions=[original]", "evaluation.extra={}")
+    whole = run_experiment(cfg, tmp_path / "whole", progress=False)
+    with pytest.raises(RunInterrupted):
+        run_experiment(cfg, tmp_path / "resumed", progress=False, stop_after=("robust_pgd", 2))
+    with pytest.raises(ConfigError, match=r"cannot change pgd.ema_decay"):
+        run_experiment(None, tmp_path / "resumed", overrides=["pgd.ema_decay=0.9"], resume=True, progress=False)
+    resumed = run_experiment(None, tmp_path / "resumed", resume=True, progress=False)
+    plain = run_experiment(tiny("schemes.run=[original, robust_pgd]", "selection.data=null", "equilibrium.enabled=false",
+                                "evaluation.conditions=[original]", "evaluation.extra={}"),
+                           tmp_path / "plain", progress=False)
+    costs = {name: np.array(r["schemes"]["robust_pgd"]["original"]["per_sample"])
+             for name, r in (("whole", whole), ("resumed", resumed), ("plain", plain))}
+    np.testing.assert_array_equal(costs["resumed"], costs["whole"])
+    assert not np.allclose(costs["plain"], costs["whole"], rtol=1e-4)
+
+
 def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished, tiny):
     out, _ = finished
     with pytest.raises(RunFolderError, match="already holds a run"):

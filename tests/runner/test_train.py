@@ -105,3 +105,71 @@ def test_unknown_lr_schedule_is_a_named_error() -> None:
 
     with pytest.raises(ConfigError, match=r"pgd.lr_schedule: unknown schedule 'cosin'.*'cosine'"):
         load_config(cli.resolve_config("arima_quick"), ["pgd.lr_schedule=cosin"])
+
+
+def test_inner_max_trainer_ema_keeps_the_closed_form_average_and_resumes_exactly() -> None:
+    """``pgd.ema_decay: d``: what the scheme keeps is θ̄_1 = θ_1, θ̄_t = d·θ̄_{t-1} + (1 − d)·θ_t over
+    the iterates θ_t, computed here by hand from a run without averaging (averaging does not feed
+    back, so the iterates are the same). Model selection keeps the average too, and a trainer
+    restored from a mid-run checkpoint ends with the same average bit for bit."""
+    from robustgame.runner.sections import InnerMaxConfig
+    from robustgame.runner.selection import Selection
+    from robustgame.runner.train import InnerMaxTrainer
+
+    g = torch.Generator().manual_seed(2)
+    td = TensorDict({"x": torch.randn(40, 3, generator=g), "y": torch.randn(40, 1, generator=g)}, batch_size=[40])
+    T, d = 10, 0.8
+
+    def trainer(ema):
+        cost = _QuadraticGameCost()
+        torch.nn.init.constant_(cost.forecaster.weight, 0.5)
+        return InnerMaxTrainer(cost, td, InnerMaxConfig(iterations=T, lr=5e-2, batch_size=10, ema_decay=ema), seed=3)
+
+    plain = trainer(None)
+    iterates = []
+    while not plain.done:
+        plain.step()
+        iterates.append(plain.game_cost.forecaster.weight.detach().clone())
+    average = iterates[0]
+    for w in iterates[1:]:
+        average = d * average + (1 - d) * w
+
+    ema = trainer(d)
+    kept = ema.kept()["forecaster"]
+    scores = []
+    ema.selection = Selection(lambda: scores.append(kept.weight.detach().clone()) or -len(scores),
+                              ema.snapshot, every=5)
+    while not ema.done:
+        ema.step()
+    assert torch.equal(ema.game_cost.forecaster.weight, iterates[-1])  # the iterates themselves
+    assert torch.allclose(kept.weight, average, atol=1e-7)
+    assert not torch.allclose(average, iterates[-1], atol=1e-4)
+    assert torch.equal(ema.selection.best_state["forecaster"]["weight"], scores[-1])  # selection kept θ̄
+    ema.finalize()
+    assert torch.allclose(ema.game_cost.forecaster.weight, average, atol=1e-7)
+
+    first = trainer(d)
+    for _ in range(4):
+        first.step()
+    resumed = trainer(d)
+    resumed.load_state_dict(first.state_dict())
+    while not resumed.done:
+        resumed.step()
+    assert torch.equal(resumed.kept()["forecaster"].weight, kept.weight)
+
+    # without selection, finalize loads the average
+    no_sel = trainer(d)
+    while not no_sel.done:
+        no_sel.step()
+    no_sel.finalize()
+    assert torch.equal(no_sel.game_cost.forecaster.weight, kept.weight)
+
+
+@pytest.mark.parametrize("decay", [0.0, 1.0, 1.5])
+def test_ema_decay_outside_the_open_unit_interval_is_a_named_error(decay) -> None:
+    from robustgame.errors import ConfigError
+    from robustgame import cli
+    from robustgame.runner.config import load_config
+
+    with pytest.raises(ConfigError, match=r"pgd.ema_decay must be in \(0, 1\)"):
+        load_config(cli.resolve_config("arima_quick"), [f"pgd.ema_decay={decay}"])

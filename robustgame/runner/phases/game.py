@@ -162,7 +162,8 @@ class RobustPGD:
         game_cost = exp.game_cost(f, pgd)
         trainer = InnerMaxTrainer(game_cost, _training_set(exp, self.scheme), pc,
                                   seed_for(exp.cfg.seed, f"{self.name}-batches"))
-        trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
+        # selection scores what the scheme keeps (with pgd.ema_decay, the moving average)
+        trainer.selection = _selection(exp, self.name, trainer.kept()["forecaster"], trainer.snapshot)
         ctx.run_steps(self.name, trainer)
         trainer.finalize()
         ctx.state["models"][self.scheme.name] = f.state_dict()
