@@ -220,3 +220,27 @@ def test_a_plugin_inner_max_scheme_guards_its_resumable_settings(tmp_path, tiny)
             run_experiment(None, out, overrides=["pgd.iterations=8"], resume=True, progress=False)
     finally:
         REGISTRY.unregister("scheme", name)
+
+
+def test_a_plugin_paper_game_leaves_the_papers_adversary_alone(tmp_path, tiny):
+    """A plugin subclass of the paper's game runs after ``robust``; the ``adversarial`` condition
+    must still use the adversary ``robust`` trained with: Robust's costs there are the same with
+    and without the plugin in the run, and the plugin draws its own minibatches."""
+    from robustgame.schemes.games import PaperGame
+
+    name = "test_my_game"
+    rg.register("scheme", name)(type("MyGame", (PaperGame,), {"label": "My game"}))
+    try:
+        common = ("evaluation.conditions=[original, adversarial]", "evaluation.extra={}", "equilibrium.enabled=false",
+                  "game.batch_size=16")
+        alone = run_experiment(tiny("schemes.run=[original, robust]", *common), tmp_path / "alone", progress=False)
+        both = run_experiment(tiny(f"schemes.run=[original, robust, {name}]", *common), tmp_path / "both",
+                              progress=False)
+        for cond in ("original", "adversarial"):
+            np.testing.assert_array_equal(both["schemes"]["robust"][cond]["per_sample"],
+                                          alone["schemes"]["robust"][cond]["per_sample"])
+        # same class, same start, different minibatch stream: a different forecaster
+        assert not np.allclose(both["schemes"][name]["original"]["per_sample"],
+                               both["schemes"]["robust"]["original"]["per_sample"])
+    finally:
+        REGISTRY.unregister("scheme", name)

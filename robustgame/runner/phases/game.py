@@ -130,14 +130,17 @@ class RobustGame:
         game_cost = exp.game_cost(f, adversary)
         solver = build_solver(exp.cfg, f, adversary)
         trainer = GameTrainer(game_cost, solver, _training_set(exp, self.scheme), exp.cfg.game,
-                              seed_for(exp.cfg.seed, "robust-batches"))
+                              seed_for(exp.cfg.seed, f"{self.name}-batches"))
         trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
         ctx.run_steps(self.name, trainer)
         if exp.cfg.adversary.args.get("bound") is None:
             _warn_if_growing(ctx, trainer.log.get("perturbation_penalty", []))
         trainer.finalize()
         ctx.state["models"][self.scheme.name] = f.state_dict()
-        ctx.state["models"]["adversary"] = adversary.state_dict()
+        if self.scheme.name == "robust":
+            # the paper's θa*: what the `adversarial` condition and the equilibrium check read; a
+            # plugin's game (a subclass, run after `robust`) must not replace it
+            ctx.state["models"]["adversary"] = adversary.state_dict()
         _record(ctx, self.name, trainer)
 
 
