@@ -12,7 +12,10 @@ from robustgame.errors import ConfigError
 from robustgame.forecasters.base import ForecasterBase, Stats
 from robustgame.registry import make, register, spec
 
-__all__ = ["ResidualForecaster"]
+__all__ = ["ResidualForecaster", "INPUTS"]
+
+#: What the inner forecaster of a ``residual`` forecaster may see (its ``inputs`` argument).
+INPUTS: tuple[str, ...] = ("absolute", "relative")
 
 
 def _declares(kind: str, name: str, arg: str) -> bool:
@@ -38,6 +41,12 @@ class ResidualForecaster(ForecasterBase):
         prior_args: extra keyword arguments of the prior (e.g. ``{"window": 5}``).
         dataset_info: the dataset's ``DatasetInfo`` (or a mapping of ``dt``, ``channel_names``,
             ``future_channel_names``, ``ego_channels``); the prior reads it. The runner passes it.
+        inputs: what the inner forecaster sees: ``"absolute"`` (default), the history itself, or
+            ``"relative"``, the history in the prior's frame, ``history − prior.frame(history)``
+            (for ``constant_velocity``, the frame moving with the ego: a speed every car shares
+            does not reach the network, so a faster road is not an extrapolation for it). The
+            inner forecaster then normalises by the history's std alone (no mean: the frame
+            removed the level).
         **inner_args: the inner forecaster's own arguments (``hidden_size``, ...).
         (others: see :class:`ForecasterBase`)
 
@@ -49,7 +58,8 @@ class ResidualForecaster(ForecasterBase):
 
     def __init__(
         self, history_len: int, in_channels: int, horizon: int, out_channels: int, inner: str = "mlp",
-        prior: str = "persistence", prior_args: Mapping[str, Any] | None = None, dataset_info: Any = None, *,
+        prior: str = "persistence", prior_args: Mapping[str, Any] | None = None, dataset_info: Any = None,
+        inputs: str = "absolute", *,
         history_mean: Stats = None, history_std: Stats = None, future_mean: Stats = None,
         future_std: Stats = None, in_keys=None, out_keys=None, **inner_args: Any,
     ) -> None:
@@ -58,12 +68,17 @@ class ResidualForecaster(ForecasterBase):
                          in_keys=in_keys, out_keys=out_keys)
         if prior_args is not None and not isinstance(prior_args, Mapping):
             raise ConfigError(f"prior_args must be a mapping of the prior's arguments, got {prior_args!r}")
+        if inputs not in INPUTS:
+            raise ConfigError(f"residual forecaster: inputs must be one of {list(INPUTS)}, got {inputs!r}")
         sizes = dict(history_len=history_len, in_channels=in_channels, horizon=horizon, out_channels=out_channels)
-        self.prior_name, self.inner_name = prior, inner
+        self.prior_name, self.inner_name, self.inputs = prior, inner, inputs
         self.prior = make("prior", prior, **sizes, dataset_info=dataset_info, **dict(prior_args or {}))
+        if inputs == "relative":  # fail at construction, not at the first forecast
+            self.prior.frame(torch.zeros(1, history_len, in_channels))
         extra = {"dataset_info": dataset_info} if _declares("forecaster", inner, "dataset_info") else {}
+        inner_mean = history_mean if inputs == "absolute" else None
         try:
-            self.inner = make("forecaster", inner, **sizes, history_mean=history_mean, history_std=history_std,
+            self.inner = make("forecaster", inner, **sizes, history_mean=inner_mean, history_std=history_std,
                               **extra, **inner_args)
         except ConfigError as exc:
             raise ConfigError(f"residual forecaster, inner forecaster {inner!r}: {exc}") from exc
@@ -89,10 +104,11 @@ class ResidualForecaster(ForecasterBase):
     def predict(self, history: Tensor) -> Tensor:
         """``history [N, H, p]`` -> ``prior + future_std · residual`` ``[N, F, q]`` (physical units)."""
         self._check_history(history)
-        return self.prior(history) + self.future_norm.scale(self.inner.predict(history))
+        seen = history if self.inputs == "absolute" else history - self.prior.frame(history)
+        return self.prior(history) + self.future_norm.scale(self.inner.predict(seen))
 
     def _forecast(self, history: Tensor) -> Tensor:  # pragma: no cover - predict is overridden
         raise NotImplementedError("ResidualForecaster overrides predict")
 
     def extra_repr(self) -> str:
-        return f"{super().extra_repr()}, inner={self.inner_name!r}, prior={self.prior_name!r}"
+        return f"{super().extra_repr()}, inner={self.inner_name!r}, prior={self.prior_name!r}, inputs={self.inputs!r}"

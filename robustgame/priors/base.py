@@ -114,6 +114,27 @@ class PriorBase(nn.Module):
             raise ShapeError(f"{type(self).__name__}._prior returned {list(out.shape)}, expected {list(expected)}")
         return out
 
+    def frame(self, history: Tensor) -> Tensor:
+        """``history [N, H, p]`` -> ``[N, H, p]``: the history as this prior explains it, each
+        step as the prior, standing at the last step, would have it (physical units).
+
+        ``history − frame(history)`` is what the prior leaves unexplained: a ``residual``
+        forecaster with ``inputs="relative"`` feeds that to its network, so that what the prior
+        accounts for (a level, a trend, a speed) does not reach it, and a shift the prior
+        handles exactly is not an extrapolation for the network. A prior without a frame raises
+        :class:`PriorMismatchError`; a subclass adds one by overriding :meth:`_frame`.
+        """
+        H, p = self.history_len, self.in_channels
+        if history.ndim != 3 or tuple(history.shape[1:]) != (H, p):
+            raise ShapeError(f"{type(self).__name__} expects history [N, H, p] = [N, {H}, {p}], "
+                             f"got {list(history.shape)}")
+        return self._frame(history)
+
+    def _frame(self, history: Tensor) -> Tensor:
+        raise PriorMismatchError(f"the {type(self).__name__} prior defines no frame of reference for the history, "
+                                 f"so a residual forecaster cannot take relative inputs with it; use "
+                                 f"inputs='absolute', or implement {type(self).__name__}._frame")
+
     def source_channels(self) -> list[int]:
         """For each future channel, the history channel it continues.
 

@@ -91,11 +91,51 @@ class ConstantVelocity(PriorBase):
         # step k·dt for positions, 0 for channels that hold: [F, q]
         steps = self.dt * torch.arange(1, horizon + 1, dtype=torch.float64)[:, None] * torch.tensor(moving)
         self.register_buffer("steps", steps, persistent=False)  # float64 until the module is cast
+        self._build_frame(names, [src[j] for j in range(out_channels) if moving[j]],
+                          [vel_src[j] for j in range(out_channels) if moving[j]])
+
+    def _build_frame(self, names: list[str], ego_pos: list[int], ego_vel: list[int]) -> None:
+        """The frame that moves with the ego: for each history channel, the ego channel it is
+        measured against and whether it moves on with the ego's velocity (see :meth:`_frame`)."""
+        axis_pos = {_axis(names[c], "p"): c for c in ego_pos}
+        axis_vel = {_axis(names[c], "p"): v for c, v in zip(ego_pos, ego_vel)}
+        axis_pos.pop(None, None), axis_vel.pop(None, None)  # positions named outside the convention
+        base, vel, is_pos = [], [], []
+        for c, name in enumerate(names):
+            a_pos, a_vel = _axis(name, "p"), _axis(name, "v")
+            if a_pos in axis_pos:  # a position on an axis the ego moves along
+                base.append(axis_pos[a_pos]), vel.append(axis_vel[a_pos]), is_pos.append(True)
+            elif a_vel in axis_vel:  # a velocity on such an axis
+                base.append(axis_vel[a_vel]), vel.append(axis_vel[a_vel]), is_pos.append(False)
+            else:  # anything else holds its own last value
+                base.append(c), vel.append(c), is_pos.append(False)
+        self.register_channels("frame_base", base)
+        self.register_channels("frame_vel", vel)
+        H = self.history_len
+        # τ·dt ≤ 0 at history step τ = t − (H − 1) for positions, 0 for the rest: [H, p]
+        back = self.dt * torch.arange(-(H - 1), 1, dtype=torch.float64)[:, None] * torch.tensor(is_pos)
+        self.register_buffer("frame_steps", back, persistent=False)
 
     def _prior(self, history: Tensor) -> Tensor:
         last = history[:, -1]  # [N, p]
         pos, vel = last.index_select(-1, self.src), last.index_select(-1, self.vel_src)  # [N, q] each
         return pos[:, None] + self.steps.to(history.dtype) * vel[:, None]
 
+    def _frame(self, history: Tensor) -> Tensor:
+        """The frame of the ego at its last step, moving at its last velocity: a position on an
+        axis the ego moves along (its own or another car's, ``other_px``) is measured from
+        ``ego_pos_last + τ · dt · ego_vel_last`` (τ = −(H−1)..0 steps back), a velocity on such an
+        axis from ``ego_vel_last``; any other channel from its own last value. A speed shared by
+        every car then leaves the relative history unchanged (Galilean invariance)."""
+        last = history[:, -1]  # [N, p]
+        base, vel = last.index_select(-1, self.frame_base), last.index_select(-1, self.frame_vel)
+        return base[:, None] + self.frame_steps.to(history.dtype) * vel[:, None]
+
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, dt={self.dt}, moving={self.moving}"
+
+
+def _axis(name: str, kind: str) -> str | None:
+    """The axis of a channel named ``<prefix><kind><axis>`` (``other_px`` -> ``x`` for kind ``p``)."""
+    m = re.fullmatch(rf"(.*){kind}([A-Za-z0-9])", name)
+    return None if m is None else m.group(2)

@@ -30,13 +30,20 @@ class Persistence(PriorBase):
     def _prior(self, history: Tensor) -> Tensor:
         return history[:, -1:].index_select(-1, self.src).expand(-1, self.horizon, -1)
 
+    def _frame(self, history: Tensor) -> Tensor:
+        """Every channel's last value at every step (relative inputs: ``h − h_last``)."""
+        return history[:, -1:].expand(-1, self.history_len, -1)
 
-def line_fit_weights(window: int, horizon: int, dtype: torch.dtype = torch.float64) -> Tensor:
+
+def line_fit_weights(window: int, horizon: int, dtype: torch.dtype = torch.float64,
+                     steps: Tensor | None = None) -> Tensor:
     """``W [F, k]``: the least-squares line through k equally spaced values, evaluated 1..F steps
-    after the last one, is ``W @ values``."""
+    after the last one, is ``W @ values``. With ``steps`` (offsets from the last value, e.g.
+    ``-(H-1)..0`` for the history's own steps), the line is evaluated there instead: ``[len(steps), k]``."""
     tau = torch.arange(window, dtype=torch.float64) - (window - 1) / 2  # centred: better conditioned
     X = torch.stack([torch.ones_like(tau), tau], 1)  # [k, 2]
-    ahead = (window - 1) / 2 + torch.arange(1, horizon + 1, dtype=torch.float64)
+    offsets = torch.arange(1, horizon + 1, dtype=torch.float64) if steps is None else steps.to(torch.float64)
+    ahead = (window - 1) / 2 + offsets
     Xf = torch.stack([torch.ones_like(ahead), ahead], 1)  # [F, 2]
     return (Xf @ torch.linalg.solve(X.T @ X, X.T)).to(dtype)
 
@@ -60,10 +67,16 @@ class LinearTrend(PriorBase):
         self.register_channels("src", self.source_channels())
         # float64 until the module is cast; derived from (window, horizon), so not in the state_dict
         self.register_buffer("weights", line_fit_weights(window, horizon), persistent=False)
+        back = torch.arange(-(history_len - 1), 1, dtype=torch.float64)  # the history's own steps
+        self.register_buffer("frame_weights", line_fit_weights(window, horizon, steps=back), persistent=False)
 
     def _prior(self, history: Tensor) -> Tensor:
         recent = history[:, -self.window:].index_select(-1, self.src)  # [N, k, q]
         return torch.einsum("fk,nkq->nfq", self.weights.to(history.dtype), recent)
+
+    def _frame(self, history: Tensor) -> Tensor:
+        """Every channel's fitted line (over its last ``window`` values) at every history step."""
+        return torch.einsum("hk,nkp->nhp", self.frame_weights.to(history.dtype), history[:, -self.window:])
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, window={self.window}"

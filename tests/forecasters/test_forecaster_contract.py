@@ -23,10 +23,20 @@ def test_contract(name: str) -> None:
     check_forecaster(name, **SIZES, **EXTRA.get(name, {}))
 
 
+@pytest.mark.parametrize("inputs", ["absolute", "relative"])
 @pytest.mark.parametrize("inner", ["mlp", "lstm", "transformer"])
 @pytest.mark.parametrize("prior", ["persistence", "linear_trend"])
-def test_residual_contract_on_every_inner_and_prior(inner: str, prior: str) -> None:
-    check_forecaster("residual", **SIZES, inner=inner, prior=prior, dataset_info={"ego_channels": [2, 0]})
+def test_residual_contract_on_every_inner_and_prior(inner: str, prior: str, inputs: str) -> None:
+    check_forecaster("residual", **SIZES, inner=inner, prior=prior, inputs=inputs,
+                     dataset_info={"ego_channels": [2, 0]})
+
+
+def test_residual_contract_with_the_constant_velocity_frame() -> None:
+    from robustgame.datasets.lane_change import LaneChangeDataset
+
+    info = LaneChangeDataset(n_train=2, n_test=1, n_ood=1, progress=False).info  # info only
+    check_forecaster("residual", history_len=info.history_len, in_channels=info.in_channels, horizon=info.horizon,
+                     out_channels=info.out_channels, prior="constant_velocity", inputs="relative", dataset_info=info)
 
 
 def _plain_network(name: str) -> bool:

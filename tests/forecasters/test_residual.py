@@ -106,3 +106,91 @@ def test_the_runner_can_tell_it_wants_dataset_info() -> None:
 
     assert "dataset_info" in inspect.signature(spec("forecaster", "residual").factory).parameters
     assert "dataset_info" not in inspect.signature(spec("forecaster", "mlp").factory).parameters
+
+
+def _galilean(h: torch.Tensor, dv: tuple[float, float], steps: torch.Tensor) -> torch.Tensor:
+    """Every car of a lane-change history ``[N, H, 8]`` (ego then other, each px, py, vx, vy)
+    faster by ``dv``: velocities + dv, positions + dv · t (t in seconds, ``steps [H]``)."""
+    out = h.clone()
+    for car in (0, 4):
+        for axis in (0, 1):
+            out[..., car + axis] += dv[axis] * steps
+            out[..., car + 2 + axis] += dv[axis]
+    return out
+
+
+def test_relative_inputs_make_the_cv_residual_invariant_to_a_speed_every_car_shares() -> None:
+    """With ``inputs="relative"`` and ``constant_velocity``, the network sees the history in the
+    ego's moving frame: make every car faster by dv and the forecast moves exactly as the
+    physics does (positions + dv·t, velocities + dv), whatever the network's weights. With
+    absolute inputs the network sees the new speeds and its residual changes."""
+    torch.manual_seed(0)
+    dt, H, F = LANE.dt, LANE.history_len, LANE.horizon
+    h = _history(5)
+    dv = (7.0, -0.3)
+    shifted = _galilean(h, dv, dt * torch.arange(H, dtype=torch.float32))
+    t_future = dt * torch.arange(H, H + F, dtype=torch.float32)  # the future continues the clock
+    expected_shift = torch.stack([dv[0] * t_future, dv[1] * t_future, torch.full((F,), dv[0]),
+                                  torch.full((F,), dv[1])], -1)  # [F, 4]
+    moved = {}
+    for inputs in ("relative", "absolute"):
+        f = make("forecaster", "residual", **SIZES, **STATS, prior="constant_velocity", dataset_info=LANE,
+                 inputs=inputs, hidden_size=16)
+        with torch.no_grad():
+            for p in f.parameters():  # a network far from zero, so the residual matters
+                p.normal_(0.0, 0.5)
+            moved[inputs] = f.predict(shifted) - f.predict(h)
+            assert (f.predict(h) - f.prior(h)).abs().max() > 1.0
+    torch.testing.assert_close(moved["relative"], expected_shift.expand(5, -1, -1), atol=2e-4, rtol=1e-4)
+    assert (moved["absolute"] - expected_shift).abs().max() > 0.1
+
+
+def test_the_constant_velocity_frame_is_the_hand_computed_moving_frame() -> None:
+    """Channel by channel: positions from the ego's last position rolled back at its last
+    velocity, velocities from the ego's last velocity (lane change: ego px, py, vx, vy, then the
+    other car's)."""
+    prior = make("prior", "constant_velocity", **SIZES, dataset_info=LANE)
+    h = _history(3).double()
+    last = h[:, -1]
+    back = LANE.dt * torch.arange(-(LANE.history_len - 1), 1, dtype=torch.float64)  # [H]
+    expected = torch.empty_like(h)
+    for car in (0, 4):
+        for axis in (0, 1):
+            expected[..., car + axis] = last[:, None, axis] + back * last[:, None, 2 + axis]
+            expected[..., car + 2 + axis] = last[:, None, 2 + axis]
+    torch.testing.assert_close(prior.double().frame(h), expected)
+    assert torch.equal(prior.frame(h.float())[:, -1, :4], h.float()[:, -1, :4])  # the ego sits at the origin
+
+
+def test_persistence_and_linear_trend_frames() -> None:
+    h = torch.randn(4, 10, 2, dtype=torch.float64)
+    info = {"ego_channels": [0, 1]}
+    pers = make("prior", "persistence", history_len=10, in_channels=2, horizon=3, out_channels=2, dataset_info=info)
+    assert torch.equal(pers.frame(h), h[:, -1:].expand(-1, 10, -1))
+    # the line through the last 4 values of a history that *is* a line, extended over all 10 steps, is that line
+    t = torch.arange(10, dtype=torch.float64)
+    line = (1.5 - 0.25 * t)[None, :, None] + torch.tensor([0.0, 3.0], dtype=torch.float64)
+    noisy = line.clone().expand(4, -1, -1).clone()
+    noisy[:, :6] += torch.randn(4, 6, 2, dtype=torch.float64)  # outside the window: ignored
+    trend = make("prior", "linear_trend", history_len=10, in_channels=2, horizon=3, out_channels=2, window=4,
+                 dataset_info=info).double()
+    torch.testing.assert_close(trend.frame(noisy), line.expand(4, -1, -1))
+
+
+def test_relative_inputs_need_a_prior_with_a_frame_and_a_known_inputs_value() -> None:
+    from robustgame.priors import PriorBase
+    from robustgame.registry import REGISTRY, register
+
+    @register("prior", "test_no_frame")
+    class NoFrame(PriorBase):
+        def _prior(self, history):
+            return history[:, -1:, :4].expand(-1, self.horizon, -1)
+
+    try:
+        make("forecaster", "residual", **SIZES, prior="test_no_frame", dataset_info=LANE)  # absolute: fine
+        with pytest.raises(PriorMismatchError, match=r"NoFrame prior defines no frame.*inputs='absolute'"):
+            make("forecaster", "residual", **SIZES, prior="test_no_frame", dataset_info=LANE, inputs="relative")
+    finally:
+        REGISTRY.unregister("prior", "test_no_frame")
+    with pytest.raises(ConfigError, match=r"inputs must be one of \['absolute', 'relative'\], got 'relatve'"):
+        make("forecaster", "residual", **SIZES, prior="persistence", dataset_info=LANE, inputs="relatve")
