@@ -7,9 +7,11 @@ and the training data stays below. A forecaster that maps histories to futures m
 extrapolate to speeds it never saw. A constant-velocity rollout of the ego's last state
 extrapolates to any speed for free. The ``residual`` forecaster keeps that prior and learns
 only the correction: ``forecast = prior(history) + σ_F · MLP(history)``. The MLP's last layer
-starts at zero, so before training the forecaster *is* the prior.
+starts at zero, so before training the forecaster *is* the prior. With ``inputs="relative"`` the
+MLP sees the history in the ego's moving frame instead, so the faster road does not reach it.
 
-This example fits a plain MLP and the residual forecaster with MSE on the same few trials.
+This example fits a plain MLP and the residual forecaster, with absolute and with relative
+inputs, with MSE on the same few trials.
 It compares them with the prior alone by the regret of the MPC that plans on their forecasts,
 in distribution and OoD, and draws OoD forecasts on the road.
 """
@@ -53,12 +55,18 @@ print(f"speeds: train up to {train[keys.HISTORY][..., 2].max():.1f} m/s, OoD fro
 # ``inner`` (the network that learns the correction; its own arguments pass through) and
 # ``dataset_info``. The runner passes ``dataset_info`` itself, so a configuration only says
 # ``forecaster: {name: residual, prior: constant_velocity, inner: mlp, hidden_size: 64}``.
+# ``inputs="relative"`` feeds the MLP ``history − prior.frame(history)``: for the constant-velocity
+# prior, every position measured from the ego's last position rolled back at its last velocity,
+# every velocity from the ego's last velocity. A speed that every car shares then changes nothing
+# the MLP sees (``configs/lane_change_residual.yaml`` uses it).
 stats = data.normalizer.as_kwargs()
 future_std = torch.tensor(stats["future_std"])
 models = {
     "MLP": rg.make("forecaster", "mlp", **sizes, hidden_size=64, **stats),
     "prior + residual": rg.make("forecaster", "residual", **sizes, prior="constant_velocity", inner="mlp",
                                 hidden_size=64, dataset_info=info, **stats),
+    "relative residual": rg.make("forecaster", "residual", **sizes, prior="constant_velocity", inner="mlp",
+                                 hidden_size=64, dataset_info=info, inputs="relative", **stats),
 }
 with torch.no_grad():
     starts_as_prior = torch.equal(models["prior + residual"].predict(ood[keys.HISTORY]), prior(ood[keys.HISTORY]))
@@ -102,6 +110,16 @@ with torch.no_grad():
 print(f"{'mean regret':>18} {'test':>9} {'OoD':>9}")
 for name, r in regret.items():
     print(f"{name:>18} {r['test'].mean():9.2f} {r['ood'].mean():9.2f}")
+with torch.no_grad():  # the relative residual moves with a speed every car shares, as the physics does
+    dv, t = 5.0, info.dt * torch.arange(info.history_len)
+    faster = test[keys.HISTORY].clone()
+    for car in (0, 4):  # ego px, py, vx, vy, then the other car's
+        faster[..., car] += dv * t
+        faster[..., car + 2] += dv
+    f_rel = models["relative residual"]
+    shift = f_rel.predict(faster) - f_rel.predict(test[keys.HISTORY])
+print(f"every car {dv} m/s faster: the relative residual forecaster's vx moves by "
+      f"{shift[..., 2].min():.4f}..{shift[..., 2].max():.4f} m/s")
 
 # %%
 # OoD forecasts on the road
@@ -110,16 +128,19 @@ for name, r in regret.items():
 # ego's history and (dashed) its true future; green: the constant-velocity prior; orange: the
 # prior plus the learned residual; grey dotted: the plain MLP. Right: the forward speed each
 # forecast carries. The MLP's speed falls back to the training range at once. The residual
-# forecaster starts from the prior's speed and learns the lateral motion of the lane change,
-# which the prior alone ignores. But its correction was learned in the training range only: on
-# OoD inputs it pulls the speed back towards the training speeds as the horizon grows, and the
-# MPC tracks the speed too. With this few trials the prior alone can still have the lowest OoD
-# regret. (The lateral axis is stretched: the lanes are 4 m wide, the windows about 150 m long.)
+# forecaster with absolute inputs starts from the prior's speed and learns the lateral motion of
+# the lane change, which the prior alone ignores. But its correction was learned in the training
+# range only: on OoD inputs it pulls the speed back towards the training speeds as the horizon
+# grows, and the MPC tracks the speed too. The relative residual (red) never sees the speed
+# itself, only how the cars move against the ego's constant-velocity frame, so its correction
+# carries over to the faster road. (The lateral axis is stretched: the lanes are 4 m wide, the
+# windows about 150 m long.)
 shown = min(3, len(ood))
 fig, axes = plt.subplots(shown, 2, figsize=(12, 2.4 * shown), squeeze=False, gridspec_kw={"width_ratios": [3, 1]})
 h, f = ood[keys.HISTORY], ood[keys.FUTURE]
 styles = {"prior": dict(color="C2", ls="-", label="constant-velocity prior"),
           "prior + residual": dict(color="C1", ls="-", label="prior + residual"),
+          "relative residual": dict(color="C3", ls="-", label="prior + residual, relative inputs"),
           "MLP": dict(color="0.45", ls=":", label="plain MLP")}
 steps = torch.arange(1, info.horizon + 1)
 for i in range(shown):
@@ -136,7 +157,8 @@ for i in range(shown):
         speed.plot(steps, fc[:, 2], lw=2, **{k: v for k, v in style.items() if k != "label"})
     road.set(ylim=(-1.5 * LANE_WIDTH - 0.5, LANE_WIDTH / 2 + 0.5), ylabel="py [m]",
              title=f"OoD window {i} (ego at {h[i, -1, 2]:.1f} m/s); regret: prior {regret['prior']['ood'][i]:.0f}, "
-                   f"prior + residual {regret['prior + residual']['ood'][i]:.0f}, MLP {regret['MLP']['ood'][i]:.0f}",
+                   f"prior + residual {regret['prior + residual']['ood'][i]:.0f}, relative "
+                   f"{regret['relative residual']['ood'][i]:.0f}, MLP {regret['MLP']['ood'][i]:.0f}",
              )
     road.title.set_fontsize(9)
     speed.set(ylabel="vx [m/s]")

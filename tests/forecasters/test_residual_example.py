@@ -60,7 +60,22 @@ def test_example_07_starts_as_the_prior_and_its_numbers_check(monkeypatch, tmp_p
         inner = model.inner.net(model.inner.history_norm.normalize(ood[keys.HISTORY]).flatten(1))
     torch.testing.assert_close(g["forecasts"]["prior + residual"]["ood"],
                                g["forecasts"]["prior"]["ood"] + inner.reshape(-1, info.horizon, 4) * std)
-    # training lowered both losses, and the printed regrets are J^C differences (NumPy rollout)
+    # the relative one feeds its network the history in the ego's moving frame, built here by hand
+    rel = g["models"]["relative residual"]
+    h = ood[keys.HISTORY].double()
+    last, back = h[:, -1], info.dt * torch.arange(-(info.history_len - 1), 1, dtype=torch.float64)
+    frame = torch.empty_like(h)
+    for c, name in enumerate(names):
+        axis = name[-1]
+        ego_p, ego_v = last[:, names.index(f"ego_p{axis}")], last[:, names.index(f"ego_v{axis}")]
+        frame[..., c] = (ego_p[:, None] + back * ego_v[:, None]) if name[-2] == "p" else ego_v[:, None]
+    with torch.no_grad():
+        seen = ((h - frame) / rel.inner.history_norm.std.double()).float()
+        inner = rel.inner.net(seen.flatten(1)).reshape(-1, info.horizon, 4)
+    torch.testing.assert_close(g["forecasts"]["relative residual"]["ood"],
+                               g["forecasts"]["prior"]["ood"] + inner * std, rtol=1e-4, atol=1e-3)
+    assert torch.allclose(g["shift"][..., 2], torch.tensor(5.0), atol=1e-3)  # every car 5 m/s faster
+    # training lowered every loss, and the printed regrets are J^C differences (NumPy rollout)
     for name, losses in g["losses"].items():
         assert np.mean(losses[-5:]) < np.mean(losses[:5]), name
     A, B = g["A"], g["B"]
