@@ -127,8 +127,14 @@ class DetachedPrior(Persistence):
         return super()._prior(history).detach()
 
 
+class ShortFramePrior(Persistence):
+    def _frame(self, history):
+        return history[:, -1:]  # one step, not H
+
+
 @pytest.mark.parametrize("broken, match", [
     (LearnedPrior, r"check_prior\(LearnedPrior\) \[shapes\]: a prior must have no trainable parameters"),
+    (ShortFramePrior, r"check_prior\(ShortFramePrior\) \[frame\]: frame must be \[N, H, p\]"),
     (DetachedPrior, r"check_prior\(DetachedPrior\) \[gradient and bad input\]: the prior must be differentiable"),
 ])
 def test_check_prior_catches(broken, match) -> None:

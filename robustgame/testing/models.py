@@ -241,6 +241,8 @@ def check_prior(prior: str | Callable[..., Any], *, history_len: int = 7, in_cha
                 out_channels: int = 3, dataset_info: Any = None, **kwargs: Any) -> None:
     """Check a prior: ``[N, H, p] -> [N, F, q]`` finite, deterministic, rows independent, float64,
     differentiable in the history, no trainable parameters, and a ``ShapeError`` on a wrong shape.
+    A prior that defines a frame (``_frame``, for relative inputs) has it checked too:
+    ``[N, H, p]``, finite, rows independent, differentiable.
 
     Raises:
         AssertionError: naming the prior and what failed.
@@ -276,3 +278,16 @@ def check_prior(prior: str | Callable[..., Any], *, history_len: int = 7, in_cha
         pr(_randn(2, H + 1, P))
     with c.raises(ShapeError, "a 2-D history"):
         pr(_randn(H, P))
+
+    from robustgame.priors.base import PriorBase
+
+    if type(pr)._frame is not PriorBase._frame:  # it defines a frame: the residual's relative inputs
+        c.section("frame")
+        hg = h.clone().requires_grad_(True)
+        fr = pr.frame(hg)
+        c.require(tuple(fr.shape) == (5, H, P), f"frame must be [N, H, p] = [5, {H}, {P}], got {list(fr.shape)}")
+        c.require(torch.isfinite(fr).all(), "frame has NaN or inf on a finite history")
+        c.close(pr.frame(h[2:3]), fr[2:3].detach(), "a row's frame must not depend on the other rows")
+        fr.sum().backward()
+        c.require(hg.grad is not None and torch.isfinite(hg.grad).all(),
+                  "the frame must be differentiable in the history (the adversary's gradient flows through it)")
