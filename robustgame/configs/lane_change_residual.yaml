@@ -35,6 +35,14 @@ forecaster:
   name: residual
   prior: constant_velocity  # reads dt and the channel names from the dataset (DatasetInfo)
   inner: mlp                # the correction; the remaining keys are the MLP's
+  # The MLP sees the history in the ego's frame, moving at its last velocity (positions from the
+  # ego's rolled-back position, velocities from its velocity): a speed every car shares does not
+  # reach it, so the faster OoD road is no extrapolation for it. Absolute inputs put the OoD
+  # speeds outside the MLP's training range, and its correction made the prior worse there (on
+  # probe seed 24 the absolute Robust (PGD) cost 3555 on OoD against 20.4 relative). Validation
+  # (development seeds 10-12) agreed: 66.17 / 54.30 against 71.81 / 59.26 for robust_pgd /
+  # robust_pgd_added (docs/reproduction.md).
+  inputs: relative
   hidden_size: 128
   num_layers: 2
 
