@@ -96,24 +96,32 @@ class ConstantVelocity(PriorBase):
 
     def _build_frame(self, names: list[str], ego_pos: list[int], ego_vel: list[int]) -> None:
         """The frame that moves with the ego: for each history channel, the ego channel it is
-        measured against and whether it moves on with the ego's velocity (see :meth:`_frame`)."""
-        axis_pos = {_axis(names[c], "p"): c for c in ego_pos}
-        axis_vel = {_axis(names[c], "p"): v for c, v in zip(ego_pos, ego_vel)}
-        axis_pos.pop(None, None), axis_vel.pop(None, None)  # positions named outside the convention
-        base, vel, is_pos = [], [], []
+        measured from, the ego velocity it moves on with, and whether it moves (see :meth:`_frame`)."""
+        ref: dict[int, tuple[int, int, bool]] = {}
+        for p, v in zip(ego_pos, ego_vel):  # the ego's own pairs, whatever their names
+            ref[p], ref[v] = (p, v, True), (v, v, False)
+        # other cars' channels follow the ego's pair of the same axis, by the <prefix>p<axis> /
+        # <prefix>v<axis> convention (other_px with ego_px)
+        by_axis = {_axis(names[p], "p"): (p, v) for p, v in zip(ego_pos, ego_vel)}
+        by_axis.pop(None, None)  # ego positions named outside the convention match no other channel
         for c, name in enumerate(names):
+            if c in ref:
+                continue
             a_pos, a_vel = _axis(name, "p"), _axis(name, "v")
-            if a_pos in axis_pos:  # a position on an axis the ego moves along
-                base.append(axis_pos[a_pos]), vel.append(axis_vel[a_pos]), is_pos.append(True)
-            elif a_vel in axis_vel:  # a velocity on such an axis
-                base.append(axis_vel[a_vel]), vel.append(axis_vel[a_vel]), is_pos.append(False)
+            if a_pos in by_axis:  # a position on an axis the ego moves along
+                p, v = by_axis[a_pos]
+                ref[c] = (p, v, True)
+            elif a_vel in by_axis:  # a velocity on such an axis
+                v = by_axis[a_vel][1]
+                ref[c] = (v, v, False)
             else:  # anything else holds its own last value
-                base.append(c), vel.append(c), is_pos.append(False)
-        self.register_channels("frame_base", base)
-        self.register_channels("frame_vel", vel)
+                ref[c] = (c, c, False)
+        base, vel, moves = zip(*(ref[c] for c in range(len(names))))
+        self.register_channels("frame_base", list(base))
+        self.register_channels("frame_vel", list(vel))
         H = self.history_len
         # τ·dt ≤ 0 at history step τ = t − (H − 1) for positions, 0 for the rest: [H, p]
-        back = self.dt * torch.arange(-(H - 1), 1, dtype=torch.float64)[:, None] * torch.tensor(is_pos)
+        back = self.dt * torch.arange(-(H - 1), 1, dtype=torch.float64)[:, None] * torch.tensor(moves)
         self.register_buffer("frame_steps", back, persistent=False)
 
     def _prior(self, history: Tensor) -> Tensor:

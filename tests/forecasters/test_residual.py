@@ -194,3 +194,18 @@ def test_relative_inputs_need_a_prior_with_a_frame_and_a_known_inputs_value() ->
         REGISTRY.unregister("prior", "test_no_frame")
     with pytest.raises(ConfigError, match=r"inputs must be one of \['absolute', 'relative'\], got 'relatve'"):
         make("forecaster", "residual", **SIZES, prior="persistence", dataset_info=LANE, inputs="relatve")
+
+
+def test_the_constant_velocity_frame_pairs_the_egos_channels_whatever_their_names() -> None:
+    """Names outside the ``<prefix>p<axis>`` convention (``x`` with ``vx``, or a ``velocities``
+    mapping): the ego's own positions still roll back at its velocity, its velocities are measured
+    from their last value, and a channel that is neither holds its own last value."""
+    info = {"dt": 0.5, "channel_names": ["x", "speed", "temp"], "ego_channels": [0]}
+    prior = make("prior", "constant_velocity", history_len=4, in_channels=3, horizon=2, out_channels=1,
+                 dataset_info=info, velocities={"x": "speed"}).double()
+    h = torch.randn(2, 4, 3, dtype=torch.float64)
+    last = h[:, -1]
+    back = 0.5 * torch.arange(-3, 1, dtype=torch.float64)
+    expected = torch.stack([last[:, None, 0] + back * last[:, None, 1], last[:, None, 1].expand(-1, 4),
+                            last[:, None, 2].expand(-1, 4)], -1)
+    torch.testing.assert_close(prior.frame(h), expected)
