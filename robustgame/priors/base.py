@@ -101,13 +101,16 @@ class PriorBase(nn.Module):
     def _prior(self, history: Tensor) -> Tensor:
         raise NotImplementedError(f"{type(self).__name__} must implement _prior(history) -> [N, F, q]")
 
-    # -- public -------------------------------------------------------------------------
-    def forward(self, history: Tensor) -> Tensor:
-        """``history [N, H, p]`` -> ``prior [N, F, q]``, both in physical units."""
+    def _check_history(self, history: Tensor) -> None:
         H, p = self.history_len, self.in_channels
         if history.ndim != 3 or tuple(history.shape[1:]) != (H, p):
             raise ShapeError(f"{type(self).__name__} expects history [N, H, p] = [N, {H}, {p}], "
                              f"got {list(history.shape)}")
+
+    # -- public -------------------------------------------------------------------------
+    def forward(self, history: Tensor) -> Tensor:
+        """``history [N, H, p]`` -> ``prior [N, F, q]``, both in physical units."""
+        self._check_history(history)
         out = self._prior(history)
         expected = (history.shape[0], self.horizon, self.out_channels)
         if tuple(out.shape) != expected:
@@ -124,10 +127,7 @@ class PriorBase(nn.Module):
         handles exactly is not an extrapolation for the network. A prior without a frame raises
         :class:`PriorMismatchError`; a subclass adds one by overriding :meth:`_frame`.
         """
-        H, p = self.history_len, self.in_channels
-        if history.ndim != 3 or tuple(history.shape[1:]) != (H, p):
-            raise ShapeError(f"{type(self).__name__} expects history [N, H, p] = [N, {H}, {p}], "
-                             f"got {list(history.shape)}")
+        self._check_history(history)
         return self._frame(history)
 
     def _frame(self, history: Tensor) -> Tensor:
