@@ -249,10 +249,12 @@ def build_adversary(cfg: ExperimentConfig, data: ExperimentData) -> torch.nn.Mod
 
 
 def build_inner_max(cfg: ExperimentConfig, data: ExperimentData, *, steps: int, restarts: int, norm: str,
-                    step_size: float | None, seed: int):
-    """A per-sample PGD maximiser under the run's threat model (the adversary's bound and
-    channels), for the ``robust_pgd`` scheme, the ``attack`` condition and validation."""
-    bound = cfg.adversary.args.get("bound")
+                    step_size: float | None, seed: int, bound: float | list[float] | None = None):
+    """A per-sample PGD maximiser on the adversary's channels, in the run's threat model (its
+    box ``adversary.bound``) unless ``bound`` names another box: for the ``robust_pgd`` scheme
+    (``pgd.bound``), the ``attack`` condition and validation."""
+    if bound is None:
+        bound = cfg.adversary.args.get("bound")
     args = {"bound": bound, "steps": steps, "restarts": restarts, "norm": norm, "step_size": step_size,
             "seed": seed}
     a = make("adversary", "pgd", **_adversary_args(cfg, data, args))
@@ -329,10 +331,10 @@ class Experiment:
         return _restored(build_adversary(self.cfg, self.data), state, eval_mode)
 
     def inner_max(self, *, steps: int, restarts: int = 1, norm: str = "sign", step_size: float | None = None,
-                  seed: int = 0):
-        """A per-sample PGD maximiser under the run's threat model."""
+                  seed: int = 0, bound: float | list[float] | None = None):
+        """A per-sample PGD maximiser under the run's threat model (or in the box ``bound``)."""
         return build_inner_max(self.cfg, self.data, steps=steps, restarts=restarts, norm=norm,
-                               step_size=step_size, seed=seed)
+                               step_size=step_size, seed=seed, bound=bound)
 
     def game_cost(self, forecaster, adversary=None) -> GameCost:
         """𝒥 for ``forecaster`` against ``adversary`` (``None``: clean histories)."""

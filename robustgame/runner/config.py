@@ -167,6 +167,17 @@ def _check_device(device: str) -> None:
         raise ConfigError(f"device {device!r} is not a torch device; use e.g. 'cpu', 'cuda' or 'cuda:0'") from None
 
 
+def _check_box(where: str, bound: float | list[float] | None) -> None:
+    """A box in units of σ_H: ``None``, a number > 0 or a non-empty list of them (finite numbers
+    are checked by the schema; the adversary checks a list's length against its channels)."""
+    values = [] if bound is None else bound if isinstance(bound, list) else [bound]
+    if isinstance(bound, list) and not bound:
+        raise ConfigError(f"{where} must be a number > 0 or one per attacked channel, got an empty list")
+    if any(v <= 0 for v in values):
+        raise ConfigError(f"{where} must be > 0 (the box |δ| ≤ bound·σ_H), got {bound!r}; "
+                          f"null trains against the threat model's adversary.bound")
+
+
 def _check_semantics(cfg: ExperimentConfig) -> None:
     _check_device(cfg.device)
     from robustgame.runner.schemes import RESERVED_NAMES, scheme_class
@@ -218,8 +229,7 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
             raise ConfigError(f"attack.norms: unknown norm {norm!r}; norms: ['sign', 'l2']")
     if cfg.pgd.lr_schedule not in LR_SCHEDULES:
         raise ConfigError(f"pgd.lr_schedule: unknown schedule {cfg.pgd.lr_schedule!r}; schedules: {list(LR_SCHEDULES)}")
-    if len(set(cfg.schemes.run)) != len(cfg.schemes.run):
-        raise ConfigError(f"schemes.run lists a scheme twice: {cfg.schemes.run}")
+    _check_box("pgd.bound", cfg.pgd.bound)
     for c in cfg.evaluation.conditions:
         if c not in CONDITIONS:
             close = difflib.get_close_matches(c, CONDITIONS, n=1)

@@ -178,6 +178,11 @@ class InnerMaxConfig:
             scheme keeps. Weight averaging is the adversarial-training field's usual remedy for
             an iterate that a minibatch, sign-step objective keeps moving (Gowal et al., 2020);
             1/(1 − d) steps is roughly the window it averages over.
+        bound: the box the inner maximisation trains against, |δ| ≤ bound·σ_H on the adversary's
+            channels, a scalar or one per attacked channel (``None``: the threat model's own
+            ``adversary.bound``). Training against a box other than the one the ``attack``
+            condition and model selection use is a common variant of adversarial training; the
+            threat model, and so every evaluation, stays ``adversary.bound``.
     """
 
     iterations: int = 300
@@ -188,6 +193,7 @@ class InnerMaxConfig:
     batch_size: int | None = None
     lr_schedule: str = "constant"
     ema_decay: float | None = None
+    bound: float | list[float] | None = None
 
 
 @dataclass

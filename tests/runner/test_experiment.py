@@ -163,6 +163,62 @@ def test_a_moving_average_resumes_from_its_checkpoint_exactly(tmp_path, tiny):
     assert not np.allclose(costs["plain"], costs["whole"], rtol=1e-4)
 
 
+def _trained_boxes(monkeypatch) -> list[float]:
+    """Record, for every outer step of robust_pgd, the largest |δ|/σ_H of the perturbed histories."""
+    from robustgame import keys
+    from robustgame.runner.phases import game
+
+    seen: list[float] = []
+
+    class Recording(game.InnerMaxTrainer):
+        def __init__(self, game_cost, *args, **kwargs):
+            super().__init__(game_cost, *args, **kwargs)
+            adv = game_cost.adversary
+            maximize = adv.maximize
+
+            def recorded(cost_fn, td, **kwargs):
+                history_adv = maximize(cost_fn, td, **kwargs)
+                seen.append(float(adv.to_z(td.get(keys.HISTORY), history_adv).abs().max()))
+                return history_adv
+            adv.maximize = recorded
+
+    monkeypatch.setattr(game, "InnerMaxTrainer", Recording)
+    return seen
+
+
+def test_pgd_bound_is_the_box_robust_pgd_trains_in_and_nothing_else(tmp_path, tiny, monkeypatch):
+    # pgd.bound = the threat model's bound is the same run as pgd.bound = null, bit for bit; a box
+    # three times as wide is searched to its edge in training (beyond the threat model's box),
+    # changes robust_pgd's forecaster and nothing else: the baselines and the attack condition
+    # (the threat model, 0.05 sigma_H) are untouched
+    base = ["schemes.run=[original, robust_pgd]", "equilibrium.enabled=false",
+            "evaluation.conditions=[original, attack]", "evaluation.extra={}"]
+    bound = tiny().adversary.args["bound"]
+    seen = _trained_boxes(monkeypatch)
+    default = run_experiment(tiny(*base), tmp_path / "default", progress=False)
+    assert 0.9 * bound < max(seen) <= bound * (1 + 1e-5)
+    same = run_experiment(tiny(*base, f"pgd.bound={bound}"), tmp_path / "same", progress=False)
+    seen.clear()
+    wide = run_experiment(tiny(*base, f"pgd.bound={3 * bound}"), tmp_path / "wide", progress=False)
+    assert 2.7 * bound < max(seen) <= 3 * bound * (1 + 1e-5)
+
+    def costs(r, scheme, cond):
+        return np.array(r["schemes"][scheme][cond]["per_sample"])
+
+    for cond in ("original", "attack"):
+        np.testing.assert_array_equal(costs(same, "robust_pgd", cond), costs(default, "robust_pgd", cond))
+        np.testing.assert_array_equal(costs(wide, "original", cond), costs(default, "original", cond))
+    assert not np.allclose(costs(wide, "robust_pgd", "original"), costs(default, "robust_pgd", "original"), rtol=1e-4)
+
+
+@pytest.mark.parametrize("value, match", [("0", r"pgd.bound must be > 0"), ("[]", r"got an empty list"),
+                                          ("[0.1, 0.2]", r"one entry per attacked channel \(1\), got 2")])
+def test_a_bad_pgd_bound_is_a_named_error_before_anything_runs(tmp_path, tiny, value, match):
+    with pytest.raises(ConfigError, match=match):
+        run_experiment(tiny(f"pgd.bound={value}"), tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad" / "results.json").exists()
+
+
 def test_a_directory_with_a_run_is_not_overwritten_and_resume_checks_the_config(finished, tiny):
     out, _ = finished
     with pytest.raises(RunFolderError, match="already holds a run"):

@@ -73,7 +73,9 @@ class Equilibrium:
         f = exp.forecaster(ctx.state["models"]["robust_pgd"], eval_mode=True)
         # the best response must be found to stationarity for the second-order test to mean
         # anything: a much stronger attack than training's, in float64
-        pgd = exp.inner_max(steps=300, restarts=2, norm="sign", seed=seed_for(cfg.seed, "equilibrium-pgd"))
+        # of the game the scheme played: in the box it trained in (pgd.bound, else the threat model's)
+        pgd = exp.inner_max(steps=300, restarts=2, norm="sign", seed=seed_for(cfg.seed, "equilibrium-pgd"),
+                            bound=cfg.pgd.bound)
         sub, k = self._subsample(ctx, "robust_pgd")
         torch.manual_seed(seed_for(cfg.seed, "equilibrium-pgd"))
         try:

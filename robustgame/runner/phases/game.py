@@ -146,7 +146,8 @@ class RobustGame:
 
 class RobustPGD:
     """``robust_pgd``: from the pre-trained forecaster, Adam steps on 𝒥 at the per-sample
-    inner maximiser δ* of the added rows (SPEC §6), with the same λ's, box and added rows.
+    inner maximiser δ* of the added rows (SPEC §6), with the same λ's, box and added rows
+    (the box ``pgd.bound`` instead, where it is set).
 
     The scheme says what it trains on: ``robust_pgd_added`` is the same training on Data Added's
     rows, the fresh draws being the rows the inner maximisation attacks.
@@ -161,7 +162,7 @@ class RobustPGD:
         pc = exp.cfg.pgd
         f = exp.forecaster(ctx.state["models"]["pretrained"])
         pgd = exp.inner_max(steps=pc.steps, restarts=pc.restarts, norm="sign", step_size=pc.step_size,
-                            seed=seed_for(exp.cfg.seed, f"{self.name}-inner"))
+                            seed=seed_for(exp.cfg.seed, f"{self.name}-inner"), bound=pc.bound)
         game_cost = exp.game_cost(f, pgd)
         trainer = InnerMaxTrainer(game_cost, _training_set(exp, self.scheme), pc,
                                   seed_for(exp.cfg.seed, f"{self.name}-batches"))
