@@ -196,6 +196,17 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_gains(args: argparse.Namespace) -> int:
+    from robustgame.runner.gains import format_gains, gains_of_runs
+
+    gains = gains_of_runs(args.runs, args.split, args.schemes or None, lead=args.lead, recent=args.recent,
+                          out_channel=args.out_channel, in_channel=args.in_channel)
+    lead = "all forecast steps" if args.lead is None else f"the first {args.lead} forecast steps"
+    over = f"mean over {len(args.runs)} runs ± their standard deviation" if len(args.runs) > 1 else "one run"
+    print(format_gains(gains, f"history gains on {args.split!r}: {lead}, recent = last {args.recent} steps ({over})"))
+    return 0
+
+
 # -- the parser ---------------------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -259,6 +270,22 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--scheme", default="robust", help="which scheme's forecaster (default robust)")
     ex.add_argument("-o", "--output", required=True, metavar="FILE", help="where to write it (e.g. model.pt)")
     ex.set_defaults(func=_cmd_export)
+
+    g = sub.add_parser("gains", help="how each scheme's forecaster responds to its history (the gains dforecast/dhistory)",
+                       description="Per scheme, the mean over a split's examples of the derivative of the forecast "
+                                   "(its mean over the first --lead steps) by each history step, summed (total: a "
+                                   "level shift), over the last --recent steps, in absolute value (l1: the most a "
+                                   "box attack of one unit per step can move it) and in Euclidean norm (l2: how far "
+                                   "independent noise of unit std moves it).")
+    g.add_argument("runs", nargs="+", metavar="RUN", help="--out directories of finished runs (e.g. one per seed)")
+    g.add_argument("--split", default="ood", help="a split of the run's dataset or a name of evaluation.extra "
+                                                  "(default ood)")
+    g.add_argument("--schemes", nargs="+", default=[], metavar="NAME", help="only these schemes")
+    g.add_argument("--lead", type=int, default=5, help="forecast steps averaged (default 5)")
+    g.add_argument("--recent", type=int, default=5, help="newest history steps in 'recent' (default 5)")
+    g.add_argument("--out-channel", type=int, default=0, help="forecast channel (default 0)")
+    g.add_argument("--in-channel", type=int, default=0, help="history channel (default 0)")
+    g.set_defaults(func=_cmd_gains)
     return p
 
 
@@ -277,7 +304,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         raise SystemExit(0)
     if args.command is None:
         parser.print_help(sys.stderr)
-        parser.exit(2, "\nerror: give a command (run, config, list, show, demo, sweep, export)\n")
+        parser.exit(2, "\nerror: give a command (run, config, list, show, demo, sweep, export, gains)\n")
     unknown = [e for e in extra if e.startswith("-") or not hasattr(args, "items")]
     if unknown:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")

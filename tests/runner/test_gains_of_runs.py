@@ -1,0 +1,61 @@
+"""``robustgame gains``: the table of finished runs equals history_gains on their own data."""
+
+from __future__ import annotations
+
+import statistics
+
+import pytest
+
+from robustgame.cli import main
+from robustgame.errors import ConfigError, UnknownComponentError
+from robustgame.forecasters.gains import history_gains
+from robustgame.runner import load_run, run_experiment
+from robustgame.runner.gains import gains_of_runs
+
+SCHEMES = ["original", "random", "robust_pgd"]
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory, tiny):
+    root = tmp_path_factory.mktemp("gains")
+    paths = []
+    for seed in (0, 1):
+        out = root / f"seed{seed}"
+        run_experiment(tiny(f"seed={seed}", f"schemes.run={SCHEMES}", "equilibrium.enabled=false",
+                            "evaluation.conditions=[original]"), out, progress=False)
+        paths.append(out)
+    return paths
+
+
+def test_the_gains_of_runs_are_each_forecasters_own_on_the_named_split(two_runs):
+    table = gains_of_runs(two_runs, "noisier", lead=3, recent=4)  # an evaluation.extra test set
+    assert list(table) == SCHEMES
+    for i, path in enumerate(two_runs):
+        run = load_run(path)
+        noisier = run.experiment.data_ref(run.config.evaluation.extra["noisier"], "x").get("history")
+        for s in SCHEMES:
+            g = history_gains(run.forecaster(s), noisier, lead=3, recent=4)
+            for k in ("total", "recent", "l1", "l2"):
+                assert table[s][k][i] == pytest.approx(float(getattr(g, k).mean()), rel=1e-6)
+    # the seeds' forecasters differ, so do their gains; and another split gives other numbers
+    assert table["robust_pgd"]["l1"][0] != table["robust_pgd"]["l1"][1]
+    assert gains_of_runs(two_runs[:1], "test", lead=3, recent=4)["original"]["l2"][0] != table["original"]["l2"][0]
+
+
+def test_the_cli_prints_the_mean_and_spread_over_runs(two_runs, capsys):
+    assert main(["gains", *map(str, two_runs), "--split", "ood", "--schemes", "original", "robust_pgd"]) == 0
+    out = capsys.readouterr().out
+    table = gains_of_runs(two_runs, "ood", ["original", "robust_pgd"], lead=5, recent=5)
+    row = next(line for line in out.splitlines() if line.startswith("| robust_pgd |"))
+    l1 = table["robust_pgd"]["l1"]
+    assert f"{statistics.fmean(l1):.3f} ± {statistics.stdev(l1):.3f}" in row
+    assert "| random |" not in out
+
+
+def test_an_unknown_split_or_scheme_is_a_named_error(two_runs, capsys):
+    with pytest.raises(ConfigError, match=r"no split or extra test set 'odd'.*'ood'"):
+        gains_of_runs(two_runs, "odd")
+    with pytest.raises(UnknownComponentError, match=r"trained no \['oracle'\]"):
+        gains_of_runs(two_runs, "ood", ["oracle"])
+    assert main(["gains", str(two_runs[0]), "--split", "odd"]) == 2
+    assert "no split or extra test set 'odd'" in capsys.readouterr().err
