@@ -122,3 +122,29 @@ ax.imshow(image)
 ax.axis("off")
 fig.tight_layout()
 plt.show()
+
+# %%
+# What training changed: the history gains
+# ----------------------------------------
+# :func:`~robustgame.forecasters.gains.history_gains` differentiates each forecaster's
+# forecast (its mean over the first 5 steps) by every history value. The mean weights per
+# history step show where each scheme looks; ``l1`` (their absolute sum) is the most a box
+# perturbation of one unit per step can move the forecast, ``l2`` how far independent noise of
+# unit std moves it. ``robustgame gains DIR --split ood`` prints the same table for a run (the
+# reproduction page reads it over ten paper-sized seeds).
+from robustgame.forecasters.gains import history_gains  # noqa: E402
+
+run = robustgame.load_run(out_dir)
+ood_history = run.dataset().split("ood")["history"]
+fig, ax = plt.subplots(figsize=(8, 3.2))
+for scheme in ("original", "random", "robust_pgd"):
+    g = history_gains(run.forecaster(scheme), ood_history, lead=5, recent=5)
+    m = g.means()
+    print(f"{scheme:11s} total {m['total']:.3f}  recent {m['recent']:.3f}  l1 {m['l1']:.3f}  l2 {m['l2']:.3f}")
+    ax.plot(np.arange(-ood_history.shape[1] + 1, 1), g.weights.mean(0).numpy(), marker=".", label=scheme)
+ax.axhline(0.0, color="0.6", lw=0.8)
+ax.set(xlabel="history step (0 = the newest)", ylabel="d forecast / d history",
+       title="mean weight of each history value in the 5-step forecast (OoD series)")
+ax.legend(fontsize=8)
+fig.tight_layout()
+plt.show()

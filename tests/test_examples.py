@@ -214,6 +214,19 @@ def test_05_runner_results_are_consistent(run_example):
     r = np.asarray(results["schemes"]["robust_pgd"]["attack"]["per_sample"])
     b = np.asarray(results["schemes"]["original"]["attack"]["per_sample"])
     assert pgd["original"]["attack"]["wilcoxon_p"] == pytest.approx(stats.wilcoxon(r, b).pvalue, rel=1e-9)
+    # the gains it plots (robust_pgd's, the loop's last): central differences of the forecaster
+    f, x = g["run"].forecaster("robust_pgd"), g["ood_history"].double()
+    f = f.double()
+    eps, fd = 1e-6, torch.zeros(x.shape[:2], dtype=torch.float64)
+    for step in range(x.shape[1]):
+        up, down = x.clone(), x.clone()
+        up[:, step, 0] += eps
+        down[:, step, 0] -= eps
+        with torch.no_grad():
+            fd[:, step] = (f.predict(up)[:, :5, 0].mean(1) - f.predict(down)[:, :5, 0].mean(1)) / (2 * eps)
+    torch.testing.assert_close(g["g"].weights.double(), fd, rtol=1e-3, atol=1e-5)
+    plotted = g["ax"].get_lines()[2].get_ydata()
+    np.testing.assert_allclose(plotted, fd.mean(0).numpy(), rtol=1e-3, atol=1e-5)
 
 
 def test_06_lane_change_plans_are_consistent(run_example):
