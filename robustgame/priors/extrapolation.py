@@ -35,16 +35,14 @@ class Persistence(PriorBase):
         return history[:, -1:].expand(-1, self.history_len, -1)
 
 
-def line_fit_weights(window: int, horizon: int, dtype: torch.dtype = torch.float64,
-                     steps: Tensor | None = None) -> Tensor:
-    """``W [F, k]``: the least-squares line through k equally spaced values, evaluated 1..F steps
-    after the last one, is ``W @ values``. With ``steps`` (offsets from the last value, e.g.
-    ``-(H-1)..0`` for the history's own steps), the line is evaluated there instead: ``[len(steps), k]``."""
+def line_fit_weights(window: int, offsets: Tensor, dtype: torch.dtype = torch.float64) -> Tensor:
+    """``W [len(offsets), k]``: the least-squares line through k equally spaced values, evaluated
+    ``offsets`` steps after the last one, is ``W @ values`` (offsets ``1..F``: the forecast;
+    ``-(H-1)..0``: the history's own steps)."""
     tau = torch.arange(window, dtype=torch.float64) - (window - 1) / 2  # centred: better conditioned
     X = torch.stack([torch.ones_like(tau), tau], 1)  # [k, 2]
-    offsets = torch.arange(1, horizon + 1, dtype=torch.float64) if steps is None else steps.to(torch.float64)
-    ahead = (window - 1) / 2 + offsets
-    Xf = torch.stack([torch.ones_like(ahead), ahead], 1)  # [F, 2]
+    ahead = (window - 1) / 2 + offsets.to(torch.float64)
+    Xf = torch.stack([torch.ones_like(ahead), ahead], 1)  # [len(offsets), 2]
     return (Xf @ torch.linalg.solve(X.T @ X, X.T)).to(dtype)
 
 
@@ -66,9 +64,10 @@ class LinearTrend(PriorBase):
         self.window = window
         self.register_channels("src", self.source_channels())
         # float64 until the module is cast; derived from (window, horizon), so not in the state_dict
-        self.register_buffer("weights", line_fit_weights(window, horizon), persistent=False)
+        ahead = torch.arange(1, horizon + 1, dtype=torch.float64)  # the forecast's steps
         back = torch.arange(-(history_len - 1), 1, dtype=torch.float64)  # the history's own steps
-        self.register_buffer("frame_weights", line_fit_weights(window, horizon, steps=back), persistent=False)
+        self.register_buffer("weights", line_fit_weights(window, ahead), persistent=False)
+        self.register_buffer("frame_weights", line_fit_weights(window, back), persistent=False)
 
     def _prior(self, history: Tensor) -> Tensor:
         recent = history[:, -self.window:].index_select(-1, self.src)  # [N, k, q]
