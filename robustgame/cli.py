@@ -199,6 +199,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_gains(args: argparse.Namespace) -> int:
     from robustgame.runner.gains import format_gains, gains_of_runs
 
+    _progress(args)  # regenerating a split may draw a bar (the lane change's simulator)
     gains = gains_of_runs(args.runs, args.split, args.schemes or None, lead=args.lead, recent=args.recent,
                           out_channel=args.out_channel, in_channel=args.in_channel)
     lead = "all forecast steps" if args.lead is None else f"the first {args.lead} forecast steps"
@@ -285,6 +286,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--recent", type=int, default=5, help="newest history steps in 'recent' (default 5)")
     g.add_argument("--out-channel", type=int, default=0, help="forecast channel (default 0)")
     g.add_argument("--in-channel", type=int, default=0, help="history channel (default 0)")
+    g.add_argument("--no-progress", action="store_true", help="no progress bars (the datasets')")
     g.set_defaults(func=_cmd_gains)
     return p
 
