@@ -20,15 +20,17 @@ STATS = ("total", "recent", "l1", "l2")
 
 
 def _split(run, split: str):
-    exp = run.experiment
+    """The split (or extra test set) ``split`` of ``run``, on the run's device and dtype."""
+    from robustgame.runner.sections import DataRef
+
     extra = run.config.evaluation.extra
     if split in extra:
-        return exp.data_ref(extra[split], f"evaluation.extra.{split}")
+        return run.experiment.data_ref(extra[split], f"evaluation.extra.{split}")
     names = list(run.dataset().split_names)
     if split not in names:
         raise ConfigError(f"run {run.path} has no split or extra test set {split!r}; splits: {names}, "
                           f"extra: {sorted(extra)}")
-    return exp.data.dataset.split(split)
+    return run.experiment.data_ref(DataRef(split=split), "--split")
 
 
 def gains_of_runs(paths: Sequence[str | Path], split: str = "ood", schemes: Sequence[str] | None = None, *,
@@ -42,7 +44,6 @@ def gains_of_runs(paths: Sequence[str | Path], split: str = "ood", schemes: Sequ
         UnknownComponentError: a named scheme that a run did not train.
     """
     from robustgame.forecasters.gains import history_gains
-    from robustgame.runner.build import DTYPES
     from robustgame.runner.load import load_run
 
     out: dict[str, dict[str, list[float]]] = {}
@@ -54,7 +55,7 @@ def gains_of_runs(paths: Sequence[str | Path], split: str = "ood", schemes: Sequ
             raise UnknownComponentError(f"run {run.path} trained no {missing}; schemes: {run.config.schemes.run}")
         history = _split(run, split).get("history")
         for s in names:
-            g = history_gains(run.forecaster(s), history.to(DTYPES[run.config.dtype]), lead=lead, recent=recent,
+            g = history_gains(run.forecaster(s), history, lead=lead, recent=recent,
                               out_channel=out_channel, in_channel=in_channel).means()
             for k in STATS:
                 out.setdefault(s, {}).setdefault(k, []).append(g[k])
