@@ -24,9 +24,9 @@ import numpy as np
 
 from robustgame import make
 from robustgame.cli import resolve_config
-from robustgame.runner.config import load_config
+from robustgame.configuration.loader import load_config
 from robustgame.runner.experiment import run_experiment
-from robustgame.runner.report import format_table
+from robustgame.results.report import format_table
 
 TINY = os.environ.get("ROBUSTGAME_EXAMPLE_SIZE") == "tiny"
 

@@ -32,7 +32,7 @@ def __getattr__(name: str):
 
         return check_equilibrium
     if name in ("load_run", "load_forecaster"):  # the runner pulls in the data and plotting stack
-        from robustgame.runner import load
+        from robustgame.analysis import load
 
         return getattr(load, name)
     raise AttributeError(f"module 'robustgame' has no attribute {name!r}")

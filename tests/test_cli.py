@@ -25,7 +25,7 @@ PACKAGE = Path(robustgame.__file__).resolve().parent
 def fake_run(monkeypatch):
     """Replace run_experiment by a recorder; returns the list of its calls."""
     import robustgame.runner.experiment as experiment
-    import robustgame.runner.report as report
+    import robustgame.results.report as report
     from robustgame.runner.progress import progress_enabled
 
     calls = []
@@ -111,9 +111,9 @@ def test_shipped_configs_are_found_inside_the_package(fake_run, tmp_path, monkey
 
 def test_config_prints_values_and_defaults():
     from robustgame.datasets.arima import ArimaDataset
-    from robustgame.runner.config import GameConfig
-    from robustgame.runner.config_view import config_rows, describe_config
-    from robustgame.runner.config import load_config
+    from robustgame.configuration.loader import GameConfig
+    from robustgame.configuration.view import config_rows, describe_config
+    from robustgame.configuration.loader import load_config
 
     text = describe_config(cli.resolve_config("arima_quick"), ["game.iterations=7"])
     rows = {line.split("#")[0].strip(): line.split("#", 1)[1].strip() for line in text.splitlines()[1:]}
@@ -191,15 +191,11 @@ def test_os_errors_and_interrupts(monkeypatch, capsys):
         main(["show", "x"])
 
 
-def test_export_without_the_runner_function_is_a_named_error(monkeypatch, capsys):
-    import robustgame.runner as runner
+def test_export_passes_its_arguments_to_export_forecaster(monkeypatch):
+    import robustgame.analysis as analysis
 
-    monkeypatch.delattr(runner, "export_forecaster", raising=False)
-    assert main(["export", "somewhere", "--scheme", "robust", "-o", "m.pt"]) == 2
-    assert "export_forecaster" in _one_error_line(capsys.readouterr().err)
     seen = []
-    monkeypatch.setattr(runner, "export_forecaster", lambda run, scheme, path: seen.append((run, scheme, path)),
-                        raising=False)
+    monkeypatch.setattr(analysis, "export_forecaster", lambda run, scheme, path: seen.append((run, scheme, path)))
     assert main(["export", "somewhere", "--scheme", "random", "-o", "m.pt"]) == 0
     assert seen == [("somewhere", "random", "m.pt")]
 

@@ -1,19 +1,18 @@
-"""The experiment runner: configuration files -> trained schemes -> statistics, tables, figures.
+"""The experiment driver: it orders a run's phases, checkpoints them, resumes them and handles Ctrl-C.
 
-* :func:`load_config` reads and validates a YAML configuration (:mod:`.config`);
-* :func:`run_experiment` runs SPEC §4's procedure with checkpoints and resume (:mod:`.experiment`),
-  as phases (:mod:`.phases`) over an experiment built once (:mod:`.build`);
-* :func:`load_run` reads a finished run back (:mod:`.load`);
-* :mod:`.stats` holds the confidence intervals, Wilcoxon tests and improvements;
-* :mod:`.report` writes ``results.json`` and ``table.md``; :mod:`.plots` the figures.
+* :func:`run_experiment` runs a configuration (:mod:`robustgame.configuration`) as phases
+  (:mod:`.phases`): pre-training, every registered scheme (:mod:`robustgame.schemes`), the
+  evaluation on every registered condition (:mod:`robustgame.conditions`), each scheme's
+  diagnostics and the report (:mod:`robustgame.results`), over an experiment built once
+  (:mod:`.build`), in a run folder it holds (:mod:`.rundir`).
 
-The command line (``robustgame run/list/show``) is :mod:`robustgame.cli`.
+The driver imports the schemes and conditions, never the other way round: what a scheme may ask
+of the run is the small protocol of :mod:`robustgame.schemes.base`. Reading a finished run back
+is :mod:`robustgame.analysis`; sweeps are :mod:`robustgame.sweeps`; the command line
+:mod:`robustgame.cli`.
 """
 
-from robustgame.runner.config import ExperimentConfig, load_config
+from robustgame.configuration import ExperimentConfig, load_config
 from robustgame.runner.experiment import OUTPUT_FILES, RunInterrupted, run_experiment
-from robustgame.runner.load import Run, export_forecaster, load_forecaster, load_run
-from robustgame.runner.report import format_table, load_results
 
-__all__ = ["ExperimentConfig", "load_config", "run_experiment", "RunInterrupted", "OUTPUT_FILES", "format_table",
-           "load_results", "Run", "load_run", "load_forecaster", "export_forecaster"]
+__all__ = ["ExperimentConfig", "load_config", "run_experiment", "RunInterrupted", "OUTPUT_FILES"]

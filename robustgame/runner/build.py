@@ -2,9 +2,9 @@
 
 :class:`Experiment` is the bundle every phase works with: the data, the controller, factories
 for forecasters and adversaries (fresh, or from saved state), the game cost, and the extra data
-sets (validation, oracle, extra test sets) that :class:`~robustgame.runner.config.DataRef`
+sets (validation, oracle, extra test sets) that :class:`~robustgame.configuration.loader.DataRef`
 names. The arguments the runner derives for each component (sizes, normalisation, parameters)
-are declared once in :data:`~robustgame.runner.derived.DERIVED_ARGS`. Model initialisation is
+are declared once in :data:`~robustgame.configuration.derived.DERIVED_ARGS`. Model initialisation is
 seeded per model, so a resumed run rebuilds exactly the modules it had before loading their
 saved parameters.
 """
@@ -21,22 +21,16 @@ from tensordict import TensorDict
 from robustgame.costs import GameCost
 from robustgame.errors import ConfigError, ShapeError
 from robustgame.registry import check_config_keys, make, spec
-from robustgame.runner.config import DataRef, ExperimentConfig
-from robustgame.runner.derived import inject
+from robustgame.seeding import seed_for
+from robustgame.configuration.loader import DataRef, ExperimentConfig
+from robustgame.configuration.derived import inject
 
 __all__ = ["Experiment", "ExperimentData", "load_data", "load_data_ref", "build_forecaster", "build_adversary",
-           "build_controller", "build_solver", "build_game_cost", "adversary_channels", "seed_for", "DTYPES"]
+           "build_controller", "build_solver", "build_game_cost", "adversary_channels", "DTYPES"]
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
-def seed_for(base: int, label: str) -> int:
-    """A seed for one phase or model, fixed by the run's seed and a label (stable across
-    processes, unlike ``hash``), so each phase's randomness is independent of what ran before it."""
-    h = 0
-    for ch in label:
-        h = (h * 131 + ord(ch)) % 1_000_003
-    return (int(base) * 1_000_003 + h) % (2**63 - 1)
 
 
 @dataclass
@@ -212,7 +206,7 @@ def build_forecaster(cfg: ExperimentConfig, data: ExperimentData) -> torch.nn.Mo
 def forecaster_spec(cfg: ExperimentConfig, data: ExperimentData) -> dict[str, Any]:
     """The registered name and every constructor argument of the configured forecaster, as
     plain data (tensors as lists): what a self-describing forecaster file stores beside its
-    weights (see :mod:`robustgame.runner.load`)."""
+    weights (see :mod:`robustgame.analysis.load`)."""
     args = inject("forecaster", _forecaster_derived(data, cfg.forecaster.name), cfg.forecaster.args)
     plain = {}
     for k, v in args.items():

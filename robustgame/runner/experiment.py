@@ -13,7 +13,7 @@ seconds inside it:
 5. ``evaluate`` — per-sample costs of every scheme on every test condition;
 6. ``equilibrium`` — the equilibrium checks of the robust schemes;
 7. the report: ``results.json``, ``table.md``, the figures, and one self-describing file per
-   trained forecaster in ``models/`` (:mod:`robustgame.runner.report`).
+   trained forecaster in ``models/`` (:mod:`robustgame.results.report`).
 
 Every phase draws its random numbers from generators seeded by the run's seed and the phase's
 name, and an in-phase checkpoint saves them with the trainer's state, so ``resume=True`` ends
@@ -36,9 +36,9 @@ import yaml
 
 from robustgame.errors import ConfigError
 from robustgame.runner.build import Experiment, check_data_refs
-from robustgame.runner.config import SCHEMES, ExperimentConfig, config_from_dict, load_config
+from robustgame.configuration.loader import SCHEMES, ExperimentConfig, config_from_dict, load_config
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
-from robustgame.runner.phases.base import RunContext, RunInterrupted, StopFlag, log
+from robustgame.runner.context import RunContext, RunInterrupted, StopFlag, log
 from robustgame.runner.phases.equilibrium import Equilibrium
 from robustgame.runner.phases.evaluate import Evaluate
 from robustgame.runner.phases.training import Pretrain
@@ -166,7 +166,7 @@ def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict
                       ) -> tuple[ExperimentConfig, list[str]]:
     """Apply overrides to a saved run's configuration, allowing only :data:`RESUMABLE` keys
     whose phase has not finished (e.g. more or fewer game iterations for an unfinished game)."""
-    from robustgame.runner.config import apply_overrides
+    from robustgame.configuration.loader import apply_overrides
 
     new = config_from_dict(apply_overrides(saved.to_dict(), overrides))
     old_d, new_d = saved.to_dict(), new.to_dict()

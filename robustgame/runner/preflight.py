@@ -1,6 +1,6 @@
 """Check that a configuration can be built, before any data is generated or file written.
 
-:func:`~robustgame.runner.config.config_from_dict` checks names, types and ranges; this builds
+:func:`~robustgame.configuration.loader.config_from_dict` checks names, types and ranges; this builds
 every component once, as the runner will, but on stand-in data (the dataset's ``info`` with a
 zero-mean, unit-std normaliser and one row of ``x0``), so a bad component argument
 (``hidden_size: abc``, a NaN bound, ``u_min > u_max``), a device this machine lacks, or split
@@ -24,7 +24,7 @@ from robustgame.errors import ConfigError
 from robustgame.registry import make
 from robustgame.runner import build
 from robustgame.runner.checkpoint import rng_state, set_rng_state
-from robustgame.runner.config import ExperimentConfig
+from robustgame.configuration.loader import ExperimentConfig
 
 __all__ = ["preflight", "check_device", "check_memory"]
 

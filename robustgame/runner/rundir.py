@@ -37,7 +37,7 @@ from typing import Any, Iterator, Mapping
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, RunLockedError
 from robustgame.runner import checkpoint
-from robustgame.runner.config import dump_config, read_config_file, safe_load
+from robustgame.configuration.loader import dump_config, read_config_file, safe_load
 
 __all__ = ["RunDir", "RESULT_KEYS", "config_as_json", "same_config"]
 
@@ -64,7 +64,7 @@ def config_as_json(obj: Any) -> Any:
         return [config_as_json(v) for v in obj]
     return obj
 
-#: The top-level keys of a complete ``results.json`` (see :mod:`robustgame.runner.report`).
+#: The top-level keys of a complete ``results.json`` (see :mod:`robustgame.results.report`).
 RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s")
 
 

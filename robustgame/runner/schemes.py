@@ -14,12 +14,12 @@ from tensordict import TensorDict
 
 from robustgame.errors import ConfigError
 from robustgame.registry import make, spec
-from robustgame.runner.sections import BASELINES, ROBUST_SCHEMES
+from robustgame.configuration.schema import BASELINES, ROBUST_SCHEMES
 from robustgame.schemes.base import ROLES, SchemeBase
 
 if TYPE_CHECKING:
     from robustgame.runner.build import Experiment
-    from robustgame.runner.config import ExperimentConfig
+    from robustgame.configuration.loader import ExperimentConfig
 
 __all__ = ["RESERVED_NAMES", "added_rows", "build_scheme", "n_added", "robust_order", "scheme_class", "scheme_roles",
            "scheme_training_set"]

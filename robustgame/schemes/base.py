@@ -8,7 +8,7 @@ if TYPE_CHECKING:  # the runner imports the schemes, never the other way round a
     from tensordict import TensorDict
 
     from robustgame.runner.build import Experiment
-    from robustgame.runner.phases.base import RunContext
+    from robustgame.runner.context import RunContext
 
 __all__ = ["SchemeBase", "ROLES"]
 

@@ -13,7 +13,7 @@ if TYPE_CHECKING:
     from tensordict import TensorDict
 
     from robustgame.runner.build import Experiment
-    from robustgame.runner.phases.base import RunContext
+    from robustgame.runner.context import RunContext
 
 __all__ = ["FinetunedScheme", "Original", "DataAdded", "RandomNoise", "Oracle"]
 
@@ -30,8 +30,8 @@ class FinetunedScheme(SchemeBase):
         return f"finetune_{self.name}"
 
     def run(self, ctx: "RunContext") -> None:
-        from robustgame.runner.build import seed_for
-        from robustgame.runner.train import MSETrainer
+        from robustgame.seeding import seed_for
+        from robustgame.schemes.trainers import MSETrainer
 
         exp = ctx.exp
         f = exp.forecaster(ctx.state["models"]["pretrained"])
@@ -79,7 +79,7 @@ class RandomNoise(FinetunedScheme):
         import torch
 
         from robustgame.datasets.schemes import random_noise
-        from robustgame.runner.build import seed_for
+        from robustgame.seeding import seed_for
         from robustgame.runner.schemes import n_added
 
         cfg, train = exp.cfg, original_rows(exp)

@@ -1,7 +1,7 @@
 """The robust schemes (SPEC §4, §6): the paper's game against a network adversary (``robust``),
 and the forecaster against the per-sample inner maximisation (``robust_pgd``), also on Data
 Added's fresh draws (``robust_pgd_added``). Their training is in
-:mod:`robustgame.runner.phases.game`; a scheme here says what it trains on."""
+:mod:`robustgame.schemes.game_training`; a scheme here says what it trains on."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from tensordict import TensorDict
 
     from robustgame.runner.build import Experiment
-    from robustgame.runner.phases.base import RunContext
+    from robustgame.runner.context import RunContext
 
 __all__ = ["AttackedCopies", "PaperGame", "InnerMax", "InnerMaxAdded", "with_adv_mask"]
 
@@ -27,7 +27,7 @@ class AttackedCopies(SchemeBase):
     def training_set(self, exp: "Experiment") -> "TensorDict":
         import torch
 
-        from robustgame.runner.build import seed_for
+        from robustgame.seeding import seed_for
         from robustgame.runner.schemes import added_rows, n_added
 
         train = original_rows(exp)
@@ -44,7 +44,7 @@ class PaperGame(AttackedCopies):
     label, color = "Robust", "tab:red"
 
     def run(self, ctx: "RunContext") -> None:
-        from robustgame.runner.phases.game import RobustGame
+        from robustgame.schemes.game_training import RobustGame
 
         RobustGame(self).run(ctx)
 
@@ -59,7 +59,7 @@ class InnerMax(AttackedCopies):
     needs_bound = True
 
     def run(self, ctx: "RunContext") -> None:
-        from robustgame.runner.phases.game import RobustPGD
+        from robustgame.schemes.game_training import RobustPGD
 
         RobustPGD(self).run(ctx)
 
@@ -85,7 +85,7 @@ def with_adv_mask(td: "TensorDict", n_original: int) -> "TensorDict":
     clean), True on the rest (the adversary's)."""
     import torch
 
-    from robustgame.runner.train import ADV_MASK
+    from robustgame.schemes.trainers import ADV_MASK
 
     mask = torch.zeros(td.batch_size[0], dtype=torch.bool, device=td.device)
     mask[n_original:] = True

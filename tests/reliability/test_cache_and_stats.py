@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from robustgame.datasets.cache import DiskCache
-from robustgame.runner import stats
+from robustgame.results import stats
 
 PARAMS = {"n": 3, "seed": 0}
 

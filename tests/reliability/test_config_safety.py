@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from robustgame.errors import ConfigError
-from robustgame.runner.config import dump_config, load_config, read_config_file, safe_load
+from robustgame.configuration.loader import dump_config, load_config, read_config_file, safe_load
 
 QUICK = Path(__file__).resolve().parents[2] / "configs" / "arima_quick.yaml"
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from robustgame.errors import ConfigError
-from robustgame.runner.config import load_config
+from robustgame.configuration.loader import load_config
 from robustgame.runner.preflight import check_memory, preflight
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

@@ -10,10 +10,10 @@ import pytest
 import yaml
 
 from robustgame.errors import ConfigError, RunLockedError
-from robustgame.runner import sweep, sweep_summary
+from robustgame.sweeps import run as sweep, summary as sweep_summary
 from robustgame.runner.rundir import RunDir
-from robustgame.runner.sweep import _clear, execute_run, load_plan, parse_grid, plan_sweep
-from robustgame.runner.sweep_summary import summarize
+from robustgame.sweeps.run import _clear, execute_run, load_plan, parse_grid, plan_sweep
+from robustgame.sweeps.summary import summarize
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ROOT / "configs" / "arima_quick.yaml"
@@ -129,6 +129,6 @@ def test_sweep_and_summary_do_not_import_each_other():
                 names.update(a.name for a in node.names)
         return names
 
-    assert "robustgame.runner.sweep" not in imported(sweep_summary)
-    assert not any(n.startswith("robustgame.runner.sweep") for n in imported(sweep_summary))
-    assert "robustgame.runner.sweep_summary" in imported(sweep)  # one direction only
+    assert "robustgame.sweeps.run" not in imported(sweep_summary)
+    assert not any(n.startswith("robustgame.sweeps.run") for n in imported(sweep_summary))
+    assert "robustgame.sweeps.summary" in imported(sweep)  # one direction only

@@ -42,7 +42,7 @@ class _CheckpointRun:
 
     def __init__(self, out: Path) -> None:
         from robustgame.runner.build import build_adversary, build_forecaster, load_data
-        from robustgame.runner.config import config_from_dict, safe_load
+        from robustgame.configuration.loader import config_from_dict, safe_load
 
         self._cfg = config_from_dict(safe_load((out / "config.yaml").read_text()))
         self._state = torch.load(out / "checkpoints/latest.pt", weights_only=True)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from robustgame.runner import load_config
+from robustgame.configuration import load_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 TINY = [

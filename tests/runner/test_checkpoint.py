@@ -68,7 +68,7 @@ def test_ctrl_c_saves_and_the_run_resumes(tmp_path, monkeypatch, tiny):
     """A real SIGINT during the game: the step finishes, a checkpoint is saved, RunInterrupted is
     raised; --resume then finishes the run."""
     from robustgame.runner import RunInterrupted, run_experiment
-    from robustgame.runner.train import GameTrainer
+    from robustgame.schemes.trainers import GameTrainer
 
     original_step = GameTrainer.step
 

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from robustgame.errors import ConfigError, UnknownComponentError
-from robustgame.runner.config import ExperimentConfig, apply_overrides, config_from_dict, load_config, parse_overrides
+from robustgame.configuration.loader import ExperimentConfig, apply_overrides, config_from_dict, load_config, parse_overrides
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -15,7 +15,7 @@ from robustgame.errors import ConfigError, RunFolderError
 from robustgame.runner import OUTPUT_FILES, RunInterrupted, run_experiment
 from robustgame.runner.build import Experiment
 from robustgame.runner.schemes import added_rows, scheme_training_set
-from robustgame.runner.train import ADV_MASK
+from robustgame.schemes.trainers import ADV_MASK
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 SCHEMES = {"original", "data_added", "random", "robust", "robust_pgd", "oracle"}  # configs/arima_quick.yaml's
@@ -166,7 +166,7 @@ def test_a_moving_average_resumes_from_its_checkpoint_exactly(tmp_path, tiny):
 def _trained_boxes(monkeypatch) -> list[float]:
     """Record, for every outer step of robust_pgd, the largest |δ|/σ_H of the perturbed histories."""
     from robustgame import keys
-    from robustgame.runner.phases import game
+    from robustgame.schemes import game_training as game
 
     seen: list[float] = []
 

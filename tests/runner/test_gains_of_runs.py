@@ -9,8 +9,9 @@ import pytest
 from robustgame.cli import main
 from robustgame.errors import ConfigError, UnknownComponentError
 from robustgame.forecasters.gains import history_gains
-from robustgame.runner import load_run, run_experiment
-from robustgame.runner.gains import gains_of_runs
+from robustgame.analysis import load_run
+from robustgame.runner import run_experiment
+from robustgame.analysis.gains import gains_of_runs
 
 SCHEMES = ["original", "random", "robust_pgd"]
 

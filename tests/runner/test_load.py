@@ -132,7 +132,7 @@ def test_a_configured_torchrl_logger_gets_every_step(tmp_path, tiny):
 
 
 def test_a_growing_perturbation_is_told_from_a_settled_one():
-    from robustgame.runner.phases.game import perturbation_keeps_growing
+    from robustgame.schemes.game_training import perturbation_keeps_growing
 
     settled = [-1.0] * 100
     growing = [-1.0] * 80 + [-1.0 - 0.5 * k for k in range(20)]  # the penalty is logged negative

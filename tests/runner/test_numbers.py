@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from robustgame.runner import config as runner_config
+from robustgame.configuration import loader as runner_config
 from robustgame.runner import run_experiment
 
 from _independent import Recompute, perturb, tolerance

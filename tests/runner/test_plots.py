@@ -6,7 +6,7 @@ import matplotlib.colors as mcolors
 import numpy as np
 import pytest
 
-from robustgame.runner import plots
+from robustgame.results import figures as plots
 
 
 def _schemes(names, conditions, draw):

@@ -179,7 +179,7 @@ class SecondRobust(CopyOf):
 
 
 def test_the_headline_comparison_is_the_built_in_robust_scheme_whatever_the_order(tmp_path, tiny):
-    from robustgame.runner.report import build_results, format_table
+    from robustgame.results.report import build_results, format_table
 
     rng = np.random.default_rng(0)
     per = {s: rng.random(12).tolist() for s in ("original", "test_second", "robust_pgd", "robust")}

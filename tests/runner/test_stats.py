@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from robustgame.errors import InvalidInputError, ShapeError
-from robustgame.runner import stats
+from robustgame.results import stats
 
 
 def test_t_interval_matches_the_formula_with_a_tabulated_quantile():

@@ -23,11 +23,11 @@ ray = pytest.importorskip("ray")
 from robustgame.cli import main  # noqa: E402
 from robustgame.errors import ConfigError  # noqa: E402
 from robustgame.runner import load_config, run_experiment  # noqa: E402
-from robustgame.runner.sweep import (  # noqa: E402
+from robustgame.sweeps.run import (  # noqa: E402
     ERROR_FILE, execute_run, parse_grid, parse_seeds, plan_sweep, plan_sweeps, run_state, run_sweep,
 )
-from robustgame.runner.stats import stratified_wilcoxon_p  # noqa: E402
-from robustgame.runner.sweep_summary import _fmt, _fmt_p, _label, min_attainable_p, summarize  # noqa: E402
+from robustgame.results.stats import stratified_wilcoxon_p  # noqa: E402
+from robustgame.sweeps.summary import _fmt, _fmt_p, _label, min_attainable_p, summarize  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "arima_quick.yaml"
 # the runner tests' tiny ARIMA set-up, without the equilibrium check and the real series (seconds per run)
@@ -95,7 +95,7 @@ def test_the_plan_is_the_product_of_the_grid_and_the_seeds_and_checks_every_conf
 
 
 def test_ray_is_imported_only_when_a_sweep_runs():
-    code = ("import sys, robustgame, robustgame.cli, robustgame.runner.sweep, robustgame.runner.sweep_summary; "
+    code = ("import sys, robustgame, robustgame.cli, robustgame.sweeps.run, robustgame.sweeps.summary; "
             "robustgame.cli._parser(); print('ray' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -9,8 +9,8 @@ import torch
 from tensordict import TensorDict
 
 from robustgame.registry import make
-from robustgame.runner.config import TrainConfig
-from robustgame.runner.train import MSETrainer
+from robustgame.configuration.loader import TrainConfig
+from robustgame.schemes.trainers import MSETrainer
 
 
 def test_mse_trainer_matches_a_per_tensor_adam_loop_bit_for_bit() -> None:
@@ -66,8 +66,8 @@ def test_inner_max_trainer_cosine_schedule_is_the_closed_form_at_every_step() ->
     schedule's last steps would not (its lr stays 1e-2 where the cosine's is near 0)."""
     import math
 
-    from robustgame.runner.sections import InnerMaxConfig
-    from robustgame.runner.train import InnerMaxTrainer
+    from robustgame.configuration.schema import InnerMaxConfig
+    from robustgame.schemes.trainers import InnerMaxTrainer
 
     g = torch.Generator().manual_seed(1)
     td = TensorDict({"x": torch.randn(40, 3, generator=g), "y": torch.randn(40, 1, generator=g)}, batch_size=[40])
@@ -101,7 +101,7 @@ def test_inner_max_trainer_cosine_schedule_is_the_closed_form_at_every_step() ->
 def test_unknown_lr_schedule_is_a_named_error() -> None:
     from robustgame.errors import ConfigError
     from robustgame import cli
-    from robustgame.runner.config import load_config
+    from robustgame.configuration.loader import load_config
 
     with pytest.raises(ConfigError, match=r"pgd.lr_schedule: unknown schedule 'cosin'.*'cosine'"):
         load_config(cli.resolve_config("arima_quick"), ["pgd.lr_schedule=cosin"])
@@ -112,9 +112,9 @@ def test_inner_max_trainer_ema_keeps_the_closed_form_average_and_resumes_exactly
     the iterates θ_t, computed here by hand from a run without averaging (averaging does not feed
     back, so the iterates are the same). Model selection keeps the average too, and a trainer
     restored from a mid-run checkpoint ends with the same average bit for bit."""
-    from robustgame.runner.sections import InnerMaxConfig
-    from robustgame.runner.selection import Selection
-    from robustgame.runner.train import InnerMaxTrainer
+    from robustgame.configuration.schema import InnerMaxConfig
+    from robustgame.schemes.selection import Selection
+    from robustgame.schemes.trainers import InnerMaxTrainer
 
     g = torch.Generator().manual_seed(2)
     td = TensorDict({"x": torch.randn(40, 3, generator=g), "y": torch.randn(40, 1, generator=g)}, batch_size=[40])
@@ -169,7 +169,7 @@ def test_inner_max_trainer_ema_keeps_the_closed_form_average_and_resumes_exactly
 def test_ema_decay_outside_the_open_unit_interval_is_a_named_error(decay) -> None:
     from robustgame.errors import ConfigError
     from robustgame import cli
-    from robustgame.runner.config import load_config
+    from robustgame.configuration.loader import load_config
 
     with pytest.raises(ConfigError, match=r"pgd.ema_decay must be in \(0, 1\)"):
         load_config(cli.resolve_config("arima_quick"), [f"pgd.ema_decay={decay}"])

@@ -13,10 +13,10 @@ from typing import Any
 import torch
 
 from robustgame import keys
-from robustgame.runner.build import seed_for
-from robustgame.runner.phases.base import RunContext, log
+from robustgame.seeding import seed_for
+from robustgame.runner.context import RunContext, log
 from robustgame.runner.schemes import scheme_training_set
-from robustgame.runner.train import true_plan_costs
+from robustgame.schemes.trainers import true_plan_costs
 
 __all__ = ["Equilibrium"]
 

@@ -15,10 +15,11 @@ import torch
 from tensordict import TensorDict
 
 from robustgame import keys
-from robustgame.runner.build import Experiment, seed_for
-from robustgame.runner.evaluate import attack_histories, per_sample_costs, prepare_condition
-from robustgame.runner.phases.base import RunContext, log
-from robustgame.runner.phases.game import cost_kwargs
+from robustgame.runner.build import Experiment
+from robustgame.seeding import seed_for
+from robustgame.scoring import attack_histories, per_sample_costs, prepare_condition
+from robustgame.runner.context import RunContext, log
+from robustgame.schemes.game_training import cost_kwargs
 from robustgame.runner.progress import progress_bar
 
 __all__ = ["Evaluate", "condition_names", "condition_inputs", "CLOSED_LOOP"]

@@ -9,8 +9,9 @@ import torch
 
 from robustgame import keys
 from robustgame.atomic_io import atomic_path
-from robustgame.runner import plots, report, stats
-from robustgame.runner.build import Experiment, forecaster_spec, seed_for
+from robustgame.results import figures as plots, report, stats
+from robustgame.runner.build import Experiment, forecaster_spec
+from robustgame.seeding import seed_for
 from robustgame.runner.schemes import build_scheme, scheme_class
 from robustgame.runner.environment import environment_info
 from robustgame.runner.phases.evaluate import condition_names

@@ -3,9 +3,9 @@ baselines and the oracle is :class:`robustgame.schemes.finetuned.FinetunedScheme
 
 from __future__ import annotations
 
-from robustgame.runner.build import seed_for
-from robustgame.runner.phases.base import RunContext
-from robustgame.runner.train import MSETrainer
+from robustgame.seeding import seed_for
+from robustgame.runner.context import RunContext
+from robustgame.schemes.trainers import MSETrainer
 
 __all__ = ["Pretrain"]
 

@@ -22,8 +22,8 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from robustgame import keys
 from robustgame.costs import GameCost, control_cost
 from robustgame.errors import InvalidInputError
-from robustgame.runner.config import GameConfig, InnerMaxConfig, TrainConfig
-from robustgame.runner.selection import Selection
+from robustgame.configuration.loader import GameConfig, InnerMaxConfig, TrainConfig
+from robustgame.schemes.selection import Selection
 
 __all__ = ["ADV_MASK", "MSETrainer", "GameTrainer", "InnerMaxTrainer", "true_plan_costs",
            "forecast_mse"]

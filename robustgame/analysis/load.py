@@ -33,11 +33,11 @@ class Run:
 
     Attributes:
         path: the folder.
-        config: the :class:`~robustgame.runner.config.ExperimentConfig` it ran.
+        config: the :class:`~robustgame.configuration.loader.ExperimentConfig` it ran.
     """
 
     def __init__(self, path: str | Path) -> None:
-        from robustgame.runner.config import config_from_dict
+        from robustgame.configuration.loader import config_from_dict
         from robustgame.runner.rundir import RunDir
 
         self.rundir = RunDir(path)

@@ -2,7 +2,7 @@
 
 The builders of :mod:`robustgame.runner.build` inject exactly these (from the dataset's info
 and normaliser, the built models or the top-level ``dtype``) through :func:`inject`, and
-:mod:`robustgame.runner.config` refuses a configuration file that sets one. Keys that are
+:mod:`robustgame.configuration.loader` refuses a configuration file that sets one. Keys that are
 listed but never injected (``in_keys``, ``out_keys``) are fixed by the runner's key vocabulary.
 """
 

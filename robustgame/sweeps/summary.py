@@ -13,7 +13,7 @@ For each grid point, over the seeds whose run finished:
   0.031 for 6), so with fewer than 6 seeds no across-seed test can reach p < 0.05; the
   summary gives that floor next to every p and flags such tests as underpowered; beside it,
   the stratified signed-rank test over the per-sample costs of all seeds (``pooled_over_seeds``,
-  :func:`~robustgame.runner.stats.stratified_wilcoxon_p`), which pools the per-example evidence
+  :func:`~robustgame.results.stats.stratified_wilcoxon_p`), which pools the per-example evidence
   of these seeds' models.
 
 Runs that failed are listed with their error; every number says how many seeds it rests on.
@@ -30,7 +30,7 @@ import numpy as np
 
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import TooFewSamplesWarning
-from robustgame.runner import stats
+from robustgame.results import stats
 from robustgame.runner.schemes import robust_order, scheme_roles
 from robustgame.runner.rundir import RunDir
 
@@ -193,7 +193,7 @@ def _label(values: Mapping[str, Any]) -> str:
 
 def format_summary(summary: Mapping[str, Any]) -> str:
     """``summary.md``: headline comparisons per grid point, then every scheme's means."""
-    from robustgame.runner.plots import CONDITION_LABELS, scheme_styles
+    from robustgame.results.figures import CONDITION_LABELS, scheme_styles
 
     def label(s: str) -> str:
         return scheme_styles([s])[s][0]
@@ -303,7 +303,7 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
     grid keys with more than one value (rows: the first), each cell annotated with the share
     of significant seeds and of seeds where Robust's mean is lower; one panel per combination of any further keys. Returns whether a
     figure was written (it needs a swept key and at least one finished run)."""
-    from robustgame.runner.plots import CONDITION_LABELS, _save, scheme_styles
+    from robustgame.results.figures import CONDITION_LABELS, _save, scheme_styles
     import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
 

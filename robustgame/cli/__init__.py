@@ -35,7 +35,7 @@ from pathlib import Path
 __all__ = ["main", "shipped_configs", "resolve_config"]
 
 #: the configurations shipped inside the package (top-level ``configs/`` links here in a checkout)
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEMO_CONFIG = "arima_quick"
 _OTHER_OUTPUTS = "table.md, costs.png, trajectories.png, training.png, run.log"  # beside results.json
 
@@ -104,7 +104,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                           "robustgame list), or --resume an existing run")
     progress = _progress(args)
     from robustgame.runner.experiment import run_experiment
-    from robustgame.runner.report import format_table
+    from robustgame.results.report import format_table
 
     results = run_experiment(config, out, overrides=overrides, resume=resume, progress=progress)
     print(format_table(results), end="")
@@ -113,7 +113,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    from robustgame.runner.config_view import describe_config
+    from robustgame.configuration.view import describe_config
 
     config, overrides = _split_config(list(args.items))
     if config is None:
@@ -135,7 +135,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from robustgame.runner.report import format_table, load_results
+    from robustgame.results.report import format_table, load_results
 
     print(format_table(load_results(args.dir)), end="")
     return 0
@@ -148,7 +148,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                           f"incomplete; reinstall robustgame")
     progress = _progress(args)
     from robustgame.runner.experiment import CHECKPOINT, run_experiment
-    from robustgame.runner.report import format_table
+    from robustgame.results.report import format_table
 
     out = Path(args.out)
     resume = (out / CHECKPOINT).is_file()
@@ -159,8 +159,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    # the sweep lives in robustgame.runner.sweep (Ray is imported there, only when runs start)
-    from robustgame.runner.sweep import load_plans, plan_sweeps, run_sweeps
+    # the sweep lives in robustgame.sweeps.run (Ray is imported there, only when runs start)
+    from robustgame.sweeps.run import load_plans, plan_sweeps, run_sweeps
 
     configs, overrides = [], []
     for item in args.items:  # every item without "=" is a configuration, the rest are overrides
@@ -185,19 +185,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    import robustgame.runner as runner
+    from robustgame.analysis import export_forecaster
 
-    export = getattr(runner, "export_forecaster", None)
-    if export is None:
-        raise _UsageError("this version of robustgame cannot export forecasters yet "
-                          "(robustgame.runner.export_forecaster is missing)")
-    path = export(args.run, args.scheme, args.output)
+    path = export_forecaster(args.run, args.scheme, args.output)
     print(f"wrote {path or args.output}")
     return 0
 
 
 def _cmd_gains(args: argparse.Namespace) -> int:
-    from robustgame.runner.gains import format_gains, gains_of_runs
+    from robustgame.analysis.gains import format_gains, gains_of_runs
 
     _progress(args)  # regenerating a split may draw a bar (the lane change's simulator)
     gains = gains_of_runs(args.runs, args.split, args.schemes or None, lead=args.lead, recent=args.recent,

@@ -24,7 +24,8 @@ import torch
 from tqdm.auto import tqdm
 
 from robustgame.errors import ConfigError
-from robustgame.runner.build import Experiment, seed_for
+from robustgame.runner.build import Experiment
+from robustgame.seeding import seed_for
 from robustgame.runner.checkpoint import rng_state, set_rng_state
 from robustgame.runner.progress import progress_bar
 

@@ -27,7 +27,7 @@ def _fmt(v: Any) -> str:
     if v is _NO_DEFAULT:
         return "(required)"
     if dataclasses.is_dataclass(v) or isinstance(v, dict):  # nested sections (DataRef, extra sets): plain data
-        from robustgame.runner.sections import to_plain as _to_plain
+        from robustgame.configuration.schema import to_plain as _to_plain
 
         v = _to_plain(v)
     if isinstance(v, tuple):
@@ -35,7 +35,7 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float) and v == v and v not in (float("inf"), float("-inf")):
         return repr(v)
     if isinstance(v, str):
-        from robustgame.runner.config import safe_load
+        from robustgame.configuration.loader import safe_load
 
         try:
             if safe_load(v) == v and v.strip() == v and v:
@@ -67,7 +67,7 @@ def _same(a: Any, b: Any) -> bool:
 
 def _component_rows(section: str, kind: str, comp) -> Iterator[tuple[str, str, str]]:
     from robustgame.registry import spec
-    from robustgame.runner.config import DERIVED_ARGS
+    from robustgame.configuration.loader import DERIVED_ARGS
 
     s = spec(kind, comp.name)
     yield f"{section}.name", _fmt(comp.name), f"{kind} (robustgame list {kind})"
@@ -96,7 +96,7 @@ def _component_rows(section: str, kind: str, comp) -> Iterator[tuple[str, str, s
 
 def config_rows(cfg) -> list[tuple[str, str, str]]:
     """``(key, value, note)`` for every key of an :class:`ExperimentConfig`, in file order."""
-    from robustgame.runner.config import COMPONENT_SECTIONS, Component
+    from robustgame.configuration.loader import COMPONENT_SECTIONS, Component
 
     rows: list[tuple[str, str, str]] = []
     for f in dataclasses.fields(cfg):
@@ -126,7 +126,7 @@ def describe_config(path: str | Path, overrides: Sequence[str] = (), only_change
     Raises the loader's errors (:class:`~robustgame.errors.ConfigError`, ...) for a bad file
     or override.
     """
-    from robustgame.runner.config import load_config
+    from robustgame.configuration.loader import load_config
 
     cfg = load_config(path, overrides)
     rows = config_rows(cfg)

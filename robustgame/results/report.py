@@ -23,8 +23,8 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-from robustgame.runner.plots import CONDITION_LABELS, scheme_styles
-from robustgame.runner import stats
+from robustgame.results.figures import CONDITION_LABELS, scheme_styles
+from robustgame.results import stats
 from robustgame.runner.rundir import RESULT_KEYS, RunDir, config_as_json
 from robustgame.runner.schemes import robust_order, scheme_roles
 

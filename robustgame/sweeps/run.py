@@ -16,7 +16,7 @@ Resuming: a sweep started again with the same ``DIR`` skips the runs that have f
 (``results.json`` present, complete, and written for the same configuration), continues the
 ones that left a checkpoint, and starts the rest (including the ones that failed before).
 A run that fails has its traceback written to ``error.txt`` in its folder and does not stop
-the others. When every run has been tried, :mod:`robustgame.runner.sweep_summary` writes
+the others. When every run has been tried, :mod:`robustgame.sweeps.summary` writes
 ``DIR/summary.json``, ``DIR/summary.md`` and ``DIR/sensitivity.png``.
 
 Ray is imported only inside :func:`run_sweep`, so nothing else in the package needs it.
@@ -38,10 +38,10 @@ from typing import Any, Callable, Mapping, Sequence
 
 from robustgame.atomic_io import atomic_path, atomic_write_text
 from robustgame.errors import ConfigError
-from robustgame.runner import sweep_summary
-from robustgame.runner.config import config_from_dict, dump_config
+from robustgame.sweeps import summary as sweep_summary
+from robustgame.configuration.loader import config_from_dict, dump_config
 from robustgame.runner.rundir import RunDir
-from robustgame.runner.sweep_plan import (  # noqa: F401 - the plan's API, re-exported
+from robustgame.sweeps.plan import (  # noqa: F401 - the plan's API, re-exported
     PLAN_FILE as _PLAN_FILE, SweepPlan, SweepRun, _clear, is_finished, load_plan, load_plans, parse_grid,
     parse_seeds, plan_sweep, plan_sweeps, run_state,
 )

@@ -21,7 +21,7 @@ STATS = ("total", "recent", "l1", "l2")
 
 def _split(run, split: str):
     """The split (or extra test set) ``split`` of ``run``, on the run's device and dtype."""
-    from robustgame.runner.sections import DataRef
+    from robustgame.configuration.schema import DataRef
 
     extra = run.config.evaluation.extra
     if split in extra:
@@ -44,7 +44,7 @@ def gains_of_runs(paths: Sequence[str | Path], split: str = "ood", schemes: Sequ
         UnknownComponentError: a named scheme that a run did not train.
     """
     from robustgame.forecasters.gains import history_gains
-    from robustgame.runner.load import load_run
+    from robustgame.analysis.load import load_run
 
     out: dict[str, dict[str, list[float]]] = {}
     for path in paths:

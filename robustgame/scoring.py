@@ -11,7 +11,7 @@ where ŝ_F,i is the forecast from the clean history (conditions ``original``, ``
 the final adversary θa* of the ``robust`` game perturbed, the same for every scheme) and
 ``attack`` (a fresh per-sample attack on *this* scheme's frozen forecaster, SPEC §6). The
 −λa ‖s_H − s_H^adv‖² term is left out unless ``evaluation.include_perturbation_penalty`` is
-set (see :class:`~robustgame.runner.config.EvaluationConfig`). The norms use the same scales as
+set (see :class:`~robustgame.configuration.loader.EvaluationConfig`). The norms use the same scales as
 the game (the training data's stds, by default).
 """
 
@@ -22,7 +22,7 @@ from tensordict import TensorDict
 
 from robustgame import keys
 from robustgame.costs import GameCost
-from robustgame.runner.train import true_plan_costs
+from robustgame.schemes.trainers import true_plan_costs
 
 __all__ = ["prepare_condition", "per_sample_costs", "attack_histories"]
 

@@ -10,11 +10,12 @@ from typing import Callable
 import torch
 
 from robustgame import keys
-from robustgame.runner.build import Experiment, build_solver, seed_for
-from robustgame.runner.evaluate import attack_histories, per_sample_costs, prepare_condition
-from robustgame.runner.phases.base import RunContext
-from robustgame.runner.selection import Selection
-from robustgame.runner.train import GameTrainer, InnerMaxTrainer, true_plan_costs
+from robustgame.runner.build import Experiment, build_solver
+from robustgame.seeding import seed_for
+from robustgame.scoring import attack_histories, per_sample_costs, prepare_condition
+from robustgame.runner.context import RunContext
+from robustgame.schemes.selection import Selection
+from robustgame.schemes.trainers import GameTrainer, InnerMaxTrainer, true_plan_costs
 
 __all__ = ["RobustGame", "RobustPGD", "validation_score", "UnboundedAdversaryWarning"]
 

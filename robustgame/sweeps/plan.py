@@ -2,7 +2,7 @@
 
 :func:`plan_sweep` turns ``--seeds``/``--grid`` into a :class:`SweepPlan`, saved as
 ``DIR/sweep.yaml`` so a restarted sweep finds the same runs (:func:`load_plan`); the runs are
-executed by :mod:`robustgame.runner.sweep`.
+executed by :mod:`robustgame.sweeps.run`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import yaml
 
 from robustgame.atomic_io import atomic_write_text
 from robustgame.errors import ConfigError, RobustGameError, RunLockedError
-from robustgame.runner.config import ExperimentConfig, apply_overrides, config_from_dict, read_config_file, safe_load
+from robustgame.configuration.loader import ExperimentConfig, apply_overrides, config_from_dict, read_config_file, safe_load
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["SweepRun", "SweepPlan", "parse_seeds", "parse_grid", "plan_sweep", "plan_sweeps", "load_plan",
@@ -73,7 +73,7 @@ def _split_top_level(raw: str) -> list[str]:
 def parse_grid(items: Sequence[str] | Mapping[str, Sequence[Any]]) -> dict[str, list[Any]]:
     """``["game.lambda_f=1,2,5", "controller.u_min=[-1],[-2]"]`` -> ``{key: [values]}``.
 
-    Values are parsed by the runner's own YAML reader (:func:`~robustgame.runner.config.safe_load`,
+    Values are parsed by the runner's own YAML reader (:func:`~robustgame.configuration.loader.safe_load`,
     so ``1e-3`` is a number, as in a configuration file); commas inside brackets belong to the
     value. A mapping is checked and returned as lists.
     """

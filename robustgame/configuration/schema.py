@@ -1,6 +1,6 @@
 """The sections of an experiment configuration, as dataclasses (the schema).
 
-:mod:`robustgame.runner.config` reads YAML into these and validates them; every field is
+:mod:`robustgame.configuration.loader` reads YAML into these and validates them; every field is
 documented here, key by key.
 """
 

@@ -33,16 +33,16 @@ import yaml
 
 from robustgame.errors import ConfigError
 from robustgame.registry import REGISTRY, check_config_keys
-from robustgame.runner.derived import DERIVED_ARGS
-from robustgame.runner.sections import (  # noqa: F401 - the schema, re-exported
+from robustgame.configuration.derived import DERIVED_ARGS
+from robustgame.configuration.schema import (  # noqa: F401 - the schema, re-exported
     BASELINES, COMPONENT_SECTIONS, CONDITIONS, INNER_MAX_SCHEMES, LR_SCHEDULES, ROBUST_SCHEMES, SCHEMES, AttackConfig, CheckpointConfig, Component,
     DataRef, EquilibriumConfig, EvaluationConfig, ExperimentConfig, GameConfig, InnerMaxConfig, SchemesConfig,
     SelectionConfig, TrainConfig, to_plain as _to_plain,
 )
-from robustgame.runner.yaml_io import dump_config, read_config_file, safe_load  # noqa: F401 - re-exported
+from robustgame.configuration.yaml_io import dump_config, read_config_file, safe_load  # noqa: F401 - re-exported
 
 # The schema (ExperimentConfig and its sections, SCHEMES, CONDITIONS, ...) is documented in
-# robustgame.runner.sections and importable from here too.
+# robustgame.configuration.schema and importable from here too.
 __all__ = [
     "load_config",
     "config_from_dict",

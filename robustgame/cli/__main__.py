@@ -1,0 +1,7 @@
+"""``python -m robustgame.cli``: the ``robustgame`` command line."""
+
+import sys
+
+from robustgame.cli import main
+
+sys.exit(main())
