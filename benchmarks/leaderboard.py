@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from robustgame.registry import available  # noqa: E402
 from robustgame.runner import load_config, run_experiment  # noqa: E402
 from robustgame.runner.checkpoint import atomic_write_text  # noqa: E402
-from robustgame.results.report import load_results  # noqa: E402
+from robustgame.analysis import load_results  # noqa: E402
 
 #: Solver sections used for each solver name (learning rates as in the shipped configs).
 SOLVER_SETTINGS = {

@@ -1,4 +1,4 @@
-"""The control cost J^C and the game cost 𝒥 (SPEC §1, paper eq. (2)).
+"""The control cost J^C and the game cost 𝒥 (design §1, paper eq. (2)).
 
     𝒥(θf, θa) = J^C(û; x0, s_F) − J^C(u; x0, s_F) + λf ‖s_F − ŝ_F‖² − λa ‖s_H − s_H^adv‖²
 

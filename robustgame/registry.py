@@ -1,6 +1,6 @@
 """The component registry: components are made by *name*, never by import path.
 
-Seven kinds of component exist (:data:`KINDS`). A class or factory joins the registry with
+Eight kinds of component exist (:data:`KINDS`). A class or factory joins the registry with
 the :func:`register` decorator; :func:`make` builds one from keyword arguments (as read
 from a configuration file); :func:`available` lists the names.
 
@@ -51,7 +51,7 @@ from robustgame.errors import (
 __all__ = ["KINDS", "ENTRY_POINT_GROUP", "ComponentSpec", "Registry", "register", "make", "available", "spec"]
 
 #: The kinds of component, each with its package of built-in implementations.
-KINDS: tuple[str, ...] = ("dataset", "forecaster", "adversary", "controller", "solver", "prior", "scheme")
+KINDS: tuple[str, ...] = ("dataset", "forecaster", "adversary", "controller", "solver", "prior", "scheme", "condition")
 ENTRY_POINT_GROUP = "robustgame.plugins"
 _BUILTIN_PACKAGES = {
     "dataset": "robustgame.datasets",
@@ -61,6 +61,7 @@ _BUILTIN_PACKAGES = {
     "solver": "robustgame.solvers",
     "prior": "robustgame.priors",
     "scheme": "robustgame.schemes",
+    "condition": "robustgame.conditions",
 }
 
 T = TypeVar("T")
@@ -275,7 +276,7 @@ def register(
 
     Args:
         kind: one of :data:`KINDS`: ``"dataset"``, ``"forecaster"``, ``"adversary"``, ``"controller"``,
-            ``"solver"``, ``"prior"`` or ``"scheme"``.
+            ``"solver"``, ``"prior"``, ``"scheme"`` or ``"condition"``.
         name: the name configurations use.
         defaults: keyword arguments used unless :func:`make` is given others.
         override: replace an existing registration instead of raising.

@@ -1,7 +1,7 @@
 """Per-sample costs of a trained forecaster on a test condition, and the attacks that make
 the attacked conditions.
 
-The per-sample quantity the runner reports is the overall cost 𝒥 of SPEC §1 for one test
+The per-sample quantity the runner reports is the overall cost 𝒥 of design §1 for one test
 example, with the test condition's input:
 
     cost_i = [J^C(û_i; x0_i, s_F,i) − J^C(u_i; x0_i, s_F,i)] + λf ‖s_F,i − ŝ_F,i‖²
@@ -9,7 +9,7 @@ example, with the test condition's input:
 where ŝ_F,i is the forecast from the clean history (conditions ``original``, ``ood``,
 ``real`` and the extra test sets) or from a perturbed one: ``adversarial`` (the history that
 the final adversary θa* of the ``robust`` game perturbed, the same for every scheme) and
-``attack`` (a fresh per-sample attack on *this* scheme's frozen forecaster, SPEC §6). The
+``attack`` (a fresh per-sample attack on *this* scheme's frozen forecaster, design §6). The
 −λa ‖s_H − s_H^adv‖² term is left out unless ``evaluation.include_perturbation_penalty`` is
 set (see :class:`~robustgame.configuration.loader.EvaluationConfig`). The norms use the same scales as
 the game (the training data's stds, by default).
@@ -21,10 +21,21 @@ import torch
 from tensordict import TensorDict
 
 from robustgame import keys
-from robustgame.costs import GameCost
-from robustgame.schemes.trainers import true_plan_costs
+from robustgame.costs import GameCost, control_cost
 
-__all__ = ["prepare_condition", "per_sample_costs", "attack_histories"]
+__all__ = ["true_plan_costs", "prepare_condition", "per_sample_costs", "attack_histories"]
+
+
+def true_plan_costs(controller, td: TensorDictBase, batch_size: int = 4096) -> torch.Tensor:
+    """J^C(u; x0, s_F) ``[N]`` of the plan made on the truth (it depends on neither player,
+    so the game and the evaluation compute it once per data set)."""
+    out = []
+    for start in range(0, td.batch_size[0], batch_size):
+        chunk = td[start:start + batch_size]
+        x0, future = chunk.get(keys.X0), chunk.get(keys.FUTURE)
+        _, u = controller.solve(x0, future)
+        out.append(control_cost(controller, u, x0, future))
+    return torch.cat(out)
 
 
 @torch.no_grad()

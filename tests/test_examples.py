@@ -80,7 +80,7 @@ def rollout_cost(A, B, Q, R, u, x0, future) -> np.ndarray:
 
 
 def cvxpy_mpc(A, B, Q, R, x0, reference, u_min, u_max, x_min=None, x_max=None) -> np.ndarray:
-    """The controls of SPEC §1's MPC for one row, from cvxpy (Clarabel) directly."""
+    """The controls of design §1's MPC for one row, from cvxpy (Clarabel) directly."""
     A, B, Q, R = (np.asarray(M, dtype=np.float64) for M in (A, B, Q, R))
     F, n, m = reference.shape[0], A.shape[0], B.shape[1]
     x, u = cp.Variable((F + 1, n)), cp.Variable((F, m))

@@ -1,4 +1,4 @@
-"""Per-sample adversaries: the inner maximisation solved for each sample, not learned (SPEC §6).
+"""Per-sample adversaries: the inner maximisation solved for each sample, not learned (design §6).
 
 A network adversary is one map ``history -> history_adv`` trained across samples; a
 per-sample adversary instead solves, for every sample i on its own,

@@ -25,7 +25,15 @@ import torch
 
 from robustgame.errors import ConfigError, CorruptFileError, UnknownComponentError
 
-__all__ = ["Run", "load_run", "load_forecaster", "export_forecaster"]
+__all__ = ["Run", "load_run", "load_results", "load_forecaster", "export_forecaster"]
+
+
+def load_results(out_dir: str | Path) -> dict[str, Any]:
+    """Read ``results.json`` of a finished run (named errors: see
+    :meth:`~robustgame.runner.rundir.RunDir.read_results`)."""
+    from robustgame.runner.rundir import RunDir
+
+    return RunDir(out_dir).read_results()
 
 
 class Run:

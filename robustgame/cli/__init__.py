@@ -135,7 +135,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from robustgame.results.report import format_table, load_results
+    from robustgame.analysis import load_results
+    from robustgame.results.report import format_table
 
     print(format_table(load_results(args.dir)), end="")
     return 0

@@ -1,4 +1,4 @@
-# ARIMA experiment at the paper's sizes (SPEC §4, paper §IV-B).
+# ARIMA experiment at the paper's sizes (design §4, paper §IV-B).
 #
 #   robustgame run configs/arima.yaml --out runs/arima
 #
@@ -42,7 +42,7 @@ adversary:
   bound: 0.05
 
 controller:
-  # Reading of the paper's "A = C = Q = R = 1, B = -1" (SPEC §1): the forecast is the reference the
+  # Reading of the paper's "A = C = Q = R = 1, B = -1" (design §1): the forecast is the reference the
   # state tracks and does NOT enter the dynamics (E = 0, C = 1):
   #     x_{t+1} = x_t - u_t,   cost sum_t (x_t - r_t)^2 + u_t^2,   x_0 = 1.
   # Why not the lab's earlier x_{t+1} = x_t - u_t + s_{t+1} (E = 1)? There the optimal plan nearly
@@ -75,7 +75,7 @@ game:
   tol: null              # always play all iterations (gradient norms are logged and checked after)
   scale_by_std: true     # norms of J in units of the training data's std
 
-pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
+pgd:                     # the robust_pgd scheme (design §6): the forecaster against the per-sample inner max
   # iterations and lr were chosen on the validation score alone (clean + 10-step attack on the
   # selection split), over development seeds 10-12 that no reported run uses: of lr 1e-3/2e-3/4e-3
   # x 500/1000 iterations (and a cosine schedule), lr 2e-3 for 1000 scored best, 0.2681 against
@@ -113,9 +113,13 @@ finetune:                # MSE fine-tuning of the baselines on their own trainin
 schemes:
   run: [original, data_added, random, robust, robust_pgd, oracle]
   n_added: null          # = n_train: Data Added, Random and Robust each add 4000 examples
-  noise_std: 1.0         # Random: unit-variance noise on the normalised histories (SPEC §4)
+
+random:                  # the Random scheme's noise (its training is finetune's)
+  noise_std: 1.0         # Random: unit-variance noise on the normalised histories (design §4)
   noise_channels: all
-  oracle: {split: ood, dataset: {seed: 1001, n_ood: 8000}}   # headroom: trained on the shifted distribution
+
+oracle:
+  data: {split: ood, dataset: {seed: 1001, n_ood: 8000}}   # headroom: trained on the shifted distribution
 
 evaluation:
   conditions: [original, ood, adversarial, attack, real, closed_loop, closed_loop_ood]

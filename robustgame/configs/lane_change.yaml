@@ -1,4 +1,4 @@
-# Lane-change experiment at the paper's sizes (SPEC §4, paper §IV-C).
+# Lane-change experiment at the paper's sizes (design §4, paper §IV-C).
 #
 #   robustgame run configs/lane_change.yaml --out runs/lane_change
 #
@@ -31,7 +31,7 @@ adversary:
   name: mlp
   hidden_size: 128
   num_layers: 2
-  # The threat model (SPEC §6): |delta| <= 0.3 sigma_H per channel, on the other car's four channels
+  # The threat model (design §6): |delta| <= 0.3 sigma_H per channel, on the other car's four channels
   # (the dataset's adversary_channels). Unbounded, a fresh attacker with lambda_a = 10 drove J to ~1e13:
   # the best response does not exist, so neither does an equilibrium.
   bound: 0.3
@@ -79,7 +79,7 @@ game:
   tol: null
   scale_by_std: true     # norms of J in units of the training data's per-channel std
 
-pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
+pgd:                     # the robust_pgd scheme (design §6): the forecaster against the per-sample inner max
   iterations: 700          # forecaster Adam steps from the pre-trained forecaster
   lr: 1.0e-3
   steps: 7               # K projected sign-gradient ascent steps on J per outer step, random start
@@ -112,8 +112,10 @@ finetune:
 schemes:
   run: [original, data_added, random, robust, robust_pgd]
   n_added: null          # = n_train: each of Data Added, Random, Robust adds 500 examples
+
+random:                  # the Random scheme's noise (its training is finetune's)
   noise_std: 1.0
-  noise_channels: all    # SPEC: noise on every history channel ("adversary" would match the adversary's)
+  noise_channels: all    # the paper: noise on every history channel ("adversary" would match the adversary's)
 
 evaluation:
   conditions: [original, ood, adversarial, attack]

@@ -9,10 +9,10 @@
 #    hold), plus an MLP's correction in units of the future's std. The MLP's last layer starts at
 #    zero, so the forecaster starts as the prior. The OoD set is a speed shift (every speed above
 #    35 m/s, training below): the prior extrapolates to any speed, the MLP only corrects it.
-#  * adversary: bounded, |delta| <= 0.3 sigma_H on the other car's four channels (SPEC §6; the
+#  * adversary: bounded, |delta| <= 0.3 sigma_H on the other car's four channels (design §6; the
 #    unbounded lane game is ill-posed: its best response need not exist).
 #  * schemes: also `robust_pgd`, the forecaster trained against the per-sample inner maximisation
-#    over that box (SPEC §6), and the `attack` condition that measures robustness; and
+#    over that box (design §6), and the `attack` condition that measures robustness; and
 #    `robust_pgd_added`, the same training with Data Added's 500 fresh trials as the rows it
 #    attacks. The OoD set is a speed shift, and Data Added's edge there is the wider speed range
 #    of its extra trials, which no history perturbation supplies: this scheme has both.
@@ -95,7 +95,7 @@ game:
   tol: null
   scale_by_std: true     # norms of J in units of the training data's per-channel std
 
-pgd:                     # the robust_pgd scheme (SPEC §6): the forecaster against the per-sample inner max
+pgd:                     # the robust_pgd scheme (design §6): the forecaster against the per-sample inner max
   # 1400 rather than 700, chosen on the validation score alone over development seeds 10-12:
   # robust_pgd_added's best iterate scored 3.6 % better (it was still improving at 700), and
   # robust_pgd stops early either way (its score 0.2 % better)
@@ -131,8 +131,10 @@ finetune:
 schemes:
   run: [original, data_added, random, robust, robust_pgd, robust_pgd_added]
   n_added: null          # = n_train: each of Data Added, Random, Robust adds 500 examples
+
+random:                  # the Random scheme's noise (its training is finetune's)
   noise_std: 1.0
-  noise_channels: all    # SPEC: noise on every history channel ("adversary" would match the adversary's)
+  noise_channels: all    # the paper: noise on every history channel ("adversary" would match the adversary's)
 
 evaluation:
   conditions: [original, ood, adversarial, attack]

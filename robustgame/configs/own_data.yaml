@@ -69,6 +69,8 @@ finetune:
 schemes:
   run: [original, data_added, random, robust]
   n_added: null
+
+random:                  # the Random scheme's noise (its training is finetune's)
   noise_std: 1.0
 
 evaluation:

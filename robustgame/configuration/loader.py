@@ -35,13 +35,13 @@ from robustgame.errors import ConfigError
 from robustgame.registry import REGISTRY, check_config_keys
 from robustgame.configuration.derived import DERIVED_ARGS
 from robustgame.configuration.schema import (  # noqa: F401 - the schema, re-exported
-    BASELINES, COMPONENT_SECTIONS, CONDITIONS, INNER_MAX_SCHEMES, LR_SCHEDULES, ROBUST_SCHEMES, SCHEMES, AttackConfig, CheckpointConfig, Component,
-    DataRef, EquilibriumConfig, EvaluationConfig, ExperimentConfig, GameConfig, InnerMaxConfig, SchemesConfig,
-    SelectionConfig, TrainConfig, to_plain as _to_plain,
+    COMPONENT_SECTIONS, CheckpointConfig, Component, DataRef, EquilibriumConfig, EvaluationConfig, ExperimentConfig,
+    GameConfig, SchemesConfig, SelectionConfig, TrainConfig, to_plain as _to_plain,
 )
+from robustgame.options import check_ranges, options_class_of, section_of
 from robustgame.configuration.yaml_io import dump_config, read_config_file, safe_load  # noqa: F401 - re-exported
 
-# The schema (ExperimentConfig and its sections, SCHEMES, CONDITIONS, ...) is documented in
+# The schema (ExperimentConfig and its fixed sections) is documented in
 # robustgame.configuration.schema and importable from here too.
 __all__ = [
     "load_config",
@@ -178,90 +178,144 @@ def _check_box(where: str, bound: float | list[float] | None) -> None:
                           f"null trains against the threat model's adversary.bound")
 
 
+#: Keys that moved into the section of the scheme that reads them: old key -> where it is now.
+MOVED_KEYS: dict[str, str] = {
+    "schemes.noise_std": "random.noise_std", "schemes.noise_channels": "random.noise_channels",
+    "schemes.oracle": "oracle.data",
+    "schemes.options": "a top-level section named after the scheme (e.g. `my_scheme: {beta: 6.0}`)",
+}
+
+
+def _registered_class(kind: str, name: str, where: str) -> type:
+    """The class registered as ``(kind, name)``; an unknown name suggests close ones."""
+    registered = REGISTRY.available(kind)
+    if name not in registered:
+        close = difflib.get_close_matches(name, registered, n=1)
+        raise ConfigError(f"{where}: unknown {kind} {name!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
+                          + f"; {kind}s: {registered} (one of your own registers with "
+                          f"@robustgame.register({kind!r}, name); `robustgame list {kind}` shows them)")
+    cls = REGISTRY.spec(kind, name).factory
+    if not isinstance(cls, type):
+        raise ConfigError(f"{kind} {name!r} is registered as {cls!r}, not a class; register the {kind} class")
+    return cls
+
+
+def owned_sections() -> dict[str, tuple[type, list[tuple[str, str]]]]:
+    """Every section a registered scheme or condition owns: ``section -> (its options
+    dataclass, [(kind, name) of its owners])``; a fixed section of :class:`ExperimentConfig` a
+    scheme also reads (``game``) is not among them.
+
+    Raises:
+        ConfigError: two classes claim one section with different options.
+    """
+    fixed = _fixed_sections()
+    out: dict[str, tuple[type, list[tuple[str, str]]]] = {}
+    for kind in ("scheme", "condition"):
+        for name in REGISTRY.available(kind):
+            cls = REGISTRY.spec(kind, name).factory
+            if not isinstance(cls, type):
+                continue  # refused when a run names it
+            section, opts = section_of(cls, name), options_class_of(cls)
+            if section in fixed:  # a class may read a driver section as its own (the paper game: `game`)
+                if opts is not fixed[section] and dataclasses.fields(opts):
+                    raise ConfigError(f"{kind} {name!r} claims section {section!r}, which is the driver's own "
+                                      f"({_type_name(fixed[section])}); give {cls.__name__}.section another name")
+                continue
+            if section in out and out[section][0] is not opts:
+                other = out[section][1][0]
+                raise ConfigError(f"{kind} {name!r} and {other[0]} {other[1]!r} both claim section {section!r} with "
+                                  f"different options ({opts.__name__} vs {out[section][0].__name__}); give one "
+                                  f"of them another section")
+            out.setdefault(section, (opts, []))[1].append((kind, name))
+    return out
+
+
+def _fixed_sections() -> dict[str, Any]:
+    hints = typing.get_type_hints(ExperimentConfig)
+    return {f.name: hints[f.name] for f in dataclasses.fields(ExperimentConfig) if f.name != "sections"}
+
+
+def run_classes(cfg: ExperimentConfig) -> list[tuple[str, str, type]]:
+    """``(kind, name, class)`` of every scheme in ``schemes.run`` and condition in
+    ``evaluation.conditions``, in that order."""
+    return ([("scheme", s, _registered_class("scheme", s, "schemes.run")) for s in cfg.schemes.run]
+            + [("condition", c, _registered_class("condition", c, "evaluation.conditions"))
+               for c in cfg.evaluation.conditions])
+
+
+def _check_names(cfg: ExperimentConfig) -> None:
+    """Every scheme and condition of the run registered, none twice, no reserved name."""
+    from robustgame.conditions.base import ConditionBase
+    from robustgame.schemes.base import RESERVED_NAMES, check_scheme_class
+
+    for where, names in (("schemes.run", cfg.schemes.run), ("evaluation.conditions", cfg.evaluation.conditions)):
+        if len(set(names)) != len(names):
+            twice = sorted({s for s in names if names.count(s) > 1})
+            raise ConfigError(f"{where} names {twice} more than once; list each once")
+    if not cfg.schemes.run:
+        raise ConfigError("schemes.run is empty: name at least one scheme to train (`robustgame list scheme`)")
+    for kind, name, cls in run_classes(cfg):
+        if kind == "scheme":
+            if name in RESERVED_NAMES:
+                raise ConfigError(f"schemes.run: {name!r} is the name of one of the run's own phases or models "
+                                  f"{RESERVED_NAMES}; register the scheme under another name")
+            check_scheme_class(name, cls)
+        elif not issubclass(cls, ConditionBase):
+            raise ConfigError(f"condition {name!r} is registered as {cls!r}, which is not a subclass of "
+                              f"robustgame.conditions.ConditionBase")
+    clash = sorted(set(cfg.evaluation.extra) & set(REGISTRY.available("condition")))
+    if clash:
+        raise ConfigError(f"evaluation.extra: {clash} {'is' if len(clash) == 1 else 'are'} the name of a registered "
+                          f"condition; give the extra test set another name")
+
+
+def _parse_sections(cfg: ExperimentConfig, data: Mapping[str, Any]) -> None:
+    """``cfg.sections``: every owned section the file gives, and those the run's schemes and
+    conditions read (with their defaults)."""
+    owned = owned_sections()
+    given = [k for k in data if k not in _fixed_sections()]
+    for k in given:
+        if k in owned:
+            continue
+        hint = next((f" ({old} moved to {new})" for old, new in MOVED_KEYS.items() if old == k), "")
+        check_config_keys({k: None}, sorted([*_fixed_sections(), *owned]), "the configuration" + hint)
+    used = [s for _, name, cls in run_classes(cfg) for s in (section_of(cls, name), *getattr(cls, "reads_sections", ()))]
+    for section in dict.fromkeys([*given, *used]):
+        if section in owned:
+            value = data.get(section) or {}
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"section {section!r} must be a mapping of its options, got {value!r}")
+            opts_cls = owned[section][0]
+            if dataclasses.fields(opts_cls) or section in data:  # a class without options gets no empty section
+                cfg.sections[section] = _dataclass_from(opts_cls, value, section)
+
+
 def _check_semantics(cfg: ExperimentConfig) -> None:
     _check_device(cfg.device)
-    from robustgame.runner.schemes import RESERVED_NAMES, scheme_class
-
-    registered = REGISTRY.available("scheme")
-    for s in cfg.schemes.run:
-        if s not in registered:
-            close = difflib.get_close_matches(s, registered, n=1)
-            raise ConfigError(f"schemes.run: unknown scheme {s!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
-                              + f"; schemes: {registered} (a scheme of your own registers with "
-                              f"@robustgame.register('scheme', name))")
-        if s in RESERVED_NAMES:
-            raise ConfigError(f"schemes.run: {s!r} is the name of one of the run's own phases or models "
-                              f"{RESERVED_NAMES}; register the scheme under another name")
-        scheme_class(s)  # a SchemeBase with a valid role and stage
-    if cfg.pgd.ema_decay is not None and not 0.0 < cfg.pgd.ema_decay < 1.0:
-        raise ConfigError(f"pgd.ema_decay must be in (0, 1) (e.g. 0.99, an average over about 100 steps) or null, "
-                          f"got {cfg.pgd.ema_decay}")
-    if len(set(cfg.schemes.run)) != len(cfg.schemes.run):
-        twice = sorted({s for s in cfg.schemes.run if cfg.schemes.run.count(s) > 1})
-        raise ConfigError(f"schemes.run names {twice} more than once; list each scheme once")
-    for s, options in cfg.schemes.options.items():
-        if s not in cfg.schemes.run:
-            raise ConfigError(f"schemes.options has options for {s!r}, which is not in schemes.run {cfg.schemes.run}")
-        if not isinstance(options, dict):
-            raise ConfigError(f"schemes.options.{s} must be a mapping of keyword arguments, got {options!r}")
-        accepted = REGISTRY.spec("scheme", s).parameters()
-        if accepted is not None:
-            check_config_keys(options, accepted, f"schemes.options.{s}")
-    if "adversarial" in cfg.evaluation.conditions and "robust" not in cfg.schemes.run:
-        raise ConfigError("evaluation.conditions has 'adversarial' (the final adversary of the 'robust' game) but "
-                          "schemes.run has no 'robust'; add the scheme or remove the condition")
-    if "oracle" in cfg.schemes.run and cfg.schemes.oracle is None:
-        raise ConfigError("schemes.run has 'oracle' but schemes.oracle names no training set; set e.g. "
-                          "schemes.oracle: {split: ood, dataset: {seed: 1000}} (a draw of the shifted distribution)")
-    pgd_schemes = [s for s in cfg.schemes.run if scheme_class(s).needs_bound]
-    pgd_names = f"the {' and '.join(map(repr, pgd_schemes))} scheme{'s' if len(pgd_schemes) > 1 else ''}"
-    needs_box = [n for n, on in ((pgd_names, bool(pgd_schemes)),
-                                 ("the 'attack' condition", "attack" in cfg.evaluation.conditions)) if on]
+    needs_box = [f"the {name!r} {kind}" for kind, name, cls in run_classes(cfg) if getattr(cls, "needs_bound", False)]
     if needs_box and cfg.adversary.args.get("bound") is None:
         raise ConfigError(f"{' and '.join(needs_box)} need a threat model: set adversary.bound (the box |δ| ≤ "
-                          f"bound·σ_H on the adversary's channels, SPEC §6), e.g. adversary.bound=0.05")
-    clash = sorted(set(cfg.evaluation.extra) & (set(CONDITIONS) | {"closed_loop"}))
-    if clash:
-        raise ConfigError(f"evaluation.extra: {clash} {'is' if len(clash) == 1 else 'are'} the name of a built-in "
-                          f"condition; give the extra test set another name")
-    for norm in cfg.attack.norms:
-        if norm not in ("sign", "l2"):
-            raise ConfigError(f"attack.norms: unknown norm {norm!r}; norms: ['sign', 'l2']")
-    if cfg.pgd.lr_schedule not in LR_SCHEDULES:
-        raise ConfigError(f"pgd.lr_schedule: unknown schedule {cfg.pgd.lr_schedule!r}; schedules: {list(LR_SCHEDULES)}")
-    _check_box("pgd.bound", cfg.pgd.bound)
-    for c in cfg.evaluation.conditions:
-        if c not in CONDITIONS:
-            close = difflib.get_close_matches(c, CONDITIONS, n=1)
-            raise ConfigError(f"evaluation.conditions: unknown condition {c!r}"
-                              + (f" (did you mean {close[0]!r}?)" if close else "") + f"; conditions: {list(CONDITIONS)}")
-    if len(set(cfg.evaluation.conditions)) != len(cfg.evaluation.conditions):
-        raise ConfigError(f"evaluation.conditions lists a condition twice: {cfg.evaluation.conditions}")
-    if cfg.real is not None and "real" not in cfg.evaluation.conditions:
-        raise ConfigError("a 'real' section is configured but 'real' is not in evaluation.conditions; add it or "
-                          "remove the section")
-    positive = {
-        "game.iterations": cfg.game.iterations, "pgd.iterations": cfg.pgd.iterations, "pgd.steps": cfg.pgd.steps,
-        "pgd.restarts": cfg.pgd.restarts, "attack.steps": cfg.attack.steps, "attack.restarts": cfg.attack.restarts,
-        "selection.every": cfg.selection.every, "selection.attack_steps": cfg.selection.attack_steps,
-        "pretrain.epochs": cfg.pretrain.epochs, "finetune.epochs": cfg.finetune.epochs,
-        "evaluation.batch_size": cfg.evaluation.batch_size, "evaluation.bootstrap_samples": cfg.evaluation.bootstrap_samples,
-    }
-    for key, value in positive.items():
-        if value < 0 or (value == 0 and key.endswith(("batch_size", "samples", "steps", "restarts", "every"))
-                         and key != "selection.attack_steps"):
-            raise ConfigError(f"{key} must be positive, got {value}")
-    for key, value in (("game.batch_size", cfg.game.batch_size), ("pretrain.batch_size", cfg.pretrain.batch_size),
-                       ("finetune.batch_size", cfg.finetune.batch_size), ("schemes.n_added", cfg.schemes.n_added),
-                       ("equilibrium.n_samples", cfg.equilibrium.n_samples), ("threads", cfg.threads)):
-        if value is not None and value <= 0:
-            raise ConfigError(f"{key} must be a positive integer or null, got {value}")
-    for key, value in (("game.lambda_f", cfg.game.lambda_f), ("game.lambda_a", cfg.game.lambda_a),
-                       ("schemes.noise_std", cfg.schemes.noise_std), ("checkpoint.every_s", cfg.checkpoint.every_s)):
-        if value < 0:
-            raise ConfigError(f"{key} must be ≥ 0, got {value}")
-    if cfg.game.tol is not None and cfg.game.tol <= 0:
-        raise ConfigError(f"game.tol must be positive or null, got {cfg.game.tol}")
+                          f"bound·σ_H on the adversary's channels, design §6), e.g. adversary.bound=0.05")
+    for kind, name, cls in run_classes(cfg):
+        cls.check_config(cfg, name)
+    read = {s for _, _, cls in run_classes(cfg) for s in getattr(cls, "reads_sections", ())}
+    for section in COMPONENT_SECTIONS:
+        if getattr(cfg, section) is None or section in read or section in _REQUIRED_COMPONENTS:
+            continue
+        readers = [f"{k} {n!r}" for k in ("scheme", "condition") for n in REGISTRY.available(k)
+                   if section in getattr(REGISTRY.spec(k, n).factory, "reads_sections", ())]
+        raise ConfigError(f"a {section!r} section is configured but nothing in this run reads it"
+                          + (f" ({', '.join(readers)} would)" if readers else "") + "; add it or remove the section")
+    check_ranges("game", cfg.game, positive=("iterations",), non_negative=("lambda_f", "lambda_a"),
+                 positive_or_none=("batch_size", "tol"))
+    check_ranges("selection", cfg.selection, positive=("every",), non_negative=("attack_steps",))
+    check_ranges("pretrain", cfg.pretrain, positive=("epochs",), positive_or_none=("batch_size",))
+    check_ranges("evaluation", cfg.evaluation, positive=("batch_size", "bootstrap_samples"))
+    check_ranges("schemes", cfg.schemes, positive_or_none=("n_added",))
+    check_ranges("equilibrium", cfg.equilibrium, positive_or_none=("n_samples",))
+    check_ranges("checkpoint", cfg.checkpoint, non_negative=("every_s",))
+    if cfg.threads is not None and cfg.threads <= 0:
+        raise ConfigError(f"threads must be a positive integer or null, got {cfg.threads}")
     for section in COMPONENT_SECTIONS:
         comp = getattr(cfg, section)
         if comp is None:
@@ -275,8 +329,15 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
             )
 
 
+#: The component sections every run reads.
+_REQUIRED_COMPONENTS = ("dataset", "forecaster", "adversary", "controller", "solver")
+
+
 def config_from_dict(data: Mapping[str, Any], *, check_components: bool = True) -> ExperimentConfig:
     """Validate plain data (as read from YAML) and return an :class:`ExperimentConfig`.
+
+    The driver's sections are checked against :class:`ExperimentConfig`; every other top-level
+    key must be the section of a registered scheme or condition (:func:`owned_sections`).
 
     Raises:
         ConfigError: an unknown or misspelt key (with a suggestion), a value of the wrong
@@ -286,7 +347,18 @@ def config_from_dict(data: Mapping[str, Any], *, check_components: bool = True) 
     """
     if not isinstance(data, Mapping):
         raise ConfigError(f"a configuration must be a mapping of sections, got {type(data).__name__}")
-    cfg = _dataclass_from(ExperimentConfig, data, "")
+    if "sections" in data:
+        raise ConfigError("'sections' is not a configuration key: put each scheme's or condition's section at the "
+                          "top level (e.g. `pgd: {iterations: 300}`)")
+    schemes = data.get("schemes")
+    if isinstance(schemes, Mapping):
+        for key in schemes:
+            if f"schemes.{key}" in MOVED_KEYS:
+                raise ConfigError(f"schemes.{key} has moved: it is now {MOVED_KEYS[f'schemes.{key}']}")
+    fixed = _fixed_sections()
+    cfg = _dataclass_from(ExperimentConfig, {k: v for k, v in data.items() if k in fixed}, "")
+    _check_names(cfg)
+    _parse_sections(cfg, data)
     _check_semantics(cfg)
     if check_components:
         validate_components(cfg)

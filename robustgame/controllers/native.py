@@ -48,7 +48,7 @@ class _Found:
 class NativeMPC(ControllerBase):
     """The MPC problem of :mod:`robustgame.controllers.problem`, solved exactly for a whole batch.
 
-    Index convention (SPEC §1): given x_0 and a reference r_1..r_F (``reference[:, t-1] = r_t``),
+    Index convention (design §1): given x_0 and a reference r_1..r_F (``reference[:, t-1] = r_t``),
     minimise Σ_{t=1..F} (C x_t − r_t)ᵀQ(C x_t − r_t) (Q_F at t = F) + Σ_{t=0..F−1} u_tᵀRu_t subject
     to x_{t+1} = A x_t + B u_t + E r_{t+1}, u_min ≤ u_t ≤ u_max (t = 0..F−1) and
     x_min ≤ x_t ≤ x_max (t = 1..F). Returns x ``[N, F+1, n]`` (``x[:, 0] = x0``) and u ``[N, F, m]``.

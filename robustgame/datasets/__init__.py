@@ -7,7 +7,7 @@ an ``@register("dataset", ...)`` class is all it takes to add one (see
 =================  ==============================================  =============================
 name               what                                            splits
 =================  ==============================================  =============================
-``arima``          ARMA(1,1)+constant series, SPEC §4 (H=F=25)     train test ood extra real
+``arima``          ARMA(1,1)+constant series, design §4 (H=F=25)     train test ood extra real
 ``lane_change``    two-car lane swaps from highway-env (H=F=20)    train test ood extra
 ``highd``          lane-change pairs from highD-format CSV files   train test ood extra
 =================  ==============================================  =============================

@@ -1,4 +1,4 @@
-"""The paper's synthetic ARIMA data (SPEC §4, paper §IV-B).
+"""The paper's synthetic ARIMA data (design §4, paper §IV-B).
 
 Each series follows the ARMA(1,1) recursion with a constant
 
@@ -7,7 +7,7 @@ Each series follows the ARMA(1,1) recursion with a constant
 with its own μ, α, β drawn uniformly from ``mu_range``, ``alpha_range``, ``beta_range``.
 T = H + F values s_0..s_{T-1} are kept: history = s_0..s_{H-1}, future = s_H..s_{T-1}
 (H = F = 25 by default, T = 50), p = q = n = 1, and x0 = 1 for every sample (the controller's
-initial state, SPEC §4).
+initial state, design §4).
 
 Choices the paper leaves open (documented defaults, all configurable):
 

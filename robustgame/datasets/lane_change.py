@@ -1,4 +1,4 @@
-"""Two-car lane-swap interactions from a driving simulator (SPEC §4, paper §IV-C).
+"""Two-car lane-swap interactions from a driving simulator (design §4, paper §IV-C).
 
 The paper's 1105 human-human trials are not public. This dataset generates the same kind of
 interaction with highway-env's models of human drivers (IDM car following, MOBIL lane

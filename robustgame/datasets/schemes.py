@@ -1,4 +1,4 @@
-"""Training-set transforms of the baseline training schemes (SPEC §4).
+"""Training-set transforms of the baseline training schemes (design §4).
 
 Every scheme adds the same number ``n_added`` of new examples to the original training
 set; the runner passes the number the Robust scheme adds (one adversarial history per

@@ -5,8 +5,8 @@
   ``kind="violin"`` draws violins and ``kind="bar"`` the means with their 95 % intervals;
 * ``trajectories.png`` — forecasts of each scheme against the truth on OoD examples, with
   each forecast's control cost J^C(û) in the legend (the paper's Fig. 4);
-* ``training.png`` — 𝒥 and both players' gradient norms over the game's iterations, and the
-  MSE losses of pre-training and fine-tuning.
+* ``training.png`` — every trained scheme's curve: 𝒥 of each game scheme, its validation
+  score, and the MSE losses of pre-training and fine-tuning.
 """
 
 from __future__ import annotations
@@ -21,27 +21,35 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import NullLocator  # noqa: E402
 
-from robustgame.runner.checkpoint import atomic_path  # noqa: E402
+from robustgame.atomic_io import atomic_path  # noqa: E402
 
-__all__ = ["CONDITION_LABELS", "scheme_styles", "cost_scale", "plot_costs", "plot_trajectories", "plot_training"]
+__all__ = ["condition_label", "scheme_styles", "cost_scale", "plot_costs", "plot_trajectories", "plot_training"]
 
-CONDITION_LABELS = {"original": "Original", "ood": "OoD", "adversarial": "Synthetic Adversarial", "real": "Real series",
-                    "attack": "Fresh attack", "closed_loop": "Closed loop", "closed_loop_ood": "Closed loop, OoD"}
 #: colours for schemes that declare none (or are not registered here), in order of appearance
 _SPARE_COLOURS = ("tab:brown", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
 
 
-def _registered_style(name: str) -> tuple[str | None, str | None]:
-    """The ``label`` and ``color`` a registered scheme declares (``None`` where it does not, or
-    where no scheme of that name is registered: a results file from elsewhere)."""
-    from robustgame.registry import REGISTRY
+def _registered(kind: str, name: str) -> Any:
+    """The class registered as ``(kind, name)``, or ``None`` (a results file from elsewhere)."""
     from robustgame.errors import UnknownComponentError
+    from robustgame.registry import REGISTRY
 
     try:
-        cls = REGISTRY.spec("scheme", name).factory
+        return REGISTRY.spec(kind, name).factory
     except UnknownComponentError:
-        return None, None
+        return None
+
+
+def _registered_style(name: str) -> tuple[str | None, str | None]:
+    """The ``label`` and ``color`` a registered scheme declares (``None`` where it does not, or
+    where no scheme of that name is registered)."""
+    cls = _registered("scheme", name)
     return getattr(cls, "label", None), getattr(cls, "color", None)
+
+
+def condition_label(name: str) -> str:
+    """The label a registered condition declares, else ``name`` (an extra test set's own name)."""
+    return getattr(_registered("condition", name), "label", None) or name
 
 
 def scheme_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:
@@ -132,7 +140,7 @@ def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str
             # a tick and grid line per decade: the eight minor ticks per decade were half the
             # figure's drawing time (matplotlib lays out every tick), for little to read
             ax.yaxis.set_minor_locator(NullLocator())
-        ax.set_title(CONDITION_LABELS.get(cond, cond))
+        ax.set_title(condition_label(cond))
         ax.set_xticks(pos, [styles[s][0] for s in names], rotation=35, ha="right", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
         drawn[cond] = {"scale": scale, "medians": {s: float(np.median(d)) if d.size else float("nan")
@@ -202,36 +210,36 @@ def plot_trajectories(
     _save(fig, path)
 
 
-def plot_training(game_log: Mapping[str, Sequence[float]], mse_logs: Mapping[str, Sequence[float]],
-                  path: str | Path, converged_at: int | None = None) -> None:
-    """𝒥 and gradient norms over the game's iterations; MSE losses over epochs."""
+def plot_training(curves: Mapping[str, Mapping[str, Sequence[float]]], pretrain: Sequence[float],
+                  path: str | Path) -> None:
+    """Every trained scheme's curve: 𝒥 over the game schemes' steps, their validation scores
+    over the steps they were checked at, and the MSE losses of pre-training and fine-tuning.
+
+    Args:
+        curves: scheme -> its :meth:`~robustgame.schemes.SchemeBase.training_curve`
+            (``game_cost``, ``validation_step`` and ``validation``, or ``loss``).
+        pretrain: the pre-training MSE loss per epoch.
+    """
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
-    J = np.asarray(game_log.get("game_cost", []), dtype=float)
-    it = np.arange(1, len(J) + 1)
-    axes[0].plot(it, J, color="tab:red")
-    axes[0].set_title(r"game cost $\mathcal{J}$")
-    axes[0].set_xlabel("iteration")
-    for key, label, colour in (("grad_norm_min", r"$\|\nabla_{\theta_f}\mathcal{J}\|$ (forecaster)", "tab:blue"),
-                               ("grad_norm_max", r"$\|\nabla_{\theta_a}\mathcal{J}\|$ (adversary)", "tab:purple")):
-        g = np.asarray(game_log.get(key, []), dtype=float)
-        if g.size:
-            axes[1].semilogy(np.arange(1, g.size + 1), np.maximum(g, 1e-16), color=colour, label=label)
-    axes[1].set_title("gradient norms")
-    axes[1].set_xlabel("iteration")
-    if axes[1].get_legend_handles_labels()[0]:  # a run without a game has no gradient norms
-        axes[1].legend(fontsize=8, frameon=False)
-    mse_styles = scheme_styles([n for n in mse_logs if n != "pretrain"])
-    for name, losses in mse_logs.items():
-        if len(losses):
-            label, colour = mse_styles.get(name, (name, "0.3"))
-            axes[2].semilogy(np.arange(1, len(losses) + 1), losses, color=colour, label=label)
-    axes[2].set_title("MSE training loss (normalised)")
-    axes[2].set_xlabel("epoch")
-    axes[2].legend(fontsize=8, frameon=False)
-    if converged_at is not None:
-        for ax in axes[:2]:
-            ax.axvline(converged_at, color="0.5", ls=":", lw=1)
-    for ax in axes:
+    styles = scheme_styles(curves)
+    for name, curve in curves.items():
+        label, colour = styles[name]
+        if curve.get("game_cost"):
+            J = np.asarray(curve["game_cost"], dtype=float)
+            axes[0].plot(np.arange(1, J.size + 1), J, color=colour, label=label)
+        if curve.get("validation"):
+            axes[1].plot(curve["validation_step"], curve["validation"], color=colour, marker=".", label=label)
+        if curve.get("loss"):
+            axes[2].semilogy(np.arange(1, len(curve["loss"]) + 1), curve["loss"], color=colour, label=label)
+    if len(pretrain):
+        axes[2].semilogy(np.arange(1, len(pretrain) + 1), pretrain, color="0.3", label="pre-training")
+    for ax, title, xlabel in ((axes[0], r"game cost $\mathcal{J}$ (training batch)", "step"),
+                              (axes[1], "validation score (model selection)", "step"),
+                              (axes[2], "MSE training loss (normalised)", "epoch")):
+        ax.set_title(title)
+        ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:  # a run without a game has no game curve
+            ax.legend(fontsize=8, frameon=False)
     fig.tight_layout()
     _save(fig, path)

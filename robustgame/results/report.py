@@ -4,12 +4,13 @@
 
     {"config": {...},
      "schemes": {SCHEME: {CONDITION: {"mean": float, "ci95": [lo, hi], "per_sample": [...]}}},
-     "improvement_pct": {BASELINE: {CONDITION: float}},      # robust (else robust_pgd) vs each baseline
+     "roles": {SCHEME: "baseline" | "robust" | "reference"},
+     "improvement_pct": {BASELINE: {CONDITION: float}},      # the first robust scheme vs each baseline
      "wilcoxon_p": {BASELINE: {CONDITION: float}},
      "comparisons": {ROBUST_SCHEME: {BASELINE: {CONDITION: {"improvement_pct": float, "wilcoxon_p": float}}}},
      "headroom": {SCHEME: {CONDITION: float}},                # share of the Original-to-oracle gap closed
-     "equilibrium": {...check_equilibrium report of robust...},
-     "equilibrium_pgd": {...per-sample minimax report of robust_pgd...},
+     "diagnostics": {SCHEME: {...its own report, e.g. an equilibrium check...}},
+     "labels": {"schemes": {SCHEME: str}, "conditions": {CONDITION: str}},
      "selection": {SCHEME: {"best_step", "best_score", "stopped_at", "history"}},
      "environment": {...versions, git commit...},
      "timing_s": {...}}
@@ -21,14 +22,43 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
-from robustgame.results.figures import CONDITION_LABELS, scheme_styles
 from robustgame.results import stats
-from robustgame.runner.rundir import RESULT_KEYS, RunDir, config_as_json
-from robustgame.runner.schemes import robust_order, scheme_roles
+from robustgame.results.figures import condition_label, scheme_styles
 
-__all__ = ["compare", "comparisons", "scheme_roles", "build_results", "format_table", "load_results", "RESULT_KEYS"]
+__all__ = ["compare", "comparisons", "scheme_roles", "robust_order", "build_results", "format_table", "RESULT_KEYS",
+           "config_as_json"]
+
+#: The keys every complete ``results.json`` has.
+RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "diagnostics", "timing_s")
+
+
+def config_as_json(obj: Any) -> Any:
+    """A configuration as ``results.json`` stores it: JSON has no infinities, so ±inf (e.g. a
+    missing bound) is written as the strings ``"inf"``/``"-inf"``."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, Mapping):
+        return {k: config_as_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [config_as_json(v) for v in obj]
+    return obj
+
+#: The top-level keys of a complete ``results.json`` (see :mod:`robustgame.results.report`).
+
+
+def scheme_roles(schemes: Iterable[str], roles: Mapping[str, str] | None) -> dict[str, str]:
+    """Each scheme's role, as ``roles`` (a results.json's) gives it; a scheme it does not name
+    (or every scheme, without ``roles``) counts as a reference: compared with nothing."""
+    roles = roles or {}
+    return {s: roles.get(s, "reference") for s in schemes}
+
+
+def robust_order(schemes: Iterable[str], roles: Mapping[str, str]) -> list[str]:
+    """The robust schemes of ``schemes``, in their order (``schemes.run``'s): the first is the
+    one a run's headline comparison (``improvement_pct``) and a sweep's top-level numbers are about."""
+    return [s for s in schemes if roles.get(s) == "robust"]
 
 
 def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
@@ -36,8 +66,8 @@ def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative:
             ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
     """Improvement % and paired Wilcoxon p-values (``robust`` first, so ``alternative="less"``
     means the robust scheme's costs are lower) of a robust scheme against each baseline run
-    (default: the first of :func:`~robustgame.runner.schemes.robust_order`, the built-in ones
-    first; empty if none ran). ``roles`` gives each scheme's role (default: the built-in schemes')."""
+    (default: the first of :func:`robust_order`; empty if none ran). ``roles`` gives each
+    scheme's role."""
     role = scheme_roles(schemes, roles)
     if robust is None:
         robust = next(iter(robust_order(schemes, role)), None)
@@ -57,7 +87,7 @@ def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative:
 def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
                 roles: Mapping[str, str] | None = None) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
     """Every robust scheme that ran against every baseline that ran (see :func:`compare`), in
-    :func:`~robustgame.runner.schemes.robust_order`: the first is the headline one."""
+    :func:`robust_order`: the first is the headline one."""
     role = scheme_roles(schemes, roles)
     out = {}
     for r in robust_order(schemes, role):
@@ -66,20 +96,21 @@ def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternat
     return out
 
 
-def headroom(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> dict[str, dict[str, float]]:
-    """Per scheme and condition, the share of the Original-to-oracle gap it closes,
-    (original − scheme) / (original − oracle): 0 = as Original, 1 = as the oracle ({} without
-    both schemes; NaN where the oracle is no better than Original)."""
-    if "oracle" not in schemes or "original" not in schemes:
+def headroom(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], floor: str | None, ceiling: str | None
+             ) -> dict[str, dict[str, float]]:
+    """Per scheme and condition, the share of the gap between the ``floor`` scheme (Original) and
+    the ``ceiling`` one (the oracle) that it closes, (floor − scheme) / (floor − ceiling): 0 = as
+    the floor, 1 = as the ceiling ({} without both; NaN where the ceiling is no better)."""
+    if floor not in schemes or ceiling not in schemes:
         return {}
     out: dict[str, dict[str, float]] = {}
     for s, row in schemes.items():
-        if s in ("original", "oracle"):
+        if s in (floor, ceiling):
             continue
         out[s] = {}
         for c, r in row.items():
-            gap = schemes["original"][c]["mean"] - schemes["oracle"][c]["mean"]
-            out[s][c] = (schemes["original"][c]["mean"] - r["mean"]) / gap if gap > 0 else float("nan")
+            gap = schemes[floor][c]["mean"] - schemes[ceiling][c]["mean"]
+            out[s][c] = (schemes[floor][c]["mean"] - r["mean"]) / gap if gap > 0 else float("nan")
     return out
 
 
@@ -94,26 +125,27 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def build_results(config: dict[str, Any], schemes: dict, equilibrium: dict, timing: dict,
-                  alternative: str = "two-sided", roles: Mapping[str, str] | None = None, **extra: Any) -> dict[str, Any]:
+def build_results(config: dict[str, Any], schemes: dict, diagnostics: dict, timing: dict,
+                  alternative: str = "two-sided", roles: Mapping[str, str] | None = None,
+                  headroom_ends: tuple[str | None, str | None] = (None, None), **extra: Any) -> dict[str, Any]:
     """Assemble ``results.json`` (``config`` with ±inf written as ``"inf"``/``"-inf"``,
-    non-finite numbers elsewhere as ``null``); ``roles``: each scheme's role (default: the
-    built-in schemes'); ``extra`` entries (``equilibrium_pgd``, ``selection``, ``environment``)
-    are added as given."""
+    non-finite numbers elsewhere as ``null``); ``roles``: each scheme's role; ``headroom_ends``:
+    the schemes at the floor and the ceiling of the headroom scale; ``extra`` entries
+    (``selection``, ``environment``, ``labels``) are added as given."""
     comps = comparisons(schemes, alternative, roles)
     primary = comps[next(iter(comps))] if comps else {}  # the headline robust scheme (robust_order's first)
     imp = {b: {c: v["improvement_pct"] for c, v in row.items()} for b, row in primary.items()}
     pv = {b: {c: v["wilcoxon_p"] for c, v in row.items()} for b, row in primary.items()}
     out = {"config": config_as_json(config), "schemes": schemes, "roles": scheme_roles(schemes, roles),
            "improvement_pct": imp, "wilcoxon_p": pv,
-           "comparisons": _finite(comps), "headroom": _finite(headroom(schemes)),
-           "equilibrium": _finite(equilibrium), "timing_s": timing}
+           "comparisons": _finite(comps), "headroom": _finite(headroom(schemes, *headroom_ends)),
+           "diagnostics": _finite(diagnostics), "timing_s": timing}
     out.update({k: _finite(v) for k, v in extra.items()})
     return out
 
 
 def _label(c: str) -> str:
-    return CONDITION_LABELS.get(c, c)
+    return condition_label(c)
 
 
 def _scheme(s: str) -> str:
@@ -173,16 +205,12 @@ def format_table(results: Mapping[str, Any]) -> str:
                   "| scheme | " + " | ".join(_label(c) for c in conds) + " |", "|---" * (len(conds) + 1) + "|"]
         for s, row in head.items():
             lines.append(f"| {_scheme(s)} | " + " | ".join(_fmt(row.get(c)) for c in conds) + " |")
-    for key, title in (("equilibrium", "Equilibrium check on the final Robust parameters"),
-                       ("equilibrium_pgd", "Per-sample minimax check on the final Robust (PGD) point")):
-        eq = results.get(key) or {}
-        if not eq:
-            continue
-        if eq.get("skipped"):
-            lines += ["", "Equilibrium checks: skipped (equilibrium.enabled is false)."]
-            continue
-        lines += ["", f"{title}:", ""]
-        for k in ("is_local_nash", "is_local_minimax", "verdict", "failed", "grad_norm_min", "grad_norm_max",
+    diag = results.get("diagnostics") or {}
+    if diag.get("skipped"):
+        lines += ["", "Diagnostics (equilibrium checks): skipped (equilibrium.enabled is false)."]
+    for s, eq in ({} if diag.get("skipped") else diag).items():
+        lines += ["", f"Equilibrium check of {_scheme(s)}'s final point:", ""]
+        for k in ("kind", "is_local_nash", "is_local_minimax", "verdict", "failed", "grad_norm_min", "grad_norm_max",
                   "hess_min_eig", "hess_max_eig", "n_samples", "error"):
             if k in eq:
                 v = eq[k]
@@ -192,7 +220,3 @@ def format_table(results: Mapping[str, Any]) -> str:
         lines += ["", "Wall time (s): " + ", ".join(f"{k} {_fmt(v) if isinstance(v, float) else v}" for k, v in t.items())]
     return "\n".join(lines) + "\n"
 
-
-def load_results(out_dir: str | Path) -> dict[str, Any]:
-    """Read ``results.json`` of a finished run (named errors: see :meth:`RunDir.read_results`)."""
-    return RunDir(out_dir).read_results()

@@ -99,15 +99,7 @@ def load_data(cfg: ExperimentConfig, need: tuple[str, ...]) -> ExperimentData:
         _check_split(td, name, ds.info)
         splits[name] = _to_run(td, dtype, device)
     real = None
-    if "real" in cfg.conditions and cfg.real is None:
-        if "real" not in ds.split_names:
-            raise ConfigError(f"evaluation.conditions has 'real' but dataset {cfg.dataset.name!r} has no 'real' split "
-                              f"(splits: {list(ds.split_names)}); remove the condition or add a 'real' section "
-                              f"naming a dataset of real series")
-        td = ds.split("real")
-        _check_split(td, "real", ds.info)
-        real = _to_run(td, dtype, device)
-    elif cfg.real is not None:
+    if cfg.real is not None:  # a dataset of its own for the condition that reads the `real` section
         rargs = dict(cfg.real.args)
         derived = {"dtype": cfg.dtype}
         for k, v in (("history_len", ds.info.history_len), ("horizon", ds.info.horizon)):
@@ -124,12 +116,16 @@ def load_data(cfg: ExperimentConfig, need: tuple[str, ...]) -> ExperimentData:
 
 
 def data_refs(cfg: ExperimentConfig) -> dict[str, DataRef]:
-    """Every :class:`DataRef` a configuration uses, by the configuration key that sets it."""
+    """Every :class:`DataRef` a configuration uses, by the configuration key that sets it: the
+    extra test sets, the validation set, and those the run's schemes and conditions read."""
+    from robustgame.runner.phases.evaluate import build_conditions
+    from robustgame.runner.schemes import build_schemes
+
     refs = {f"evaluation.extra.{k}": v for k, v in cfg.evaluation.extra.items()}
     if cfg.selection.data is not None:
         refs["selection.data"] = cfg.selection.data
-    if cfg.schemes.oracle is not None and "oracle" in cfg.schemes.run:
-        refs["schemes.oracle"] = cfg.schemes.oracle
+    for obj in [*build_schemes(cfg), *build_conditions(cfg).values()]:
+        refs.update(obj.data_refs())
     return refs
 
 
@@ -139,10 +135,6 @@ def check_data_refs(cfg: ExperimentConfig) -> None:
     Raises:
         ConfigError: naming the configuration key and suggesting the right argument.
     """
-    closed = [c for c in cfg.evaluation.conditions if c.startswith("closed_loop")]
-    if closed and not hasattr(spec("dataset", cfg.dataset.name).factory, "long_split"):
-        raise ConfigError(f"evaluation.conditions has {closed}, but dataset {cfg.dataset.name!r} cannot continue its "
-                          f"series for closed-loop episodes (it has no long_split method); remove the condition(s)")
     for where, ref in data_refs(cfg).items():
         _check_ref_args(cfg, ref, where)
 
@@ -334,6 +326,20 @@ class Experiment:
         """𝒥 for ``forecaster`` against ``adversary`` (``None``: clean histories)."""
         return build_game_cost(self.cfg, self.data, forecaster, adversary, self.controller)
 
+    def solver(self, forecaster: torch.nn.Module, adversary: torch.nn.Module):
+        """The configured game solver over the two players' parameters."""
+        return build_solver(self.cfg, forecaster, adversary)
+
+    def cost_kwargs(self) -> dict[str, Any]:
+        """The reported per-sample cost's settings (λ's, scales), the same for every condition."""
+        cfg = self.cfg
+        scale = cfg.game.scale_by_std
+        return dict(lambda_f=cfg.game.lambda_f, lambda_a=cfg.game.lambda_a,
+                    history_scale=self.stat("history_std") if scale else None,
+                    future_scale=self.stat("future_std") if scale else None,
+                    include_perturbation_penalty=cfg.evaluation.include_perturbation_penalty,
+                    batch_size=cfg.evaluation.batch_size)
+
     def stat(self, name: str) -> torch.Tensor:
         return self.data.stat(name)
 
@@ -353,12 +359,14 @@ def _restored(module: torch.nn.Module, state: dict | None, eval_mode: bool) -> t
 
 
 def needed_splits(cfg: ExperimentConfig) -> tuple[str, ...]:
-    """The main dataset's splits a run uses."""
-    need = ["train", "test"]
-    if "ood" in cfg.conditions:
-        need.append("ood")
-    from robustgame.runner.schemes import scheme_class  # the schemes' module imports this one
+    """The main dataset's splits a run uses: ``train``, and those its schemes and conditions
+    declare (e.g. Data Added's fresh draws, ``extra``; the OoD condition's ``ood``)."""
+    from robustgame.registry import spec
+    from robustgame.runner.schemes import scheme_class
 
-    for s in cfg.schemes.run:  # e.g. Data Added's fresh draws, the "extra" split
+    need = ["train", "test"]
+    for s in cfg.schemes.run:
         need += [split for split in scheme_class(s).splits if split not in need]
+    for c in cfg.evaluation.conditions:
+        need += [split for split in spec("condition", c).factory.needed_splits(cfg) if split not in need]
     return tuple(need)

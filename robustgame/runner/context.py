@@ -79,13 +79,14 @@ class Phase(Protocol):
 
 
 class RunContext:
-    """The state of one run, shared by its phases.
+    """The state of one run, shared by its phases (the driver's :class:`~robustgame.context.RunView`).
 
     Attributes:
         exp: the experiment built once (:class:`~robustgame.runner.build.Experiment`).
         state: what the checkpoint saves: ``done`` (finished phases), ``models`` (state dicts
-            by scheme, plus ``adversary``), ``logs``, ``timing``, ``current`` (an unfinished
-            phase's trainer state), ``evaluation``, ``equilibrium``, ...
+            by scheme, plus ``pretrained``), ``left`` (what schemes leave for others), ``logs``,
+            ``timing``, ``current`` (an unfinished phase's trainer state), ``evaluation``,
+            ``diagnostics``, ...
         save: ``() -> None``, writes the checkpoint.
         metrics: ``(phase, row) -> None``, records one step's metrics (``metrics.csv``).
     """
@@ -99,6 +100,26 @@ class RunContext:
     @property
     def cfg(self):
         return self.exp.cfg
+
+    @property
+    def models(self) -> dict[str, Any]:
+        return self.state["models"]
+
+    @property
+    def logs(self) -> dict[str, Any]:
+        return self.state["logs"]
+
+    def leave(self, scheme: str, key: str, value: Any) -> None:
+        """Keep ``value`` for other schemes and conditions (saved with the checkpoint)."""
+        self.state["left"].setdefault(scheme, {})[key] = value
+
+    def left(self, scheme: str, key: str) -> Any:
+        """What ``scheme`` left under ``key``."""
+        try:
+            return self.state["left"][scheme][key]
+        except KeyError:
+            have = {s: sorted(v) for s, v in self.state["left"].items()}
+            raise KeyError(f"scheme {scheme!r} left nothing under {key!r} in this run (left: {have})") from None
 
     def note(self, msg: str) -> None:
         log.info(msg)

@@ -1,20 +1,19 @@
-"""The experiment driver: the phases of SPEC §4 and §6, with checkpoints, resume and Ctrl-C.
+"""The experiment driver: a run's phases in order, with checkpoints, resume and Ctrl-C.
 
 The experiment is built once (:class:`~robustgame.runner.build.Experiment`) and run as a list of
 phases (:func:`phases_for`), each checkpointed when it ends and every ``checkpoint.every_s``
 seconds inside it:
 
 1. ``pretrain`` — the forecaster, with MSE on the original training set;
-2. ``finetune_<scheme>`` for each baseline (and ``oracle``) — from the pre-trained forecaster,
-   with MSE on the scheme's training set (:mod:`robustgame.schemes.finetuned`);
-3. ``robust`` — the paper's game with the network adversary and the configured solver;
-4. ``robust_pgd`` — the forecaster against the per-sample inner maximisation (SPEC §6), and any
-   other scheme in ``schemes.run`` (each a registered :class:`~robustgame.schemes.SchemeBase`);
-5. ``evaluate`` — per-sample costs of every scheme on every test condition;
-6. ``equilibrium`` — the equilibrium checks of the robust schemes;
-7. the report: ``results.json``, ``table.md``, the figures, and one self-describing file per
-   trained forecaster in ``models/`` (:mod:`robustgame.results.report`).
+2. every scheme of ``schemes.run`` (each a registered :class:`~robustgame.schemes.SchemeBase`),
+   by stage: first those that need only the pre-trained forecaster, then the others;
+3. ``evaluate`` — per-sample costs of every scheme on every registered condition of
+   ``evaluation.conditions`` and each extra set (:mod:`robustgame.conditions`);
+4. ``diagnostics`` — each scheme's own report on itself (the games' equilibrium checks);
+5. the report: ``results.json``, ``table.md``, the figures, and one self-describing file per
+   trained forecaster in ``models/`` (:mod:`robustgame.runner.phases.report`).
 
+The driver never names a scheme or a condition: what is specific to one lives in its class.
 Every phase draws its random numbers from generators seeded by the run's seed and the phase's
 name, and an in-phase checkpoint saves them with the trainer's state, so ``resume=True`` ends
 with the same numbers as an uninterrupted run. The first Ctrl-C lets the current step finish,
@@ -36,24 +35,24 @@ import yaml
 
 from robustgame.errors import ConfigError
 from robustgame.runner.build import Experiment, check_data_refs
-from robustgame.configuration.loader import SCHEMES, ExperimentConfig, config_from_dict, load_config
+from robustgame.configuration.loader import ExperimentConfig, config_from_dict, load_config
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
 from robustgame.runner.context import RunContext, RunInterrupted, StopFlag, log
-from robustgame.runner.phases.equilibrium import Equilibrium
+from robustgame.runner.phases.diagnostics import Diagnostics
 from robustgame.runner.phases.evaluate import Evaluate
 from robustgame.runner.phases.training import Pretrain
 from robustgame.runner.preflight import preflight
 from robustgame.runner.progress import no_progress
 from robustgame.runner.phases.report import write_report
 from robustgame.runner.rundir import RunDir
-from robustgame.runner.schemes import build_scheme
+from robustgame.runner.schemes import build_schemes, options_for
 
 __all__ = ["run_experiment", "phases_for", "RunInterrupted", "OUTPUT_FILES", "CHECKPOINT", "RESUMABLE"]
 
 #: The files a finished run leaves in its output directory.
 OUTPUT_FILES = RunDir.OUTPUT_FILES
 CHECKPOINT = RunDir.CHECKPOINT
-_FORMAT_VERSION = 2
+_FORMAT_VERSION = 3  # 3: what schemes leave for others under "left", and "diagnostics" by scheme
 
 
 class _SchemePhase:
@@ -68,42 +67,26 @@ class _SchemePhase:
 
 
 def phases_for(cfg: ExperimentConfig) -> list:
-    """The phases a configuration runs, in order: pre-training, the schemes by ``stage`` (the
-    MSE fine-tuned ones first, in ``schemes.run`` order; then the games, the built-in ones in
-    their own order and any others in ``schemes.run`` order), evaluation, the equilibrium checks."""
-    schemes = [build_scheme(cfg, s) for s in cfg.schemes.run]
-    builtin = {s: i for i, s in enumerate(SCHEMES)}
-    order = {s.name: (s.stage, builtin.get(s.name, len(builtin)) if s.stage > 0 else 0, k)
-             for k, s in enumerate(schemes)}
-    schemes.sort(key=lambda s: order[s.name])
-    phases = [Pretrain(), *(_SchemePhase(s) for s in schemes), Evaluate(), Equilibrium()]
-    _check_order(schemes, phases)
-    return phases
+    """The phases a configuration runs, in order: pre-training, the schemes by ``stage`` (in
+    ``schemes.run`` order within a stage), evaluation, the diagnostics.
 
-
-def _check_order(schemes: list, phases: list) -> None:
-    """Every scheme's ``requires`` runs before it, and no two phases share a name (a finished
-    phase is recognised by its name, so a second one of that name would be skipped)."""
-    run, seen = {t.name for t in schemes}, set()
-    for s in schemes:
-        for r in s.requires:
-            if r not in run:
-                raise ConfigError(f"scheme {s.name!r} reads the model of {r!r}, which is not in schemes.run; add it")
-            if r not in seen:
-                raise ConfigError(f"scheme {s.name!r} (stage {s.stage}) reads the model of {r!r}, which runs after it; "
-                                  f"give {type(s).__name__} a later stage than {r!r}'s")
-        seen.add(s.name)
+    Raises:
+        ConfigError: two phases of one name (a finished phase is recognised by its name, so a
+            second one of that name would be skipped), or a scheme's ``requires`` unmet.
+    """
+    schemes = build_schemes(cfg)
+    phases = [Pretrain(), *(_SchemePhase(s) for s in schemes), Evaluate(), Diagnostics(schemes)]
     names = [p.name for p in phases]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise ConfigError(f"two phases of this run are called {twice}: a scheme's phase_name must differ from every "
-                          f"other scheme's and from pretrain, evaluate and equilibrium")
+                          f"other scheme's and from {', '.join(p.name for p in phases if not isinstance(p, _SchemePhase))}")
+    return phases
 
 
 def _new_state(cfg: ExperimentConfig) -> dict[str, Any]:
     return {"version": _FORMAT_VERSION, "config": yaml.safe_dump(cfg.to_dict()), "done": [], "models": {},
-            "logs": {}, "timing": {}, "current": None, "evaluation": None, "equilibrium": None,
-            "equilibrium_pgd": None}
+            "left": {}, "logs": {}, "timing": {}, "current": None, "evaluation": None, "diagnostics": None}
 
 
 @contextmanager
@@ -130,27 +113,25 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix}: {b!r} (saved) vs {a!r} (given)"]
 
 
-#: Settings a resumed run may change (``robustgame run --out DIR --resume key=value``), with
-#: what they affect: the phases of the paper-game schemes (``"game"``), of the inner-max schemes
-#: (``"inner_max"``: every scheme that trains like ``robust_pgd``, a plugin subclass too), the
-#: ``"equilibrium"`` phase, or nothing that is saved (``None``). A change is refused once such a
-#: phase is done; everything else would make the finished phases disagree with the configuration.
+#: The driver's settings a resumed run may change, with the phase they affect (``None``: nothing
+#: that is saved). A scheme adds its own (:attr:`~robustgame.schemes.SchemeBase.resumable`, keys
+#: of its section), which affect its phase. A change is refused once the affected phase is done:
+#: everything else would make the finished phases disagree with the configuration.
 RESUMABLE: dict[str, str | None] = {
-    "game.iterations": "game", "game.tol": "game", "game.min_iterations": "game",
-    "pgd.iterations": "inner_max",
-    "equilibrium.enabled": "equilibrium", "equilibrium.n_samples": "equilibrium", "equilibrium.options": "equilibrium",
-    "checkpoint.every_s": None, "threads": None, "evaluation.batch_size": None, "evaluation.n_trajectories": None,
+    "equilibrium.enabled": "diagnostics", "equilibrium.n_samples": "diagnostics",
+    "equilibrium.options": "diagnostics", "checkpoint.every_s": None, "threads": None, "evaluation.batch_size": None,
+    "evaluation.n_trajectories": None,
 }
 
 
-def _affected_phases(cfg: ExperimentConfig) -> dict[str, tuple[str, ...]]:
-    """The phase names behind each :data:`RESUMABLE` kind in this configuration's run."""
-    from robustgame.schemes.games import InnerMax, PaperGame
-
-    schemes = [build_scheme(cfg, s) for s in cfg.schemes.run]
-    return {"game": tuple(s.phase_name for s in schemes if isinstance(s, PaperGame)),
-            "inner_max": tuple(s.phase_name for s in schemes if isinstance(s, InnerMax)),
-            "equilibrium": ("equilibrium",)}
+def resumable_settings(cfg: ExperimentConfig) -> dict[str, list]:
+    """Every setting a resumed run of ``cfg`` may change -> the schemes whose phase it affects
+    (``[]``: only the driver's phase in :data:`RESUMABLE`, or nothing saved)."""
+    out: dict[str, list] = {k: [] for k in RESUMABLE}
+    for s in build_schemes(cfg):
+        for key in s.resumable:
+            out.setdefault(f"{s.section or s.name}.{key}", []).append(s)
+    return out
 
 
 def _changed_paths(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -164,38 +145,36 @@ def _changed_paths(a: Any, b: Any, prefix: str = "") -> list[str]:
 
 def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict[str, Any]
                       ) -> tuple[ExperimentConfig, list[str]]:
-    """Apply overrides to a saved run's configuration, allowing only :data:`RESUMABLE` keys
-    whose phase has not finished (e.g. more or fewer game iterations for an unfinished game)."""
+    """Apply overrides to a saved run's configuration, allowing only resumable settings whose
+    phase has not finished (e.g. more or fewer game iterations for an unfinished game)."""
     from robustgame.configuration.loader import apply_overrides
 
     new = config_from_dict(apply_overrides(saved.to_dict(), overrides))
     old_d, new_d = saved.to_dict(), new.to_dict()
     changed = _changed_paths(new_d, old_d)
-    bad = [k for k in changed if k not in RESUMABLE]
+    allowed = resumable_settings(saved)
+    bad = [k for k in changed if k not in allowed]
     if bad:
         raise ConfigError(f"a resumed run cannot change {', '.join(bad)} (finished phases depend on it); resumable "
-                          f"settings: {', '.join(RESUMABLE)}. Start a new run with --out elsewhere instead")
-    affected = _affected_phases(saved)
+                          f"settings: {', '.join(allowed)}. Start a new run with --out elsewhere instead")
 
     def done_phase(key: str) -> str | None:
-        kind = RESUMABLE[key]
-        return next((p for p in affected.get(kind, ()) if p in state["done"]), None)
+        phases = [s.phase_name for s in allowed[key]] + ([RESUMABLE[key]] if RESUMABLE.get(key) else [])
+        return next((p for p in phases if p in state["done"]), None)
 
     late = [k for k in changed if done_phase(k) is not None]
     if late:
         raise ConfigError(f"cannot change {', '.join(late)} on resume: phase {done_phase(late[0])!r} is already done")
     cur = state.get("current")
-    if ("pgd.iterations" in changed and new.pgd.lr_schedule == "cosine" and cur is not None
-            and cur["phase"] in affected["inner_max"]):
-        raise ConfigError(f"cannot change pgd.iterations while phase {cur['phase']!r} is running with "
-                          f"pgd.lr_schedule=cosine: the schedule is a function of step/iterations, so its learning "
-                          f"rate would jump; resume with pgd.iterations={saved.pgd.iterations}, or start a new run")
-    limits = {**{p: ("game.iterations", new.game.iterations) for p in affected["game"]},
-              **{p: ("pgd.iterations", new.pgd.iterations) for p in affected["inner_max"]}}
-    if cur is not None and cur["phase"] in limits and int(cur["trainer"]["iteration"]) > limits[cur["phase"]][1]:
-        key = limits[cur["phase"]][0]
-        raise ConfigError(f"phase {cur['phase']!r} already ran {int(cur['trainer']['iteration'])} steps, more than "
-                          f"{key}={limits[cur['phase']][1]}; resume with at least that many")
+    for scheme in {id(s): s for k in changed for s in allowed[k]}.values():
+        section = scheme.section or scheme.name
+        scheme.check_resume(options_for(saved, section), options_for(new, section), cur)
+        # a trainer's total: the phase running now must not have taken more steps than it allows
+        limit = getattr(options_for(new, section), "iterations", None)
+        if (cur is not None and cur["phase"] == scheme.phase_name and limit is not None
+                and int(cur["trainer"]["iteration"]) > limit):
+            raise ConfigError(f"phase {cur['phase']!r} already ran {int(cur['trainer']['iteration'])} steps, more "
+                              f"than {section}.iterations={limit}; resume with at least that many")
 
     def get(d, path):
         for part in path.split("."):

@@ -109,9 +109,11 @@ def preflight(cfg: ExperimentConfig) -> None:
         ctrl = _built("controller", cfg.controller.name, build.build_controller, cfg, data)
         _built("solver", cfg.solver.name, build.build_solver, cfg, f, a)
         _built("game", "GameCost", build.build_game_cost, cfg, data, f, a, ctrl)
-        if cfg.pgd.bound is not None:  # the inner max's own box, checked against the attacked channels
-            _built("pgd.bound", "pgd", lambda: build.build_inner_max(cfg, data, steps=cfg.pgd.steps, restarts=1,
-                                                                     norm="sign", step_size=cfg.pgd.step_size,
-                                                                     seed=0, bound=cfg.pgd.bound))
+        from robustgame.runner.phases.evaluate import build_conditions
+        from robustgame.runner.schemes import build_schemes
+
+        exp = build.Experiment(cfg, data, ctrl, build.adversary_channels(cfg, data))
+        for obj in [*build_schemes(cfg), *build_conditions(cfg).values()]:
+            _built(obj.section or obj.name, obj.name, obj.preflight, exp)
     finally:
         set_rng_state(saved)

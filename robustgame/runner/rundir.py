@@ -36,6 +36,7 @@ from typing import Any, Iterator, Mapping
 
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, RunLockedError
+from robustgame.results.report import RESULT_KEYS, config_as_json
 from robustgame.runner import checkpoint
 from robustgame.configuration.loader import dump_config, read_config_file, safe_load
 
@@ -53,19 +54,6 @@ def same_config(stored: Any, current: Any) -> bool:
     return stored == current
 
 
-def config_as_json(obj: Any) -> Any:
-    """A configuration as ``results.json`` stores it: JSON has no infinities, so ±inf (e.g. a
-    missing bound) is written as the strings ``"inf"``/``"-inf"``."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)
-    if isinstance(obj, Mapping):
-        return {k: config_as_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [config_as_json(v) for v in obj]
-    return obj
-
-#: The top-level keys of a complete ``results.json`` (see :mod:`robustgame.results.report`).
-RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "equilibrium", "timing_s")
 
 
 _MISSING = object()

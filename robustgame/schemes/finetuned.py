@@ -1,21 +1,27 @@
-"""The schemes fine-tuned with MSE from the pre-trained forecaster (SPEC §4): the paper's
+"""The schemes fine-tuned with MSE from the pre-trained forecaster (design §4): the paper's
 baselines Original, Data Added and Random, and the ``oracle`` reference, each on its own
-training set."""
+training set, all with the ``finetune`` section's settings."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
 
+from robustgame.data_ref import DataRef
+from robustgame.errors import ConfigError
+from robustgame.options import check_ranges
 from robustgame.registry import register
 from robustgame.schemes.base import SchemeBase
+from robustgame.schemes.options import FinetuneConfig
+from robustgame.schemes.rows import ADDED_ROWS_SEED, n_added, original_rows
+from robustgame.seeding import seed_for
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
 
-    from robustgame.runner.build import Experiment
-    from robustgame.runner.context import RunContext
+    from robustgame.context import ExperimentView, RunView
 
-__all__ = ["FinetunedScheme", "Original", "DataAdded", "RandomNoise", "Oracle"]
+__all__ = ["FinetunedScheme", "Original", "DataAdded", "RandomNoise", "RandomConfig", "Oracle", "OracleConfig"]
 
 
 class FinetunedScheme(SchemeBase):
@@ -24,22 +30,30 @@ class FinetunedScheme(SchemeBase):
 
     role = "baseline"
     stage = 0
+    section = "finetune"
+    options_class = FinetuneConfig
+    #: the section of the MSE training settings
+    TRAINING_SECTION = "finetune"
+
+    @classmethod
+    def check_config(cls, cfg: Any, name: str) -> None:
+        check_ranges(cls.TRAINING_SECTION, cfg.section(cls.TRAINING_SECTION), positive=("epochs",),
+                     non_negative=("lr", "weight_decay"), positive_or_none=("batch_size",))
 
     @property
     def phase_name(self) -> str:
         return f"finetune_{self.name}"
 
-    def run(self, ctx: "RunContext") -> None:
-        from robustgame.seeding import seed_for
+    def run(self, ctx: "RunView") -> None:
         from robustgame.schemes.trainers import MSETrainer
 
         exp = ctx.exp
-        f = exp.forecaster(ctx.state["models"]["pretrained"])
-        trainer = MSETrainer(f, self.training_set(exp), ctx.cfg.finetune, exp.stat("future_std"),
+        f = exp.forecaster(ctx.models["pretrained"])
+        trainer = MSETrainer(f, self.training_set(exp), ctx.cfg.section(self.TRAINING_SECTION), exp.stat("future_std"),
                              seed_for(ctx.cfg.seed, f"{self.phase_name}-batches"))
         ctx.run_steps(self.phase_name, trainer)
-        ctx.state["models"][self.name] = f.state_dict()
-        ctx.state["logs"][self.phase_name] = trainer.log
+        ctx.models[self.name] = f.state_dict()
+        ctx.logs[self.phase_name] = trainer.log
 
 
 @register("scheme", "original")
@@ -47,8 +61,9 @@ class Original(FinetunedScheme):
     """The original training set, nothing added."""
 
     label, color = "Original", "tab:blue"
+    headroom = "floor"
 
-    def training_set(self, exp: "Experiment") -> "TensorDict":
+    def training_set(self, exp: "ExperimentView") -> "TensorDict":
         return original_rows(exp)
 
 
@@ -60,51 +75,94 @@ class DataAdded(FinetunedScheme):
     label, color = "Data Added", "tab:orange"
     splits = ("extra",)
 
-    def training_set(self, exp: "Experiment") -> "TensorDict":
+    def training_set(self, exp: "ExperimentView") -> "TensorDict":
         from robustgame.datasets.schemes import data_added
-        from robustgame.runner.schemes import n_added
 
         return data_added(original_rows(exp), exp.data.splits["extra"], n_added(exp))
+
+
+@dataclass
+class RandomConfig:
+    """The Random scheme's noise (the ``random`` section; its training is ``finetune``'s).
+
+    Attributes:
+        noise_std: the noise, in units of the training histories' standard deviation (the
+            paper: 1, unit variance on the normalised data).
+        noise_channels: ``"all"`` history channels get noise (the paper), or only the
+            ``"adversary"`` channels (the ones the adversary may perturb; all channels where the
+            dataset has no restriction).
+    """
+
+    noise_std: float = 1.0
+    noise_channels: Literal["all", "adversary"] = "all"
 
 
 @register("scheme", "random")
 class RandomNoise(FinetunedScheme):
     """The original set plus ``schemes.n_added`` copies of training histories with Gaussian noise
-    of ``schemes.noise_std`` σ_H (on ``schemes.noise_channels``): the same rows the robust
+    of ``random.noise_std`` σ_H (on ``random.noise_channels``): the same rows the robust
     schemes' adversaries perturb."""
 
     label, color = "Random", "tab:green"
+    section = "random"
+    options_class = RandomConfig
+    reads_sections = ("finetune",)
 
-    def training_set(self, exp: "Experiment") -> "TensorDict":
+    @classmethod
+    def check_config(cls, cfg: Any, name: str) -> None:
+        super().check_config(cfg, name)
+        check_ranges(cls.section, cfg.section(cls.section), non_negative=("noise_std",))
+
+    def training_set(self, exp: "ExperimentView") -> "TensorDict":
         import torch
 
         from robustgame.datasets.schemes import random_noise
-        from robustgame.seeding import seed_for
-        from robustgame.runner.schemes import n_added
 
-        cfg, train = exp.cfg, original_rows(exp)
-        channels = exp.channels if cfg.schemes.noise_channels == "adversary" else None
-        g = torch.Generator().manual_seed(seed_for(cfg.seed, "added-rows"))  # draws the rows as added_rows does
-        return random_noise(train.cpu(), n_added(exp), exp.data.normalizer, g, std=cfg.schemes.noise_std,
+        train = original_rows(exp)
+        channels = exp.channels if self.options.noise_channels == "adversary" else None
+        g = torch.Generator().manual_seed(seed_for(exp.cfg.seed, ADDED_ROWS_SEED))  # the rows added_rows draws
+        return random_noise(train.cpu(), n_added(exp), exp.data.normalizer, g, std=self.options.noise_std,
                             channels=channels).to(train.device)
+
+
+@dataclass
+class OracleConfig:
+    """The oracle's training set (the ``oracle`` section).
+
+    Attributes:
+        data: a :class:`~robustgame.data_ref.DataRef` drawn from the *shifted* distribution
+            (e.g. ``{split: ood, dataset: {seed: 1000, n_ood: 4000}}``): fine-tuned like the
+            baselines on it, it measures how much of the Original-to-oracle gap each scheme closes.
+    """
+
+    data: DataRef | None = None
 
 
 @register("scheme", "oracle")
 class Oracle(FinetunedScheme):
-    """Fine-tuned on a draw of the *shifted* distribution (``schemes.oracle``): the headroom,
-    how much of the Original-to-oracle gap each scheme closes."""
+    """Fine-tuned on a draw of the *shifted* distribution (``oracle.data``): the headroom, how
+    much of the Original-to-oracle gap each scheme closes."""
 
     role = "reference"
     label, color = "Oracle", "black"
+    headroom = "ceiling"
+    section = "oracle"
+    options_class = OracleConfig
+    reads_sections = ("finetune",)
 
-    def training_set(self, exp: "Experiment") -> "TensorDict":
+    @classmethod
+    def check_config(cls, cfg: Any, name: str) -> None:
+        super().check_config(cfg, name)
+        if cfg.section(cls.section).data is None:
+            raise ConfigError(f"schemes.run has {name!r} but {cls.section}.data names no training set; set e.g. "
+                              f"{cls.section}.data: {{split: ood, dataset: {{seed: 1000}}}} (a draw of the shifted "
+                              f"distribution)")
+
+    def data_refs(self) -> dict[str, DataRef]:
+        """The data sets this scheme reads, by configuration key (checked before the run)."""
+        return {f"{self.section}.data": self.options.data}
+
+    def training_set(self, exp: "ExperimentView") -> "TensorDict":
         from robustgame import keys
 
-        return exp.data_ref(exp.cfg.schemes.oracle, "schemes.oracle").select(keys.HISTORY, keys.FUTURE, keys.X0)
-
-
-def original_rows(exp: "Experiment") -> "TensorDict":
-    """The original training set ``[n_train]``: histories, futures and initial states."""
-    from robustgame import keys
-
-    return exp.data.splits["train"].select(keys.HISTORY, keys.FUTURE, keys.X0)
+        return exp.data_ref(self.options.data, f"{self.section}.data").select(keys.HISTORY, keys.FUTURE, keys.X0)

@@ -1,41 +1,31 @@
-"""How the robust schemes train (:mod:`robustgame.schemes.games` says on what): the paper's game
-(``robust``) and the forecaster against the per-sample inner maximisation (``robust_pgd``), both
-with optional model selection on validation data."""
+"""What the game schemes (:mod:`robustgame.schemes.games`) share: model selection on
+validation data, their training set with the truth's plan costs, the record of a finished game
+in the run's logs, and the warning for an adversary whose best response does not exist."""
 
 from __future__ import annotations
 
 import warnings
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import torch
 
 from robustgame import keys
-from robustgame.runner.build import Experiment, build_solver
-from robustgame.seeding import seed_for
-from robustgame.scoring import attack_histories, per_sample_costs, prepare_condition
-from robustgame.runner.context import RunContext
 from robustgame.schemes.selection import Selection
-from robustgame.schemes.trainers import GameTrainer, InnerMaxTrainer, true_plan_costs
+from robustgame.scoring import attack_histories, per_sample_costs, prepare_condition, true_plan_costs
+from robustgame.seeding import seed_for
 
-__all__ = ["RobustGame", "RobustPGD", "validation_score", "UnboundedAdversaryWarning"]
+if TYPE_CHECKING:
+    from robustgame.context import ExperimentView, RunView
+
+__all__ = ["validation_score", "selection_for", "training_set_with_costs", "record_game", "warn_if_growing",
+           "perturbation_keeps_growing", "UnboundedAdversaryWarning"]
 
 
 class UnboundedAdversaryWarning(UserWarning):
-    """The adversary has no box: its best response may be unbounded (SPEC §6)."""
+    """The adversary has no box: its best response may be unbounded (design §6)."""
 
 
-def cost_kwargs(exp: Experiment) -> dict:
-    """The reported per-sample cost's settings (λ's, scales), the same for every condition."""
-    cfg = exp.cfg
-    scale = cfg.game.scale_by_std
-    return dict(lambda_f=cfg.game.lambda_f, lambda_a=cfg.game.lambda_a,
-                history_scale=exp.stat("history_std") if scale else None,
-                future_scale=exp.stat("future_std") if scale else None,
-                include_perturbation_penalty=cfg.evaluation.include_perturbation_penalty,
-                batch_size=cfg.evaluation.batch_size)
-
-
-def validation_score(exp: Experiment, label: str) -> Callable[[torch.nn.Module], float] | None:
+def validation_score(exp: "ExperimentView", label: str) -> Callable[[torch.nn.Module], float] | None:
     """``forecaster -> score`` on ``selection.data`` (lower is better): the mean clean cost plus,
     with ``selection.attack_steps > 0``, the mean cost under a short per-sample attack; ``None``
     without selection data."""
@@ -44,7 +34,7 @@ def validation_score(exp: Experiment, label: str) -> Callable[[torch.nn.Module],
         return None
     td = prepare_condition(exp.data_ref(sel.data, "selection.data"), exp.controller, None,
                            exp.cfg.evaluation.batch_size)
-    kw = cost_kwargs(exp)
+    kw = exp.cost_kwargs()
     attacked = sel.attack_steps > 0 and exp.cfg.adversary.args.get("bound") is not None
 
     def score(forecaster: torch.nn.Module) -> float:
@@ -63,7 +53,7 @@ def validation_score(exp: Experiment, label: str) -> Callable[[torch.nn.Module],
     return score
 
 
-def _selection(exp: Experiment, label: str, forecaster, snapshot) -> Selection | None:
+def selection_for(exp: "ExperimentView", label: str, forecaster, snapshot) -> Selection | None:
     score = validation_score(exp, label)
     if score is None:
         return None
@@ -83,25 +73,27 @@ def perturbation_keeps_growing(penalty: list[float]) -> bool:
     return late > 2.0 * max(before, 1e-12)
 
 
-def _warn_if_growing(ctx: RunContext, penalty: list[float]) -> None:
+def warn_if_growing(ctx: "RunView", name: str, penalty: list[float]) -> None:
+    """Warn (and log under ``<name>_perturbation_warning``) if phase ``name``'s unbounded
+    adversary was still growing at the end (:func:`perturbation_keeps_growing`)."""
     if perturbation_keeps_growing(penalty):
         msg = ("the unbounded adversary's perturbations were still growing when the game ended (its penalty "
                f"more than doubled over the last tenth of the steps, to {-penalty[-1]:.4g}): its best response may "
                "not exist; bound it (adversary.bound)")
-        ctx.note(f"[robust] warning: {msg}")
-        ctx.state["logs"]["robust_perturbation_warning"] = msg
+        ctx.note(f"[{name}] warning: {msg}")
+        ctx.logs[f"{name}_perturbation_warning"] = msg
         warnings.warn(msg, UnboundedAdversaryWarning, stacklevel=2)
 
 
-def _training_set(exp: Experiment, scheme):
+def training_set_with_costs(exp: "ExperimentView", scheme):
     """The scheme's training set with the true plan's control cost of every row (𝒥's baseline)."""
     td = scheme.training_set(exp)
     td.set(keys.COST_TRUE_PLAN, true_plan_costs(exp.controller, td, exp.cfg.evaluation.batch_size))
     return td
 
 
-def _record(ctx: RunContext, name: str, trainer) -> None:
-    logs = ctx.state["logs"]
+def record_game(ctx: "RunView", name: str, trainer) -> None:
+    logs = ctx.logs
     logs[name] = trainer.log
     logs[f"{name}_converged_at"] = trainer.converged_at
     logs[f"{name}_iterations"] = trainer.iteration
@@ -109,67 +101,3 @@ def _record(ctx: RunContext, name: str, trainer) -> None:
     logs[f"{name}_selection"] = None if sel is None else {
         "best_step": sel.best_step, "best_score": sel.best_score, "stopped_at": trainer.stopped_at,
         "history": [list(h) for h in sel.history]}
-
-
-class RobustGame:
-    """``robust``: from the pre-trained forecaster, the paper's game on the scheme's training set
-    (the original set plus ``n_added`` copies of training histories that the network adversary
-    perturbs), with the configured solver."""
-
-    def __init__(self, scheme) -> None:
-        self.scheme = scheme
-        self.name = scheme.phase_name
-
-    def run(self, ctx: RunContext) -> None:
-        exp = ctx.exp
-        if exp.cfg.adversary.args.get("bound") is None:
-            warnings.warn("the adversary has no bound (adversary.bound): its best response may be unbounded, and "
-                          "then the game has no equilibrium (SPEC §6); watch perturbation_penalty in the log",
-                          UnboundedAdversaryWarning, stacklevel=2)
-        f = exp.forecaster(ctx.state["models"]["pretrained"])
-        adversary = exp.adversary()
-        game_cost = exp.game_cost(f, adversary)
-        solver = build_solver(exp.cfg, f, adversary)
-        trainer = GameTrainer(game_cost, solver, _training_set(exp, self.scheme), exp.cfg.game,
-                              seed_for(exp.cfg.seed, f"{self.name}-batches"))
-        trainer.selection = _selection(exp, self.name, f, trainer.snapshot)
-        ctx.run_steps(self.name, trainer)
-        if exp.cfg.adversary.args.get("bound") is None:
-            _warn_if_growing(ctx, trainer.log.get("perturbation_penalty", []))
-        trainer.finalize()
-        ctx.state["models"][self.scheme.name] = f.state_dict()
-        if self.scheme.name == "robust":
-            # the paper's θa*: what the `adversarial` condition and the equilibrium check read; a
-            # plugin's game (a subclass, run after `robust`) must not replace it
-            ctx.state["models"]["adversary"] = adversary.state_dict()
-        _record(ctx, self.name, trainer)
-
-
-class RobustPGD:
-    """``robust_pgd``: from the pre-trained forecaster, Adam steps on 𝒥 at the per-sample
-    inner maximiser δ* of the added rows (SPEC §6), with the same λ's, box and added rows
-    (the box ``pgd.bound`` instead, where it is set).
-
-    The scheme says what it trains on: ``robust_pgd_added`` is the same training on Data Added's
-    rows, the fresh draws being the rows the inner maximisation attacks.
-    """
-
-    def __init__(self, scheme) -> None:
-        self.scheme = scheme
-        self.name = scheme.phase_name
-
-    def run(self, ctx: RunContext) -> None:
-        exp = ctx.exp
-        pc = exp.cfg.pgd
-        f = exp.forecaster(ctx.state["models"]["pretrained"])
-        pgd = exp.inner_max(steps=pc.steps, restarts=pc.restarts, norm="sign", step_size=pc.step_size,
-                            seed=seed_for(exp.cfg.seed, f"{self.name}-inner"), bound=pc.bound)
-        game_cost = exp.game_cost(f, pgd)
-        trainer = InnerMaxTrainer(game_cost, _training_set(exp, self.scheme), pc,
-                                  seed_for(exp.cfg.seed, f"{self.name}-batches"))
-        # selection scores what the scheme keeps (with pgd.ema_decay, the moving average)
-        trainer.selection = _selection(exp, self.name, trainer.kept()["forecaster"], trainer.snapshot)
-        ctx.run_steps(self.name, trainer)
-        trainer.finalize()
-        ctx.state["models"][self.scheme.name] = f.state_dict()
-        _record(ctx, self.name, trainer)

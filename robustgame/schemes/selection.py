@@ -1,4 +1,4 @@
-"""Model selection on validation data: keep the best iterate, stop early (SPEC §6).
+"""Model selection on validation data: keep the best iterate, stop early (design §6).
 
 A game scheme's last iterate is not its best: robust training overfits late (Rice et al.,
 2020), and the lane-change game's forecaster degrades after about 900 iterations. The standard

@@ -22,16 +22,10 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from robustgame import keys
 from robustgame.costs import GameCost, control_cost
 from robustgame.errors import InvalidInputError
-from robustgame.configuration.loader import GameConfig, InnerMaxConfig, TrainConfig
+from robustgame.schemes.options import GameConfig, InnerMaxConfig, TrainConfig
 from robustgame.schemes.selection import Selection
 
-__all__ = ["ADV_MASK", "MSETrainer", "GameTrainer", "InnerMaxTrainer", "true_plan_costs",
-           "forecast_mse"]
-
-#: Per-row flag ``[N]`` (bool) of the robust schemes' training sets: True for the rows the
-#: adversary perturbs (the added examples), False for the original rows, which
-#: :class:`~robustgame.costs.GameCost` leaves clean whatever the adversary.
-ADV_MASK = keys.ADV_MASK
+__all__ = ["MSETrainer", "GameTrainer", "InnerMaxTrainer", "forecast_mse"]
 
 
 def forecast_mse(forecaster: TensorDictModuleBase, td: TensorDictBase, future_std: torch.Tensor) -> torch.Tensor:
@@ -42,18 +36,6 @@ def forecast_mse(forecaster: TensorDictModuleBase, td: TensorDictBase, future_st
 
 
 @torch.no_grad()
-def true_plan_costs(controller, td: TensorDictBase, batch_size: int = 4096) -> torch.Tensor:
-    """J^C(u; x0, s_F) ``[N]`` of the plan made on the truth (it depends on neither player,
-    so the game and the evaluation compute it once per data set)."""
-    out = []
-    for start in range(0, td.batch_size[0], batch_size):
-        chunk = td[start:start + batch_size]
-        x0, future = chunk.get(keys.X0), chunk.get(keys.FUTURE)
-        _, u = controller.solve(x0, future)
-        out.append(control_cost(controller, u, x0, future))
-    return torch.cat(out)
-
-
 def _check_finite(value: float, what: str, step: int) -> None:
     if not math.isfinite(value):
         raise InvalidInputError(

@@ -1,4 +1,4 @@
-"""Alternating Adam, the paper's solver (SPEC §3)."""
+"""Alternating Adam, the paper's solver (design §3)."""
 
 from __future__ import annotations
 

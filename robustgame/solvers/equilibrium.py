@@ -1,4 +1,4 @@
-"""First- and second-order checks of a candidate equilibrium of ``min_θf max_θa 𝒥`` (SPEC §2).
+"""First- and second-order checks of a candidate equilibrium of ``min_θf max_θa 𝒥`` (design §2).
 
 At a point (θf, θa) with H the Hessian of 𝒥, split into blocks H_ff, H_fa = H_afᵀ, H_aa:
 

@@ -1,4 +1,4 @@
-"""Follow-the-ridge (Wang, Zhang & Ba, ICLR 2020; SPEC §3)."""
+"""Follow-the-ridge (Wang, Zhang & Ba, ICLR 2020; design §3)."""
 
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ class FollowTheRidge(GameSolverBase):
     backward); the solve uses damped conjugate gradients on ``(−∇²aa + δ I) z = ∇²af Δf``
     (positive definite near a strict local maximum in θa), warm-started from the previous
     step's solution; no Hessian is ever formed. With another ``optimizer`` Δf is that
-    optimizer's step. At a local minimax point (SPEC §2) the iteration is attracted for small
+    optimizer's step. At a local minimax point (design §2) the iteration is attracted for small
     enough steps, also where simultaneous GDA is repelled.
 
     Args:

@@ -6,7 +6,7 @@ normalised perturbation ``z_i [H, k]`` per attacked sample in the box |z| ≤ b,
     𝒥(θf, z) = (1/N) Σ_i 𝒥_i(θf, z_i),
 
 so the max player's Hessian H_zz is block-diagonal: one ``[d, d]`` block A_i per sample,
-d = H·k. At a point (θf, z*) the check tests (SPEC §2 with a box):
+d = H·k. At a point (θf, z*) the check tests (design §2 with a box):
 
 * max player, first order, per sample: the projected gradient vanishes (coordinates at a
   bound may push outward);

@@ -1,4 +1,4 @@
-"""Simultaneous gradient descent–ascent (SPEC §3)."""
+"""Simultaneous gradient descent–ascent (design §3)."""
 
 from __future__ import annotations
 

@@ -31,7 +31,7 @@ import numpy as np
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import TooFewSamplesWarning
 from robustgame.results import stats
-from robustgame.runner.schemes import robust_order, scheme_roles
+from robustgame.results.report import robust_order, scheme_roles
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
@@ -87,7 +87,8 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
     out["robust_schemes"] = by_robust
     if by_robust:  # the headline robust scheme's comparisons also at the top level, as before
         out.update(next(iter(by_robust.values())))
-    nash = [r.get("equilibrium", {}).get("is_local_nash") for r in res]
+    nash = [d.get("is_local_nash") for r in res for d in (r.get("diagnostics") or {}).values() if isinstance(d, dict)
+            and "is_local_nash" in d]
     known = [bool(v) for v in nash if isinstance(v, bool)]
     out["local_nash"] = {"count": int(sum(known)), "n": len(known)}
     return out
@@ -96,9 +97,7 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
 def _run_p(r: Mapping[str, Any], robust: str, b: str, c: str) -> float | None:
     """A run's own paired Wilcoxon p of ``robust`` vs ``b`` on ``c``."""
     comp = (r.get("comparisons") or {}).get(robust)
-    if comp is not None:
-        return comp[b][c]["wilcoxon_p"]
-    return r["wilcoxon_p"][b][c] if robust == "robust" else None
+    return None if comp is None else comp[b][c]["wilcoxon_p"]
 
 
 def _per_sample(r: Mapping[str, Any], scheme: str, c: str) -> list[float] | None:
@@ -193,7 +192,7 @@ def _label(values: Mapping[str, Any]) -> str:
 
 def format_summary(summary: Mapping[str, Any]) -> str:
     """``summary.md``: headline comparisons per grid point, then every scheme's means."""
-    from robustgame.results.figures import CONDITION_LABELS, scheme_styles
+    from robustgame.results.figures import condition_label, scheme_styles
 
     def label(s: str) -> str:
         return scheme_styles([s])[s][0]
@@ -232,7 +231,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         robusts = list(dict.fromkeys(r for p in pts for r in (p.get("robust_schemes") or {})))
         for r in robusts:
             rname = label(r)
-            lines += ["", f"| grid point | {rname} vs | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds)
+            lines += ["", f"| grid point | {rname} vs | " + " | ".join(condition_label(c) for c in conds)
                       + " |", "|---|---" + "|---" * len(conds) + "|"]
             for p in pts:
                 q = (p.get("robust_schemes") or {}).get(r)
@@ -251,14 +250,14 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                                  + " | ".join(cells) + " |")
         lines += ["", "Mean over seeds of each run's mean per-sample cost, with the 95 % Student-t interval across "
                       "seeds (lower is better):", "",
-                  "| grid point | scheme | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conds) + " |",
+                  "| grid point | scheme | " + " | ".join(condition_label(c) for c in conds) + " |",
                   "|---|---" + "|---" * len(conds) + "|"]
         for p in pts:
             for s, row in p["schemes"].items():
                 cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]"
                          for c in conds]
                 lines.append(f"| {_label(p['values'])} | {label(s)} | " + " | ".join(cells) + " |")
-        lines += _per_seed_lines(pts, conds, a, label, CONDITION_LABELS)
+        lines += _per_seed_lines(pts, conds, a, label)
         nash = [(p, p["local_nash"]) for p in pts if p["local_nash"]["n"]]
         if nash:
             lines += ["", "Equilibrium check (runs whose final Robust parameters pass as a local Nash point): "
@@ -272,9 +271,11 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _per_seed_lines(pts, conds, alpha: float, label, condition_labels) -> list[str]:
+def _per_seed_lines(pts, conds, alpha: float, label) -> list[str]:
     """Per grid point, robust scheme and baseline: every seed's improvement and its run's own
     paired Wilcoxon p, bold where the robust scheme's mean is lower and p < ``alpha``."""
+    from robustgame.results.figures import condition_label
+
     if not any(p.get("robust_schemes") for p in pts):
         return []
     lines = ["", "### Per seed", "",
@@ -284,7 +285,7 @@ def _per_seed_lines(pts, conds, alpha: float, label, condition_labels) -> list[s
         for r, q in (p.get("robust_schemes") or {}).items():
             for b, by_cond in q.get("wilcoxon_p_per_seed", {}).items():
                 lines += ["", f"{label(r)} vs {label(b)}" + (f", {_label(p['values'])}" if p["values"] else "") + ":", "",
-                          "| seed | " + " | ".join(condition_labels.get(c, c) for c in conds) + " |",
+                          "| seed | " + " | ".join(condition_label(c) for c in conds) + " |",
                           "|---" + "|---" * len(conds) + "|"]
                 for k, seed in enumerate(p["seeds"]):
                     cells = []
@@ -303,7 +304,7 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
     grid keys with more than one value (rows: the first), each cell annotated with the share
     of significant seeds and of seeds where Robust's mean is lower; one panel per combination of any further keys. Returns whether a
     figure was written (it needs a swept key and at least one finished run)."""
-    from robustgame.results.figures import CONDITION_LABELS, _save, scheme_styles
+    from robustgame.results.figures import _save, condition_label, scheme_styles
     import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
 
@@ -361,7 +362,7 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
             ax.set_title(", ".join(f"{k}={v}" for k, v in fixed.items()), fontsize=9)
     n_seeds = len(summary["seeds"])
     fig.suptitle(f"{summary.get('name') or ''}: Robust vs {scheme_styles([baseline])[baseline][0]} on "
-                 f"{CONDITION_LABELS.get(condition, condition)}, improvement of the mean over {n_seeds} seeds\n"
+                 f"{condition_label(condition)}, improvement of the mean over {n_seeds} seeds\n"
                  f"(blue: Robust better; lower = seeds where Robust's mean is lower; sig = of those, "
                  f"Wilcoxon p < {summary['alpha']})",
                  fontsize=9)

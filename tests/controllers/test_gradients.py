@@ -64,7 +64,7 @@ def test_check_fails_on_a_wrong_gradient(lib) -> None:
 
 def test_check_catches_cvxpylayers_inexact_derivative(lib) -> None:
     # cvxpylayers' default iterative derivative ("lsqr") is tens of percent off on the lane
-    # change (research/mpc_baselines.md); the check must see it
+    # change (checked against central differences); the check must see it
     case = lib.lane_change_case()
     x0, ref = case.draw(3, seed=1)
     ctrl = make("controller", "mpc_cvxpylayers", **case.kwargs, derivative_args={"mode": "lsqr"})

@@ -2,7 +2,7 @@
 
 Nothing here calls the runner's evaluation, the library's controllers or its cost code: the
 MPC is solved by cvxpy (Clarabel) from the controller section of the run's configuration,
-plans are rolled out with a NumPy loop, and the per-sample cost is assembled from SPEC §1:
+plans are rolled out with a NumPy loop, and the per-sample cost is assembled from design §1:
 
     cost_i = J^C(û_i) − J^C(u_i) + λf ‖(s_F,i − ŝ_F,i)/σ_F‖²  [− λa ‖(s_H,i − s_H^adv,i)/σ_H‖²]
 
@@ -142,7 +142,7 @@ def _sqrt(M: np.ndarray) -> np.ndarray:
 
 
 class Problem:
-    """SPEC §1's MPC from a controller section (A, B, Q, R and optional Qf, C, E, box bounds)."""
+    """design §1's MPC from a controller section (A, B, Q, R and optional Qf, C, E, box bounds)."""
 
     def __init__(self, controller: dict[str, Any], horizon: int) -> None:
         c = {k: _num(v) for k, v in controller.items()}

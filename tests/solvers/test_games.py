@@ -1,4 +1,4 @@
-"""Solvers and the equilibrium check on two-player games with known answers (SPEC §2, §3).
+"""Solvers and the equilibrium check on two-player games with known answers (design §2, §3).
 
 * f(x, y) = x² − y² + 3xy: (0, 0) is a local Nash point (and a local minimax point);
 * f(x, y) = −3x² − y² + 4xy: (0, 0) is a local minimax point but not a local Nash point:

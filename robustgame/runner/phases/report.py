@@ -12,9 +12,9 @@ from robustgame.atomic_io import atomic_path
 from robustgame.results import figures as plots, report, stats
 from robustgame.runner.build import Experiment, forecaster_spec
 from robustgame.seeding import seed_for
-from robustgame.runner.schemes import build_scheme, scheme_class
 from robustgame.runner.environment import environment_info
-from robustgame.runner.phases.evaluate import condition_names
+from robustgame.runner.phases.evaluate import build_conditions, condition_names
+from robustgame.runner.schemes import build_schemes
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["write_report", "forecaster_file"]
@@ -47,27 +47,25 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     schemes = {s: {c: stats.summarize(ev[s][c], method, **kw) for c in conds} for s in cfg.schemes.run}
     timing = {k: float(v) for k, v in state["timing"].items()}
     timing["total"] = float(sum(timing.values()))
-    built = {s: build_scheme(cfg, s) for s in cfg.schemes.run}
+    built = {s.name: s for s in build_schemes(cfg)}
+    built = {s: built[s] for s in cfg.schemes.run}  # table order: schemes.run's
     roles = {s: b.role for s, b in built.items()}
-    phases = {s: b.phase_name for s, b in built.items()}
-    extra = {"selection": _selection(state, phases), "environment": environment_info()}
-    if state.get("equilibrium_pgd") is not None:
-        extra["equilibrium_pgd"] = state["equilibrium_pgd"]
-    results = report.build_results(cfg.to_dict(), schemes, dict(state["equilibrium"] or {}), timing,
-                                   cfg.evaluation.alternative, roles, **extra)
+    ends = tuple(next((s for s, b in built.items() if b.headroom == end), None) for end in ("floor", "ceiling"))
+    styles = plots.scheme_styles(built)
+    labels = {"schemes": {s: styles[s][0] for s in built},
+              "conditions": {c: cond.label or c for c, cond in build_conditions(cfg).items()}}
+    extra = {"selection": _selection(state, {s: b.phase_name for s, b in built.items()}),
+             "environment": environment_info(), "labels": labels}
+    results = report.build_results(cfg.to_dict(), schemes, dict(state["diagnostics"] or {}), timing,
+                                   cfg.evaluation.alternative, roles, ends, **extra)
     for s in cfg.schemes.run:
         _save_model(rd, s, forecaster_file(exp, state["models"][s], s))
     rd.write_json(rd.RESULTS, results)
     rd.write_text(rd.TABLE, report.format_table(results))
     plots.plot_costs(schemes, rd / "costs.png", title=cfg.name)
-    _plot_trajectories(rd, exp, state)
-    logs = state["logs"]
-    mse = {"pretrain": logs.get("pretrain", {}).get("loss", [])}
-    for s, p in phases.items():  # the MSE fine-tuned schemes: their phase logs an MSE loss
-        if "loss" in logs.get(p, {}) and "game_cost" not in logs[p]:
-            mse[s] = logs[p]["loss"]
-    game_log = logs.get("robust") or logs.get("robust_pgd") or {}
-    plots.plot_training(game_log, mse, rd / "training.png", logs.get("robust_converged_at"))
+    _plot_trajectories(rd, exp, state, [s for s, b in built.items() if b.role != "reference"])
+    curves = {s: c for s, b in built.items() if (c := b.training_curve(state["logs"])) is not None}
+    plots.plot_training(curves, state["logs"].get("pretrain", {}).get("loss", []), rd / "training.png")
     return results
 
 
@@ -79,7 +77,9 @@ def _save_model(rd: RunDir, scheme: str, obj: dict) -> None:
         torch.save(obj, tmp)
 
 
-def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict) -> None:
+def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict, shown: list[str]) -> None:
+    """Forecasts of the ``shown`` schemes (the reference ones would crowd the figure) on a few
+    examples of the ``ood`` split (else ``test``)."""
     cfg, data = exp.cfg, exp.data
     which = "ood" if "ood" in data.splits else "test"
     base = data.splits[which]
@@ -89,9 +89,6 @@ def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict) -> None:
     td = base[idx]
     x0, future = td.get(keys.X0), td.get(keys.FUTURE)
     fc, costs = {}, {}
-    builtin = ("original", "random", "robust", "robust_pgd", "robust_pgd_added", "data_added")
-    shown = [s for s in builtin if s in cfg.schemes.run]  # the oracle's forecasts would crowd the figure
-    shown += [s for s in cfg.schemes.run if s not in builtin and scheme_class(s).role != "reference"]
     with torch.no_grad():
         for s in shown:
             f = exp.forecaster(state["models"][s], eval_mode=True)
