@@ -161,11 +161,25 @@ class Normalizer:
         hs = h.reshape(-1, h.shape[-1])
         fs = f.reshape(-1, f.shape[-1])
 
+        def scaled(x, stat):
+            """``stat(x)`` per channel; where its sums overflow float64 (|values| near 1e154 and
+            above), computed on x divided by the channel's largest |value| and scaled back."""
+            with np.errstate(over="ignore", invalid="ignore"):
+                s = stat(x)
+                if np.isfinite(s).all():
+                    return s
+                scale = np.abs(x).max(axis=0)
+                scale = np.where((scale > 0) & np.isfinite(scale), scale, 1.0)
+                return stat(x / scale) * scale
+
         def std(x):
-            s = x.std(axis=0)
+            s = scaled(x, lambda a: a.std(axis=0))
             return np.where(s < STD_FLOOR, 1.0, s)
 
-        return cls(hs.mean(0), std(hs), fs.mean(0), std(fs), dtype=dtype)
+        def mean(x):
+            return scaled(x, lambda a: a.mean(axis=0))
+
+        return cls(mean(hs), std(hs), mean(fs), std(fs), dtype=dtype)
 
     # -- transforms -------------------------------------------------------------------------
     @staticmethod

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import torch
 
 from robustgame.datasets.base import DatasetInfo, ForecastDataset, check_size
 from robustgame.errors import ConfigError, InvalidInputError, ShapeError
@@ -74,15 +75,30 @@ def read_csv_columns(path: Path, names: Sequence[str] | None, group_column: str 
         names = [h for h in header if h != group_column]
     else:
         names = [names] if isinstance(names, str) else list(names)
-    missing = [n for n in list(names) + ([group_column] if group_column else []) if n not in header]
+    wanted = list(names) + ([group_column] if group_column else [])
+    missing = [n for n in wanted if n not in header]
     if missing:
         raise InvalidInputError(f"{path}: no column(s) {missing}; the header has {header}.")
+    for n in dict.fromkeys(wanted):  # a name given twice would silently read its first column only
+        at = [i + 1 for i, h in enumerate(header) if h == n]
+        if len(at) > 1:
+            raise InvalidInputError(f"{path}: the header names column {n!r} {len(at)} times (columns {at} of "
+                                    f"{header}), so which one to read is ambiguous; give every column its own "
+                                    f"name in the header row.")
     idx = [header.index(n) for n in names]
     body = rows[1:]
     body = [r if r else [""] * len(header) for r in body]  # a blank line: every cell missing (named below)
     short = [i + 2 for i, r in enumerate(body) if len(r) < len(header)]
     if short:
-        raise InvalidInputError(f"{path}: row(s) {short[:5]} have fewer cells than the header's {len(header)}.")
+        raise InvalidInputError(f"{path}: row(s) at line(s) {short[:5]}{' ...' if len(short) > 5 else ''} have "
+                                f"fewer cells than the header's {len(header)}; fill the missing cells.")
+    long = [i + 2 for i, r in enumerate(body) if len(r) > len(header)]
+    if long:  # an extra cell shifts nothing here but says the row is not what the header describes
+        first = body[long[0] - 2]
+        raise InvalidInputError(f"{path}: row(s) at line(s) {long[:5]}{' ...' if len(long) > 5 else ''} have more "
+                                f"cells than the header's {len(header)} (line {long[0]} has {len(first)}: "
+                                f"{first!r}); remove the extra cells (a stray delimiter or trailing comma), quote "
+                                f"values that contain a comma, or name the extra column in the header.")
     values = np.empty((len(body), len(idx)))
     for j, (name, c) in enumerate(zip(names, idx)):
         bad_text, bad_nan = [], []
@@ -107,6 +123,30 @@ def read_csv_columns(path: Path, names: Sequence[str] | None, group_column: str 
     if group_column:
         groups = np.asarray([r[header.index(group_column)].strip() for r in body])
     return list(names), values, groups
+
+
+def magnitude_limit(dtype: torch.dtype) -> float:
+    """The largest |value| the datasets take in ``dtype``: the square root of its largest finite
+    number, so that squares (the normaliser's variance, the quadratic tracking cost) stay finite."""
+    return math.sqrt(torch.finfo(dtype).max)
+
+
+def _check_magnitude(v: np.ndarray, dtype: torch.dtype, what, where, unit: str) -> None:
+    """Refuse values of ``v`` (finite, 1-D) above :func:`magnitude_limit` in ``dtype``: naming
+    ``what(i)`` and ``where(i)`` of the first one (``i`` its index) and the fix."""
+    limit = magnitude_limit(dtype)
+    big = np.abs(v) > limit
+    if not big.any():
+        return
+    i = int(np.flatnonzero(big)[0])
+    name = str(dtype).replace("torch.", "")
+    other = "" if dtype == torch.float64 else (f", or make the dataset with dtype='float64' (which takes "
+                                                 f"|values| up to {magnitude_limit(torch.float64):.3g})")
+    raise InvalidInputError(f"{what(i)} holds values too large to compute with in {name}: {v[i]:.3g} at {where(i)} "
+                            f"({int(big.sum())} value(s) beyond {limit:.3g}). Training squares the values (variances, "
+                            f"the quadratic control cost), and in {name} a square beyond {torch.finfo(dtype).max:.3g} "
+                            f"overflows to inf; rescale the {unit} (e.g. other units: divide it by a power of ten) "
+                            f"so that every |value| is below {limit:.3g}{other}.")
 
 
 def _windows(series: np.ndarray, H: int, F: int, stride: int) -> np.ndarray:
@@ -245,6 +285,10 @@ class ArraysDataset(ForecastDataset):
             fut_names = names
         fut_names = [fut_names] if isinstance(fut_names, str) else list(fut_names)
         _, fut_values, _ = read_csv_columns(path, fut_names, None) if fut_names != names else (None, values, None)
+        for cols, vals in ((names, values), (fut_names, fut_values)):
+            for j, name in enumerate(cols):
+                _check_magnitude(vals[:, j], self.dtype, lambda i, name=name: f"{path}: column {name!r}",
+                                 lambda i: f"line {i + 2}", "column")
         self._set_channels(names, fut_names)
         both = np.concatenate([values, fut_values], axis=1)
         p = values.shape[1]
@@ -352,6 +396,11 @@ class ArraysDataset(ForecastDataset):
             if bad.any():
                 raise InvalidInputError(f"{where}: {name} has NaN or inf in {int(bad.sum())} window(s), the first at "
                                         f"index {int(np.flatnonzero(bad)[0])}; drop or fill them first.")
+        for name, a in (("history", h), ("future", f)):
+            for c in range(a.shape[2]):
+                _check_magnitude(a[:, :, c].reshape(-1), self.dtype,
+                                 lambda i, name=name, c=c: f"{where}: {name} channel {c}",
+                                 lambda i: f"window {i // a.shape[1]}, step {i % a.shape[1]}", "channel")
         return {"history": h, "future": f, "x0": x0}
 
     def _set_channels(self, names: list[str], future_names: list[str]) -> None:
