@@ -13,13 +13,14 @@ gives each episode's reference value, and subtracting it changes no paired compa
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 from torch import Tensor
 
 from robustgame.envs.policy import mpc_policy
 from robustgame.envs.tracking import SeriesTrackingEnv
-from robustgame.errors import ConfigError, InvalidInputError
+from robustgame.errors import ConfigError, InvalidInputError, ShapeError
 
 __all__ = ["closed_loop_costs", "closed_loop_rollout", "long_series"]
 
@@ -48,7 +49,33 @@ def _unpack(series: TensorDict | Tensor, x0: Tensor | None) -> tuple[Tensor, Ten
         series = series.get("series")
     if x0 is None:
         raise InvalidInputError("pass x0 [N, n] (or a TensorDict with 'series' and 'x0'): the initial states")
+    series, x0 = torch.as_tensor(series), torch.as_tensor(x0)
+    if series.ndim != 3 or series.shape[0] == 0:
+        raise ShapeError(f"series must be [N, T, p] with N >= 1 episodes, got {list(series.shape)}")
     return series, x0
+
+
+def _steps(steps) -> int:
+    """``steps`` as a positive ``int``, else an :class:`InvalidInputError` saying what it is."""
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise InvalidInputError(f"steps (closed-loop steps per episode, K) must be a positive integer, got "
+                                f"{steps!r}; pass steps >= 1, at most T - H - F for series of T steps")
+    return int(steps)
+
+
+def _history_len(series: Tensor, controller, steps: int, history_len: int | None, forecaster) -> int:
+    """H: given, the forecaster's, or what a series of exactly H + F + K steps leaves."""
+    H = history_len if history_len is not None else getattr(forecaster, "history_len", None)
+    if H is not None:
+        return H  # SeriesTrackingEnv checks it against the series' length
+    T, F = series.shape[1], controller.horizon
+    H = T - F - steps
+    if H < 1:
+        raise ShapeError(f"series has T = {T} steps, too few for K = {steps} closed-loop steps with the "
+                         f"controller's horizon F = {F}: T must be at least H + F + K with H >= 1 history step "
+                         f"(here {F + steps + 1}); pass steps <= {max(T - F - 1, 0)} or longer series "
+                         f"(long_series(dataset, split, steps) draws series of H + F + K steps)")
+    return H
 
 
 def closed_loop_rollout(forecaster, controller, series: TensorDict | Tensor, steps: int, adversary=None, *,
@@ -56,9 +83,8 @@ def closed_loop_rollout(forecaster, controller, series: TensorDict | Tensor, ste
                         dtype: torch.dtype = torch.float64) -> TensorDict:
     """The rollout TensorDict ``[N, K]`` of :func:`closed_loop_costs` (one batch, for plots)."""
     series, x0 = _unpack(series, x0)
-    H = history_len if history_len is not None else getattr(forecaster, "history_len", None)
-    if H is None:  # a series of exactly H + F + K steps, as long_series draws
-        H = series.shape[1] - controller.horizon - steps
+    steps = _steps(steps)
+    H = _history_len(series, controller, steps, history_len, forecaster)
     env = SeriesTrackingEnv(controller, series, x0, H, steps, horizon=controller.horizon,
                             reference_channels=reference_channels, dtype=dtype)
     policy = mpc_policy(forecaster, controller, adversary)
@@ -79,13 +105,22 @@ def closed_loop_costs(forecaster, controller, series: TensorDict | Tensor, steps
         controller: the MPC that plans at every step; its problem is also the plant.
         series: ``{"series": [N, T, p], "x0": [N, n]}`` (e.g. :func:`long_series`) or a tensor
             ``[N, T, p]`` with ``x0``; T ≥ H + F + K.
-        steps: K closed-loop steps per episode.
+        steps: K closed-loop steps per episode (a positive integer).
         adversary: optional module perturbing the observed history at every step.
         history_len: H (default: the forecaster's ``history_len``, else T − F − K).
         reference_channels: the series channels tracked (default all).
         batch_size: episodes run at once.
+
+    Raises:
+        InvalidInputError: ``steps`` or ``batch_size`` not a positive integer; NaN or inf in
+            the series or x0.
+        ShapeError: series too short for K steps (T < H + F + K), or of the wrong shape.
     """
     series, x0 = _unpack(series, x0)
+    steps = _steps(steps)
+    _history_len(series, controller, steps, history_len, forecaster)  # before any batch runs
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise InvalidInputError(f"batch_size (episodes run at once) must be a positive integer, got {batch_size!r}")
     x0 = x0.expand(series.shape[0], -1) if x0.ndim == 1 else x0
     parts = []
     for start in range(0, series.shape[0], batch_size):

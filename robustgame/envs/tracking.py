@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
@@ -127,6 +128,7 @@ class SeriesTrackingEnv(EnvBase):
         self.shuffle = bool(shuffle) or N < M
         self._dtype = dtype
         self._make_specs(N, p)
+        self._has_reset = False  # step() before the first reset() is refused
         self.set_seed(seed)
 
     # -- specs --------------------------------------------------------------------------
@@ -155,9 +157,19 @@ class SeriesTrackingEnv(EnvBase):
             shape=(N,),
         )
 
+    def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
+        """Seed the generator that draws each reset's bank rows; returns the next seed (torchrl's
+        contract). ``seed`` must be ``None`` (seed 0) or an integer in [0, 2**64).
+
+        Raises:
+            InvalidInputError: a seed that is not such an integer (a string, a float, a bool,
+                a negative or too large number).
+        """
+        return super().set_seed(_check_seed(seed), static_seed)
+
     def _set_seed(self, seed: int | None) -> None:
         self.rng = torch.Generator(device=self.device)
-        self.rng.manual_seed(0 if seed is None else int(seed))
+        self.rng.manual_seed(0 if seed is None else _check_seed(seed))
 
     # -- the dynamics ---------------------------------------------------------------------
     def _observe(self, episode: Tensor, step: Tensor, x: Tensor) -> TensorDict:
@@ -187,14 +199,13 @@ class SeriesTrackingEnv(EnvBase):
         out = self._observe(episode, step, x)
         false = torch.zeros(N, 1, dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+        self._has_reset = True
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         pr = self.problem
-        x, k, episode = tensordict.get(keys.X0), tensordict.get(STEP), tensordict.get(EPISODE)
-        if (k >= self.steps).any():
-            raise InvalidInputError(f"step() after the episode's last step ({self.steps} steps); call reset() first")
-        u = tensordict.get("action").to(self._dtype)
+        x, k, episode, u = self._checked_step_input(tensordict)
+        u = u.to(self._dtype)
         u = torch.maximum(torch.minimum(u, pr.u_max), pr.u_min)  # saturation
         r = self.series[episode, (k[:, 0] + self.history_len)].index_select(-1, self.reference_channels)
         x_next = x @ pr.A.T + u @ pr.B.T + r @ pr.E.T
@@ -208,12 +219,70 @@ class SeriesTrackingEnv(EnvBase):
         return out
 
 
+    def _checked_step_input(self, td: TensorDictBase) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(x, k, episode, action)`` of a step's tensordict, checked: the env was reset, the
+        state entries reset() wrote are there, and the action is a finite ``[N, m]`` tensor."""
+        N, m = self.batch_size[0], self.problem.m
+        if not self._has_reset:
+            raise InvalidInputError("step() before reset(): the environment has no episode to step yet; call "
+                                    "td = env.reset() first and pass td (with an 'action') to step(), or use "
+                                    "env.rollout(steps, policy)")
+        state = {name: td.get(name, None) for name in (keys.X0, STEP, EPISODE)}
+        missing = [name for name, v in state.items() if v is None]
+        if missing:
+            raise InvalidInputError(f"step() got a tensordict without {missing}, the state entries reset() writes; "
+                                    f"pass the tensordict that reset() (or the previous step's 'next') returned")
+        x, k, episode = state[keys.X0], state[STEP], state[EPISODE]
+        u = td.get("action", None)
+        if u is None:
+            raise InvalidInputError(f"step() needs an 'action' [N, m] = [{N}, {m}] in the tensordict (a policy "
+                                    f"writes it; env.rand_action(td) draws one from env.action_spec)")
+        if not isinstance(u, Tensor) or u.is_complex() or tuple(u.shape) != (N, m):
+            got = list(u.shape) if isinstance(u, Tensor) else type(u).__name__
+            raise ShapeError(f"the action must be a real tensor [N, m] = [{N}, {m}] (one control of the m = {m} "
+                             f"inputs for each of the N = {N} episodes, as env.action_spec), got "
+                             f"{'a complex tensor ' if isinstance(u, Tensor) and u.is_complex() else ''}{got}")
+        if tuple(x.shape) != (N, self.problem.n) or tuple(k.shape) != (N, 1) or tuple(episode.shape) != (N,):
+            raise ShapeError(f"the state entries must be x0 [{N}, {self.problem.n}], step [{N}, 1] and episode "
+                             f"[{N}], got {list(x.shape)}, {list(k.shape)} and {list(episode.shape)}; pass the "
+                             f"tensordict that reset() returned")
+        u_bad = ~torch.isfinite(u).all(dim=1) if u.is_floating_point() else torch.zeros(N, dtype=torch.bool,
+                                                                                          device=u.device)
+        flags = torch.stack([(k >= self.steps).any(), (k < 0).any(),
+                             ((episode < 0) | (episode >= self.series.shape[0])).any(),
+                             ~torch.isfinite(x).all(), u_bad.any()]).tolist()  # one device sync
+        if flags[0]:
+            raise InvalidInputError(f"step() after the episode's last step ({self.steps} steps); call reset() first")
+        if flags[1] or flags[2]:
+            raise InvalidInputError(f"the tensordict's 'step' must lie in [0, {self.steps}) and 'episode' in "
+                                    f"[0, {self.series.shape[0]}) (rows of the bank); pass the tensordict that "
+                                    f"reset() returned")
+        if flags[3]:
+            raise InvalidInputError("the state 'x0' contains NaN or inf; pass the tensordict that reset() returned")
+        if flags[4]:
+            rows = u_bad.nonzero().flatten().tolist()
+            raise InvalidInputError(f"the action contains NaN or inf in episode row(s) {rows[:10]}"
+                                    f"{' ...' if len(rows) > 10 else ''}; the plant takes finite controls only: "
+                                    f"check the policy (forecaster and controller) that produced it")
+        return x, k, episode, u
+
+
+def _check_seed(seed) -> int | None:
+    """``seed`` as an ``int`` in [0, 2**64), or ``None``; else an :class:`InvalidInputError`."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2**64:
+        raise InvalidInputError(f"seed must be None or an integer in [0, 2**64), got {seed!r}; pass e.g. "
+                                f"env.set_seed(0)")
+    return int(seed)
+
+
 def _quad(v: Tensor, M: Tensor) -> Tensor:
     """vᵀ M v per row: ``[N, d] -> [N]``."""
     return torch.einsum("ni,ij,nj->n", v, M, v)
 
 
 def _positive(name: str, v) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
         raise InvalidInputError(f"{name} must be a positive integer, got {v!r}")
-    return v
+    return int(v)
