@@ -12,12 +12,16 @@ Example::
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
 import torch
 from torch import Tensor
+
+from robustgame.errors import InvalidInputError
 
 __all__ = ["GradientCheck", "check_gradients"]
 
@@ -95,18 +99,25 @@ def check_gradients(
         controller: an object with ``solve(x0, reference) -> (x, u)`` or such a callable.
         x0: ``[N, n]`` initial states (any float dtype; the check runs in float64).
         reference: ``[N, F, q]`` references.
-        eps: finite-difference step.
-        tol: relative tolerance per batch row.
-        atol: absolute tolerance per batch row (default: ``tol``).
+        eps: finite-difference step (finite, > 0).
+        tol: relative tolerance per batch row (finite, ≥ 0).
+        atol: absolute tolerance per batch row (default: ``tol``; finite, ≥ 0).
         seed: seed of the random weights of L.
+
+    Raises:
+        InvalidInputError: ``eps`` not a finite positive number, or ``tol`` / ``atol`` not
+            finite and non-negative.
 
     Returns:
         A :class:`GradientCheck`; ``result.passed`` is the verdict, ``str(result)`` a summary.
     """
+    eps = _setting("eps", eps, positive=True)
+    tol = _setting("tol", tol)
+    atol = tol if atol is None else _setting("atol", atol)
     # the solver runs 2·(n + F·q) + 2 times: repeat each distinct warning once, with a count
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = _check(_solver(controller), x0, reference, eps, tol, tol if atol is None else atol, seed)
+        result = _check(_solver(controller), x0, reference, eps, tol, atol, seed)
     counts: dict[tuple[type[Warning], str], int] = {}
     for w in caught:
         key = (w.category, str(w.message))
@@ -114,6 +125,22 @@ def check_gradients(
     for (category, message), k in counts.items():
         warnings.warn(f"{message} [{k} of the check's solves]", category, stacklevel=2)
     return result
+
+
+def _setting(name: str, value: Any, positive: bool = False) -> float:
+    """``value`` as a finite float, > 0 (``positive``) or ≥ 0; else an :class:`InvalidInputError`.
+
+    A step ``eps`` of 0 divides by zero (every finite difference is NaN, and the check reads
+    "FAILED ... nan"); a negative one swaps the two sides of the difference."""
+    bad = isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
+    v = float("nan") if bad else float(value)
+    if bad or not math.isfinite(v) or v < 0 or (positive and v == 0):
+        need = "a finite number > 0" if positive else "a finite number >= 0"
+        hint = (" for exact solvers, about 1e-5 for interior-point ones" if name == "eps"
+                else "")
+        raise InvalidInputError(f"check_gradients: {name} must be {need}, got {value!r}; pass e.g. "
+                                f"{name}={'1e-6' if name == 'eps' else '1e-4'}{hint}")
+    return v
 
 
 def _check(
