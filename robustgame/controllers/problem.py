@@ -28,6 +28,8 @@ future)`` is the plain loop over time steps it is tested against.
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -37,7 +39,7 @@ from torch import Tensor
 from robustgame._validation import all_finite
 from robustgame.errors import InvalidInputError, ShapeError
 
-__all__ = ["MPCProblem", "FIELDS", "as_matrix", "prediction_matrices"]
+__all__ = ["MPCProblem", "FIELDS", "as_matrix", "prediction_matrices", "condensed_bytes", "check_horizon_memory"]
 
 #: the problem's fields, in the order of :meth:`MPCProblem.create` (and of every controller)
 FIELDS = ("A", "B", "Q", "R", "horizon", "u_min", "u_max", "x_min", "x_max", "Qf", "C", "E")
@@ -55,6 +57,46 @@ def as_matrix(value: MatrixLike, name: str, ndim: int = 2) -> Tensor:
     if t.ndim != ndim:
         raise ShapeError(f"{name} must have {ndim} dimensions, got shape {list(t.shape)}")
     return t
+
+
+def condensed_bytes(n: int, m: int, q: int, horizon: int) -> int:
+    """Bytes of the dense float64 ``[F·a, F·b]`` matrices that building the condensed form of a
+    problem holds at once (Γ, Ψ, C̄, Q̄, R̄, the Hessian, C̄Γ, the reference gradient and the
+    state selector): ``8·F²·(nm + 2nq + q² + 2m² + 2qm + n²)``. Every controller builds them
+    (``_condensed``), and :meth:`MPCProblem.control_cost` builds matrices of the same size, so
+    this is a lower estimate of what a problem of horizon F needs; it grows as F²."""
+    F = int(horizon)
+    return 8 * F * F * (n * m + 2 * n * q + q * q + 2 * m * m + 2 * q * m + n * n)
+
+
+def _physical_memory() -> int:
+    """This machine's physical memory in bytes (1 TiB where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # not POSIX
+        return 2**40
+
+
+def check_horizon_memory(n: int, m: int, q: int, horizon: int, limit: int | None = None) -> None:
+    """Refuse a horizon whose condensed matrices (:func:`condensed_bytes`) exceed ``limit`` bytes
+    (default: this machine's physical memory), before anything is allocated: a horizon of a
+    million steps would otherwise end in a MemoryError (or thrash the machine) at the first
+    controller built.
+
+    Raises:
+        InvalidInputError: naming the horizon, the bytes needed and the longest horizon that fits.
+    """
+    limit = _physical_memory() if limit is None else int(limit)
+    need = condensed_bytes(n, m, q, horizon)
+    if need <= limit:
+        return
+    per_step2 = need // (horizon * horizon)
+    fits = math.isqrt(limit // per_step2)
+    raise InvalidInputError(
+        f"horizon F = {horizon} is too long: the MPC problem's dense condensed matrices (n = {n}, m = {m}, q = {q}; "
+        f"they grow as F²) need about {need / 2**30:.3g} GiB ({need} bytes), more than the {limit / 2**30:.3g} GiB "
+        f"({limit} bytes) of memory this machine has; shorten the horizon (here F <= {fits} fits) or plan at a "
+        f"coarser time step so the same look-ahead takes fewer steps")
 
 
 def _bound(value: MatrixLike | None, size: int, fill: float, name: str) -> Tensor:
@@ -117,7 +159,14 @@ class MPCProblem:
         C: MatrixLike | None = None,
         E: MatrixLike | None = None,
     ) -> "MPCProblem":
-        """Validate and convert user data (tensors, nested lists or scalars)."""
+        """Validate and convert user data (tensors, nested lists or scalars).
+
+        Raises:
+            ShapeError: matrices whose sizes disagree.
+            InvalidInputError: invalid values (NaN, bounds in the wrong order, Q not PSD, ...), or
+                a horizon whose dense condensed matrices would not fit in this machine's memory
+                (:func:`check_horizon_memory`), refused before anything is allocated.
+        """
         A_, B_, Q_, R_ = (as_matrix(v, k) for v, k in ((A, "A"), (B, "B"), (Q, "Q"), (R, "R")))
         n = A_.shape[0]
         if A_.shape != (n, n):
@@ -141,6 +190,7 @@ class MPCProblem:
             raise ShapeError(f"E must be [n, q] = [{n}, {q}], got {list(E_.shape)}")
         if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
             raise InvalidInputError(f"horizon must be a positive integer, got {horizon!r}")
+        check_horizon_memory(n, m, q, horizon)
         for M, name in ((A_, "A"), (B_, "B"), (C_, "C"), (E_, "E")):
             if not torch.isfinite(M).all():
                 raise InvalidInputError(f"{name} contains NaN or inf")
