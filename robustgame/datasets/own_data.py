@@ -62,7 +62,7 @@ def read_csv_columns(path: Path, names: Sequence[str] | None, group_column: str 
     (naming the column and rows), and so is text in a numeric column.
     """
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: a byte-order mark is no part of the header
             rows = list(csv.reader(f))
     except UnicodeDecodeError:
         raise InvalidInputError(f"{path}: not a UTF-8 text CSV file.") from None
@@ -396,11 +396,13 @@ class ArraysDataset(ForecastDataset):
             if bad.any():
                 raise InvalidInputError(f"{where}: {name} has NaN or inf in {int(bad.sum())} window(s), the first at "
                                         f"index {int(np.flatnonzero(bad)[0])}; drop or fill them first.")
-        for name, a in (("history", h), ("future", f)):
+        for name, a in (("history", h), ("future", f), ("x0", x0[:, None, :])):
             for c in range(a.shape[2]):
                 _check_magnitude(a[:, :, c].reshape(-1), self.dtype,
                                  lambda i, name=name, c=c: f"{where}: {name} channel {c}",
-                                 lambda i: f"window {i // a.shape[1]}, step {i % a.shape[1]}", "channel")
+                                 lambda i, a=a: f"window {i // a.shape[1]}" + (f", step {i % a.shape[1]}"
+                                                                               if a.shape[1] > 1 else ""),
+                                 "channel")
         return {"history": h, "future": f, "x0": x0}
 
     def _set_channels(self, names: list[str], future_names: list[str]) -> None:

@@ -177,3 +177,11 @@ def test_gallery_example_08_runs_and_its_numbers_check(monkeypatch, tmp_path):
             assert a.shape == (9,) and np.isfinite(a).all()
             assert entry["mean"] == pytest.approx(a.mean(), rel=1e-12)
     assert (g["out_dir"] / "costs.png").is_file()
+
+
+def test_a_byte_order_mark_is_no_part_of_the_first_column_name(tmp_path):
+    path = tmp_path / "excel.csv"
+    path.write_text("load,temp\n" + "\n".join(f"{i % 7},{i % 5}" for i in range(40)) + "\n", encoding="utf-8-sig")
+    assert path.read_bytes().startswith(b"\xef\xbb\xbf")
+    ds = make("dataset", "arrays", path=str(path), columns=["load"], history_len=3, horizon=2)
+    assert ds.channel_names == ["load"]

@@ -70,13 +70,13 @@ def test_values_whose_squares_overflow_are_refused_naming_the_column(tmp_path, d
     assert "column 'load'" in msg and "at line 14" in msg and "rescale the column" in msg
 
 
-def test_npz_windows_whose_squares_overflow_are_refused_naming_the_window(tmp_path):
-    history = np.ones((10, 4, 1))
-    future = np.ones((10, 2, 1))
-    future[3, 1, 0] = -1e300
+@pytest.mark.parametrize("array, where", [("future", "window 3, step 1"), ("x0", "window 3")])
+def test_npz_windows_whose_squares_overflow_are_refused_naming_the_window(tmp_path, array, where):
+    arrays = {"history": np.ones((10, 4, 1)), "future": np.ones((10, 2, 1)), "x0": np.ones((10, 1))}
+    arrays[array][3, -1] = -1e300
     path = tmp_path / "w.npz"
-    np.savez(path, history=history, future=future)
-    with pytest.raises(InvalidInputError, match=r"future channel 0 holds values too large .* at window 3, step 1"):
+    np.savez(path, **arrays)
+    with pytest.raises(InvalidInputError, match=rf"{array} channel 0 holds values too large .* at {where} "):
         make("dataset", "arrays", path=str(path), dtype="float64")
 
 
