@@ -73,8 +73,9 @@ def _history_len(series: Tensor, controller, steps: int, history_len: int | None
     if H < 1:
         raise ShapeError(f"series has T = {T} steps, too few for K = {steps} closed-loop steps with the "
                          f"controller's horizon F = {F}: T must be at least H + F + K with H >= 1 history step "
-                         f"(here {F + steps + 1}); pass steps <= {max(T - F - 1, 0)} or longer series "
-                         f"(long_series(dataset, split, steps) draws series of H + F + K steps)")
+                         f"(here {F + steps + 1}); pass "
+                         + (f"steps <= {T - F - 1} or " if T - F - 1 >= 1 else "")
+                         + "longer series (long_series(dataset, split, steps) draws series of H + F + K steps)")
     return H
 
 
