@@ -12,8 +12,11 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 
-$(STAMP): $(PY) pyproject.toml constraints.txt
+$(STAMP): $(PY) pyproject.toml constraints.txt plugins/robustgame-example/pyproject.toml
 	$(PIP) install --quiet -c constraints.txt -e ".[dev,sweep]"
+	# the example plugin, installed as a user would install theirs: its entry point is how every
+	# process (Ray's workers too) finds its scheme and condition; the test suite checks them
+	$(PIP) install --quiet --no-deps --no-build-isolation -e plugins/robustgame-example
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -15,7 +15,8 @@ any test runner::
 from robustgame.testing.controllers import check_controller
 from robustgame.testing.datasets import check_dataset
 from robustgame.testing.models import check_adversary, check_forecaster, check_prior
+from robustgame.testing.runs import check_condition, check_scheme
 from robustgame.testing.solvers import check_solver
 
 __all__ = ["check_forecaster", "check_adversary", "check_controller", "check_solver", "check_dataset",
-           "check_prior"]
+           "check_prior", "check_scheme", "check_condition"]

@@ -1,40 +1,22 @@
-"""robustgame-example: a plugin that adds a GRU forecaster to robustgame.
+"""robustgame-example: a plugin that adds a forecaster, a robust training scheme and an
+evaluation condition to robustgame, each in one file, without a line of robustgame changed.
 
-Installed, it is found through the entry point in its ``pyproject.toml``; nothing else is
-needed. It shows the whole recipe for a new forecaster: subclass
-:class:`robustgame.forecasters.base.ForecasterBase` (which handles keys, shape checks and
-normalisation), build a network, implement ``_forecast`` on *normalised* tensors, and register
-the class by name.
+Installed, it is found through the entry point in its ``pyproject.toml``; importing this
+package registers:
+
+* ``gru`` (forecaster, :mod:`.gru`): a GRU over the history;
+* ``trades`` (scheme, :mod:`.trades`): a TRADES-style objective, the clean cost plus β times the
+  gap between the attacked and the clean cost, with its own options (the ``trades`` section),
+  diagnostics and resume;
+* ``sensor_dropout`` (condition, :mod:`.dropout`): the test histories with a random share of
+  steps lost and the last value held, as a sensor that drops frames does; its severity is the
+  ``sensor_dropout.rate`` option.
+
+``configs/trades_dropout.yaml`` runs both through ``robustgame run`` and ``robustgame sweep``.
 """
 
-from __future__ import annotations
+from robustgame_example.dropout import SensorDropout, hold_last
+from robustgame_example.gru import GRUForecaster
+from robustgame_example.trades import Trades, TradesConfig
 
-from torch import Tensor, nn
-
-from robustgame import register
-from robustgame.forecasters.base import ForecasterBase
-
-__all__ = ["GRUForecaster"]
-
-
-@register("forecaster", "gru")
-class GRUForecaster(ForecasterBase):
-    """GRU over the history ``[N, H, p]``; a linear head maps the final hidden state to all
-    F steps ``[N, F, q]`` at once.
-
-    Args:
-        history_len, in_channels, horizon, out_channels: H, p, F, q.
-        hidden: GRU width (default 32).
-        layers: stacked GRU layers (default 1).
-        **kwargs: normalisation statistics and keys, as for every forecaster.
-    """
-
-    def __init__(self, history_len: int, in_channels: int, horizon: int, out_channels: int,
-                 hidden: int = 32, layers: int = 1, **kwargs) -> None:
-        super().__init__(history_len, in_channels, horizon, out_channels, **kwargs)
-        self.gru = nn.GRU(in_channels, hidden, num_layers=layers, batch_first=True)
-        self.head = nn.Linear(hidden, horizon * out_channels)
-
-    def _forecast(self, history: Tensor) -> Tensor:
-        _, h_n = self.gru(history)  # h_n: [layers, N, hidden]
-        return self.head(h_n[-1]).reshape(-1, self.horizon, self.out_channels)
+__all__ = ["GRUForecaster", "Trades", "TradesConfig", "SensorDropout", "hold_last"]
