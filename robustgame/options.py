@@ -86,6 +86,7 @@ def options_class_of(cls: type) -> type:
     if explicit is not None:
         if not dataclasses.is_dataclass(explicit):
             raise ConfigError(f"{cls.__name__}.options_class must be a dataclass, got {explicit!r}")
+        _check_inherited_options(cls)
         return explicit
     init = cls.__init__
     if init not in _DERIVED:
@@ -106,6 +107,21 @@ def options_class_of(cls: type) -> type:
         _DERIVED[init] = dataclasses.make_dataclass(f"{cls.__name__}Options", fields,
                                                    namespace={"__module__": cls.__module__})
     return _DERIVED[init]
+
+
+def _check_inherited_options(cls: type) -> None:
+    """Refuse a class whose own ``__init__`` takes options while it inherits an ``options_class``
+    (the options would be read into the parent's dataclass, and its ``__init__`` never see them)."""
+    mro = cls.__mro__
+    owner = next(c for c in mro if "options_class" in c.__dict__)
+    init_owner = next(c for c in mro if "__init__" in c.__dict__)
+    if mro.index(init_owner) < mro.index(owner):
+        params = [p for p in list(inspect.signature(init_owner.__init__).parameters)[1:]]
+        if params:
+            raise ConfigError(f"{cls.__name__}.__init__ takes options {params}, but the class inherits options_class "
+                              f"{owner.options_class.__name__} from {owner.__name__}: set options_class = None (its "
+                              f"options are then its __init__'s keyword arguments) and, if it shares no section, "
+                              f"section = None")
 
 
 def build_configured(cls: type, name: str, options: Any) -> Any:

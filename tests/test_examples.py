@@ -277,7 +277,7 @@ DOCS = EXAMPLES.parent / "docs"
 #: that start long runs)
 RUNNABLE_PAGES = ["getting_started.rst", "howto/plugin.rst", "howto/controller.rst", "howto/dataset.rst",
                   "howto/closed_loop.rst", "howto/deploy.rst", "howto/inner_max.rst", "howto/residual.rst",
-                  "howto/scheme.rst"]
+                  "howto/scheme.rst", "howto/condition.rst"]
 
 
 def python_blocks(text: str) -> list[str]:

@@ -216,8 +216,10 @@ def owned_sections() -> dict[str, tuple[type, list[tuple[str, str]]]]:
             if not isinstance(cls, type):
                 continue  # refused when a run names it
             section, opts = section_of(cls, name), options_class_of(cls)
+            if not dataclasses.fields(opts):
+                continue  # a class without options owns no section
             if section in fixed:  # a class may read a driver section as its own (the paper game: `game`)
-                if opts is not fixed[section] and dataclasses.fields(opts):
+                if opts is not fixed[section]:
                     raise ConfigError(f"{kind} {name!r} claims section {section!r}, which is the driver's own "
                                       f"({_type_name(fixed[section])}); give {cls.__name__}.section another name")
                 continue
@@ -285,9 +287,7 @@ def _parse_sections(cfg: ExperimentConfig, data: Mapping[str, Any]) -> None:
             value = data.get(section) or {}
             if not isinstance(value, Mapping):
                 raise ConfigError(f"section {section!r} must be a mapping of its options, got {value!r}")
-            opts_cls = owned[section][0]
-            if dataclasses.fields(opts_cls) or section in data:  # a class without options gets no empty section
-                cfg.sections[section] = _dataclass_from(opts_cls, value, section)
+            cfg.sections[section] = _dataclass_from(owned[section][0], value, section)
 
 
 def _check_semantics(cfg: ExperimentConfig) -> None:
@@ -309,7 +309,9 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
     check_ranges("game", cfg.game, positive=("iterations",), non_negative=("lambda_f", "lambda_a"),
                  positive_or_none=("batch_size", "tol"))
     check_ranges("selection", cfg.selection, positive=("every",), non_negative=("attack_steps",))
-    check_ranges("pretrain", cfg.pretrain, positive=("epochs",), positive_or_none=("batch_size",))
+    for section in ("pretrain", "finetune"):
+        check_ranges(section, getattr(cfg, section), positive=("epochs",), non_negative=("lr", "weight_decay"),
+                     positive_or_none=("batch_size",))
     check_ranges("evaluation", cfg.evaluation, positive=("batch_size", "bootstrap_samples"))
     check_ranges("schemes", cfg.schemes, positive_or_none=("n_added",))
     check_ranges("equilibrium", cfg.equilibrium, positive_or_none=("n_samples",))

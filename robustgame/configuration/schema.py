@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from robustgame.data_ref import DataRef
-from robustgame.schemes.options import GameConfig, SelectionConfig, TrainConfig
+from robustgame.schemes.options import FinetuneConfig, GameConfig, SelectionConfig, TrainConfig
 
 #: The default ``schemes.run`` and ``evaluation.conditions`` (the paper's), named where the
 #: built-in schemes and conditions are
@@ -165,6 +165,7 @@ class ExperimentConfig:
     threads: int | None = 1
     real: Component | None = None
     pretrain: TrainConfig = field(default_factory=TrainConfig)
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     game: GameConfig = field(default_factory=GameConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     schemes: SchemesConfig = field(default_factory=SchemesConfig)

@@ -1,6 +1,7 @@
 """The schemes fine-tuned with MSE from the pre-trained forecaster (design §4): the paper's
 baselines Original, Data Added and Random, and the ``oracle`` reference, each on its own
-training set, all with the ``finetune`` section's settings."""
+training set, all with the ``finetune`` section's settings (a section of the driver's, since
+every baseline reads it); Random's noise and the oracle's data are their own sections."""
 
 from __future__ import annotations
 
@@ -12,7 +13,6 @@ from robustgame.errors import ConfigError
 from robustgame.options import check_ranges
 from robustgame.registry import register
 from robustgame.schemes.base import SchemeBase
-from robustgame.schemes.options import FinetuneConfig
 from robustgame.schemes.rows import ADDED_ROWS_SEED, n_added, original_rows
 from robustgame.seeding import seed_for
 
@@ -30,15 +30,6 @@ class FinetunedScheme(SchemeBase):
 
     role = "baseline"
     stage = 0
-    section = "finetune"
-    options_class = FinetuneConfig
-    #: the section of the MSE training settings
-    TRAINING_SECTION = "finetune"
-
-    @classmethod
-    def check_config(cls, cfg: Any, name: str) -> None:
-        check_ranges(cls.TRAINING_SECTION, cfg.section(cls.TRAINING_SECTION), positive=("epochs",),
-                     non_negative=("lr", "weight_decay"), positive_or_none=("batch_size",))
 
     @property
     def phase_name(self) -> str:
@@ -49,7 +40,7 @@ class FinetunedScheme(SchemeBase):
 
         exp = ctx.exp
         f = exp.forecaster(ctx.models["pretrained"])
-        trainer = MSETrainer(f, self.training_set(exp), ctx.cfg.section(self.TRAINING_SECTION), exp.stat("future_std"),
+        trainer = MSETrainer(f, self.training_set(exp), ctx.cfg.finetune, exp.stat("future_std"),
                              seed_for(ctx.cfg.seed, f"{self.phase_name}-batches"))
         ctx.run_steps(self.phase_name, trainer)
         ctx.models[self.name] = f.state_dict()
@@ -104,14 +95,11 @@ class RandomNoise(FinetunedScheme):
     schemes' adversaries perturb."""
 
     label, color = "Random", "tab:green"
-    section = "random"
     options_class = RandomConfig
-    reads_sections = ("finetune",)
 
     @classmethod
     def check_config(cls, cfg: Any, name: str) -> None:
-        super().check_config(cfg, name)
-        check_ranges(cls.section, cfg.section(cls.section), non_negative=("noise_std",))
+        check_ranges(name, cfg.section(name), non_negative=("noise_std",))
 
     def training_set(self, exp: "ExperimentView") -> "TensorDict":
         import torch
@@ -146,23 +134,20 @@ class Oracle(FinetunedScheme):
     role = "reference"
     label, color = "Oracle", "black"
     headroom = "ceiling"
-    section = "oracle"
     options_class = OracleConfig
-    reads_sections = ("finetune",)
 
     @classmethod
     def check_config(cls, cfg: Any, name: str) -> None:
-        super().check_config(cfg, name)
-        if cfg.section(cls.section).data is None:
-            raise ConfigError(f"schemes.run has {name!r} but {cls.section}.data names no training set; set e.g. "
-                              f"{cls.section}.data: {{split: ood, dataset: {{seed: 1000}}}} (a draw of the shifted "
+        if cfg.section(name).data is None:
+            raise ConfigError(f"schemes.run has {name!r} but {name}.data names no training set; set e.g. "
+                              f"{name}.data: {{split: ood, dataset: {{seed: 1000}}}} (a draw of the shifted "
                               f"distribution)")
 
     def data_refs(self) -> dict[str, DataRef]:
         """The data sets this scheme reads, by configuration key (checked before the run)."""
-        return {f"{self.section}.data": self.options.data}
+        return {f"{self.name}.data": self.options.data}
 
     def training_set(self, exp: "ExperimentView") -> "TensorDict":
         from robustgame import keys
 
-        return exp.data_ref(self.options.data, f"{self.section}.data").select(keys.HISTORY, keys.FUTURE, keys.X0)
+        return exp.data_ref(self.options.data, f"{self.name}.data").select(keys.HISTORY, keys.FUTURE, keys.X0)
