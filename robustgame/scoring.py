@@ -18,7 +18,7 @@ the game (the training data's stds, by default).
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 
 from robustgame import keys
 from robustgame.costs import GameCost, control_cost

@@ -156,7 +156,9 @@ def load_forecaster(path: str | Path, map_location: str | torch.device = "cpu") 
             v = torch.as_tensor(v, dtype=torch.float64)
         args[k] = v
     f = make("forecaster", obj["name"], **args)
-    dtype = {"float32": torch.float32, "float64": torch.float64}[obj.get("dtype", "float32")]
+    from robustgame.datasets.base import resolve_dtype
+
+    dtype = resolve_dtype(obj.get("dtype", "float32"))
     f = f.to(dtype=dtype)
     f.load_state_dict(obj["state_dict"])
     return f.eval()

@@ -21,9 +21,9 @@ CONDITION runs over the configured conditions, then the ``evaluation.extra`` set
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any, Iterable, Mapping
 
+from robustgame.plain import json_safe as _finite
 from robustgame.results import stats
 from robustgame.results.figures import condition_label, scheme_styles
 
@@ -112,17 +112,6 @@ def headroom(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], floor: str 
             gap = schemes[floor][c]["mean"] - schemes[ceiling][c]["mean"]
             out[s][c] = (schemes[floor][c]["mean"] - r["mean"]) / gap if gap > 0 else float("nan")
     return out
-
-
-def _finite(obj: Any) -> Any:
-    """Replace non-finite floats (JSON has none) by ``None``, recursively."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
 
 
 def build_results(config: dict[str, Any], schemes: dict, diagnostics: dict, timing: dict,

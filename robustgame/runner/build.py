@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDict
 
 from robustgame.costs import GameCost
+from robustgame.datasets.base import resolve_dtype
 from robustgame.errors import ConfigError, ShapeError
 from robustgame.registry import check_config_keys, make, spec
 from robustgame.seeding import seed_for
@@ -26,9 +27,8 @@ from robustgame.configuration.loader import DataRef, ExperimentConfig
 from robustgame.configuration.derived import inject
 
 __all__ = ["Experiment", "ExperimentData", "load_data", "load_data_ref", "build_forecaster", "build_adversary",
-           "build_controller", "build_solver", "build_game_cost", "adversary_channels", "DTYPES"]
+           "build_controller", "build_solver", "build_game_cost", "adversary_channels"]
 
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
 
@@ -88,7 +88,7 @@ def _make_dataset(cfg: ExperimentConfig, overrides: dict[str, Any] | None = None
 
 def load_data(cfg: ExperimentConfig, need: tuple[str, ...]) -> ExperimentData:
     """Make the dataset (and the real-series set) and load the splits in ``need``."""
-    dtype, device = DTYPES[cfg.dtype], cfg.device
+    dtype, device = resolve_dtype(cfg.dtype), cfg.device
     ds = _make_dataset(cfg)
     missing = [s for s in need if s not in ds.split_names]
     if missing:
@@ -167,7 +167,7 @@ def load_data_ref(cfg: ExperimentConfig, ref: DataRef, where: str, main: Experim
                           + (f" (did you mean {close[0]!r}?)" if close else "") + f"; splits: {list(ds.split_names)}")
     td = ds.split(ref.split)
     _check_split(td, f"{where} ({ref.split})", main.info)
-    return _to_run(td, DTYPES[cfg.dtype], cfg.device)
+    return _to_run(td, resolve_dtype(cfg.dtype), cfg.device)
 
 
 def _forecaster_derived(data: ExperimentData, name: str) -> dict[str, Any]:
@@ -192,7 +192,7 @@ def build_forecaster(cfg: ExperimentConfig, data: ExperimentData) -> torch.nn.Mo
     torch.manual_seed(seed_for(cfg.seed, "forecaster-init"))
     args = inject("forecaster", _forecaster_derived(data, cfg.forecaster.name), cfg.forecaster.args)
     f = make("forecaster", cfg.forecaster.name, **args)
-    return f.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
+    return f.to(device=cfg.device, dtype=resolve_dtype(cfg.dtype))
 
 
 def forecaster_spec(cfg: ExperimentConfig, data: ExperimentData) -> dict[str, Any]:
@@ -231,7 +231,7 @@ def build_adversary(cfg: ExperimentConfig, data: ExperimentData) -> torch.nn.Mod
     """The configured adversary (near-zero perturbation at initialisation, by contract)."""
     torch.manual_seed(seed_for(cfg.seed, "adversary-init"))
     a = make("adversary", cfg.adversary.name, **_adversary_args(cfg, data, cfg.adversary.args))
-    return a.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
+    return a.to(device=cfg.device, dtype=resolve_dtype(cfg.dtype))
 
 
 def build_inner_max(cfg: ExperimentConfig, data: ExperimentData, *, steps: int, restarts: int, norm: str,
@@ -244,7 +244,7 @@ def build_inner_max(cfg: ExperimentConfig, data: ExperimentData, *, steps: int, 
     args = {"bound": bound, "steps": steps, "restarts": restarts, "norm": norm, "step_size": step_size,
             "seed": seed}
     a = make("adversary", "pgd", **_adversary_args(cfg, data, args))
-    return a.to(device=cfg.device, dtype=DTYPES[cfg.dtype])
+    return a.to(device=cfg.device, dtype=resolve_dtype(cfg.dtype))
 
 
 def build_controller(cfg: ExperimentConfig, data: ExperimentData):

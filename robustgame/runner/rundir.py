@@ -25,7 +25,6 @@ from __future__ import annotations
 import errno
 import fcntl
 import json
-import math
 import os
 import socket
 import tempfile
@@ -36,6 +35,7 @@ from typing import Any, Iterator, Mapping
 
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, RunLockedError
+from robustgame.plain import json_round_trip
 from robustgame.results.report import RESULT_KEYS, config_as_json
 from robustgame.runner import checkpoint
 from robustgame.configuration.loader import dump_config, read_config_file, safe_load
@@ -57,11 +57,6 @@ def same_config(stored: Any, current: Any) -> bool:
 
 
 _MISSING = object()
-
-
-def _plain(data: Any) -> Any:
-    # through JSON, as results.json stores configurations, so 1 and 1.0 or tuples and lists agree
-    return json.loads(json.dumps(data))
 
 
 def _flat(data: Any, prefix: str = "") -> dict[str, Any]:
@@ -369,7 +364,7 @@ class RunDir:
         if isinstance(stored, str):
             stored = safe_load(stored)
         if stored is not None:
-            a, b = _flat(_plain(stored)), _flat(_plain(data))
+            a, b = _flat(json_round_trip(stored)), _flat(json_round_trip(data))
             changed = sorted(k for k in set(a) | set(b) if a.get(k, _MISSING) != b.get(k, _MISSING))
             if changed:
                 shown = "; ".join(f"{k}: {a.get(k, '(absent)')!r} -> {b.get(k, '(absent)')!r}" for k in changed[:8])

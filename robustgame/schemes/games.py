@@ -15,6 +15,7 @@ import torch
 from robustgame import keys
 from robustgame.errors import ConfigError
 from robustgame.options import check_ranges
+from robustgame.plain import json_safe
 from robustgame.registry import register
 from robustgame.schemes.base import SchemeBase
 from robustgame.schemes.game_training import (
@@ -33,10 +34,6 @@ if TYPE_CHECKING:
 __all__ = ["GameScheme", "AttackedCopies", "PaperGame", "InnerMax", "InnerMaxAdded"]
 
 log = __import__("logging").getLogger("robustgame.runner")
-
-
-def _plain(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in d.items()}
 
 
 class GameScheme(SchemeBase):
@@ -131,7 +128,7 @@ class PaperGame(AttackedCopies):
         except Exception as exc:  # a failed check must not lose a finished run's results
             log.exception("the equilibrium check failed")
             return {"error": f"{type(exc).__name__}: {exc}", "n_samples": k, **extra}
-        d = _plain(rep.to_dict() if hasattr(rep, "to_dict") else dict(rep))
+        d = json_safe(rep.to_dict() if hasattr(rep, "to_dict") else dict(rep))
         d.update({"n_samples": k, **extra})
         return d
 
@@ -221,7 +218,7 @@ class InnerMax(AttackedCopies):
         except Exception as exc:
             log.exception("the per-sample equilibrium check failed")
             return {"error": f"{type(exc).__name__}: {exc}", "n_samples": k}
-        d = _plain(rep.to_dict() if hasattr(rep, "to_dict") else dict(rep))
+        d = json_safe(rep.to_dict() if hasattr(rep, "to_dict") else dict(rep))
         d.update({"n_samples": k, "iterations": int(ctx.logs.get(f"{self.phase_name}_iterations", 0))})
         return d
 

@@ -20,7 +20,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from robustgame import keys
-from robustgame.costs import GameCost, control_cost
+from robustgame.costs import GameCost
 from robustgame.errors import InvalidInputError
 from robustgame.schemes.options import GameConfig, InnerMaxConfig, TrainConfig
 from robustgame.schemes.selection import Selection

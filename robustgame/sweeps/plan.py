@@ -18,6 +18,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import yaml
 
 from robustgame.atomic_io import atomic_write_text
+from robustgame.plain import json_round_trip
 from robustgame.errors import ConfigError, RobustGameError, RunLockedError
 from robustgame.configuration.loader import ExperimentConfig, apply_overrides, config_from_dict, read_config_file, safe_load
 from robustgame.runner.rundir import RunDir
@@ -190,8 +191,8 @@ class SweepPlan:
 
 
 def _plain(cfg: ExperimentConfig) -> dict[str, Any]:
-    # through JSON, as results.json stores it, so configurations compare equal after a round trip
-    return json.loads(json.dumps(cfg.to_dict()))
+    # as results.json stores it, so configurations compare equal after a round trip
+    return json_round_trip(cfg.to_dict())
 
 
 def _as_override(value: Any) -> str:

@@ -30,6 +30,7 @@ import numpy as np
 
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import TooFewSamplesWarning
+from robustgame.plain import json_safe as _json_safe
 from robustgame.results import stats
 from robustgame.results.report import robust_order, scheme_roles
 from robustgame.runner.rundir import RunDir
@@ -394,13 +395,3 @@ def write_summary(summary: dict[str, Any], out: str | Path) -> None:
     atomic_write_text(out / "summary.md", format_summary(summary))
 
 
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
