@@ -20,7 +20,11 @@ from robustgame.registry import register, spec
 if TYPE_CHECKING:
     from robustgame.context import RunView
 
-__all__ = ["ClosedLoop", "ClosedLoopOoD", "closed_loop_steps"]
+__all__ = ["ClosedLoop", "ClosedLoopOoD", "closed_loop_steps", "MAX_STEPS"]
+
+#: The most receding-horizon steps an episode may have: far beyond any horizon of ours, and short
+#: of the hours a mistyped one (100000) would run for.
+MAX_STEPS = 1000
 
 
 def closed_loop_steps(exp: Any) -> int:
@@ -39,6 +43,10 @@ class ClosedLoop(ConditionBase):
 
     @classmethod
     def check_config(cls, cfg: Any, name: str) -> None:
+        k = cfg.evaluation.closed_loop_steps
+        if k is not None and not 1 <= k <= MAX_STEPS:
+            raise ConfigError(f"evaluation.closed_loop_steps must be between 1 and {MAX_STEPS} (each step of every "
+                              f"episode is one MPC solve per test series; null: the horizon F), got {k}")
         if not hasattr(spec("dataset", cfg.dataset.name).factory, "long_split"):
             raise ConfigError(f"evaluation.conditions has {name!r}, but dataset {cfg.dataset.name!r} cannot continue "
                               f"its series for closed-loop episodes (it has no long_split method); remove the "

@@ -318,6 +318,15 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
     check_ranges("checkpoint", cfg.checkpoint, non_negative=("every_s",))
     if cfg.threads is not None and cfg.threads <= 0:
         raise ConfigError(f"threads must be a positive integer or null, got {cfg.threads}")
+    if not 0 <= cfg.seed < MAX_SEED:
+        raise ConfigError(f"seed must be an integer in [0, 2**32), got {cfg.seed}: larger seeds would wrap around and "
+                          f"start the models as a smaller seed does")
+    if cfg.checkpoint.every_s <= 0:
+        raise ConfigError(f"checkpoint.every_s must be positive (seconds between checkpoints inside a phase; they "
+                          f"are also written at every phase's end and on Ctrl-C), got {cfg.checkpoint.every_s}")
+    _check_file_name("name", cfg.name)
+    if "name" in cfg.logger:
+        _check_file_name("logger.name", cfg.logger.get("name"))
     for section in COMPONENT_SECTIONS:
         comp = getattr(cfg, section)
         if comp is None:
@@ -329,6 +338,18 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
                 f"{'is' if len(set_derived) == 1 else 'are'} set by the runner (from the dataset, the models or the "
                 f"top-level dtype); remove {'it' if len(set_derived) == 1 else 'them'} from the configuration"
             )
+
+
+#: Seeds are in [0, MAX_SEED): the generators the run seeds take 32-bit (NumPy) to 64-bit seeds.
+MAX_SEED = 2**32
+
+
+def _check_file_name(key: str, value: Any) -> None:
+    """A name that becomes part of a file or folder name: no separators, no ``..``, not hidden."""
+    if not isinstance(value, str) or not value.strip() or value in (".", "..") or value.startswith(".") \
+            or any(sep in value for sep in ("/", "\\", "\0")):
+        raise ConfigError(f"{key} must be a plain name (it becomes part of a file name in the run folder): no '/', "
+                          f"'\\' or '..', not empty or hidden; got {value!r}")
 
 
 #: The component sections every run reads.

@@ -2,7 +2,8 @@
 
 Configuration files may come from someone else: they are parsed with a ``yaml.SafeLoader``
 (nothing is executed), aliases and anchors are refused (an "alias bomb" of a few KB would
-otherwise expand to gigabytes), and ``1e-3`` reads as a number, as YAML 1.2 says.
+otherwise expand to gigabytes), a key given twice in one mapping is an error naming both lines
+(PyYAML would keep the last), and ``1e-3`` reads as a number, as YAML 1.2 says.
 """
 
 from __future__ import annotations
@@ -47,9 +48,30 @@ def _refuse_aliases(self, parent, index):
 _Loader.compose_node = _refuse_aliases
 
 
+def _mapping_without_duplicates(self, node, deep=False):
+    # PyYAML keeps the last of two equal keys without a word: a second `game:` section would
+    # silently reset every other game key to its default. A configuration never means that.
+    seen: dict[Any, Any] = {}
+    for key_node, _ in node.value:
+        key = self.construct_object(key_node, deep=True)
+        try:
+            first = seen.get(key)
+        except TypeError:  # an unhashable key: PyYAML's own error follows
+            break
+        if first is not None:
+            raise ConfigError(f"the key {key!r} appears twice in one mapping (line {first.line + 1} and line "
+                              f"{key_node.start_mark.line + 1}); keep one of them (the second would silently "
+                              f"replace the first)")
+        seen[key] = key_node.start_mark
+    return yaml.SafeLoader.construct_mapping(self, node, deep=deep)
+
+
+_Loader.construct_mapping = _mapping_without_duplicates
+
+
 def safe_load(text: str) -> Any:
     """Parse YAML without executing anything (safe loader), with YAML 1.2 floats; aliases
-    (``*name``) are refused with a :class:`ConfigError`."""
+    (``*name``) and a key given twice in one mapping are refused with a :class:`ConfigError`."""
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
 
 
@@ -83,6 +105,8 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
         data = safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+    except ConfigError as exc:  # an alias or a key given twice: say which file
+        raise ConfigError(f"{p}: {exc}") from None
     if data is None:
         raise ConfigError(f"{p} is empty")
     if not isinstance(data, Mapping):

@@ -240,6 +240,15 @@ def run_experiment(
     with rd.claim():
         changes: list[str] = []
         state: dict[str, Any] | None = None
+        rd.remove_temporaries()  # an interrupted atomic write's leftovers: nobody else holds the folder
+        if resume and rd.started_before_checkpoint():
+            # killed before its first checkpoint: nothing to continue, so start again from scratch
+            # with the configuration given, or the one it saved (config.yaml comes before any phase)
+            if config is None and rd.config_path.is_file():
+                config = config_from_dict(rd.read_config())
+            if config is None:
+                rd.check_resume()  # the named error: nothing to continue, start it again
+            resume = False
         if resume:
             data, state = rd.check_resume()  # refuses a config.yaml edited since the checkpoint
             saved = config_from_dict(data)
@@ -258,6 +267,7 @@ def run_experiment(
             if config is None:
                 raise ConfigError("a configuration is needed to start a run (only --resume can do without one)")
             rd.check_new(force=force)
+            rd.mark_started()
         check_data_refs(config)
         preflight(config)  # every component built on stand-in data: a bad argument fails in well under a second
         with contextlib.nullcontext() if progress else no_progress():  # the datasets' bars too

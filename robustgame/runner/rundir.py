@@ -79,6 +79,9 @@ class RunDir:
     CHECKPOINT = "checkpoints/latest.pt"
     MODELS = "models"
     LOCK = "run.lock"
+    #: written first when a new run starts: a folder with it but no checkpoint is a run of ours
+    #: stopped before its first checkpoint (killed, or a failed start), which a new run reclaims
+    STARTED = ".robustgame-run"
     ERROR = "error.txt"  # what a failed sweep run leaves
     FIGURES = ("costs.png", "trajectories.png", "training.png")
     #: every name the runner writes; a folder holding one of them that is not a run of ours
@@ -189,10 +192,33 @@ class RunDir:
         return "resumable" if self.resumable(config) else "new"
 
     def _foreign(self) -> list[str]:
-        """Entries of the folder other than our lock file."""
+        """Entries of the folder other than our lock file and start marker."""
         if not self.path.is_dir():
             return []
-        return sorted(p.name for p in self.path.iterdir() if p.name != self.LOCK)
+        return sorted(p.name for p in self.path.iterdir() if p.name not in (self.LOCK, self.STARTED))
+
+    def started_before_checkpoint(self) -> bool:
+        """A run of ours started here and stopped before its first checkpoint: the start
+        marker, but no checkpoint and no ``results.json``."""
+        return ((self.path / self.STARTED).is_file() and not self.checkpoint_path.is_file()
+                and not self.results_path.is_file())
+
+    def mark_started(self) -> None:
+        """Record that a new run owns this folder (before it writes anything else)."""
+        atomic_write_text(self.path / self.STARTED, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                                                "time": time.time()}) + "\n")
+
+    def remove_temporaries(self) -> list[Path]:
+        """Remove what an interrupted atomic write left (``.<name>.*.tmp*`` beside the file it was
+        to replace) in the folder and ``checkpoints/``; call it only while holding the folder."""
+        removed = []
+        for folder in (self.path, self.path / "checkpoints", self.path / self.MODELS):
+            if folder.is_dir():
+                for f in folder.iterdir():
+                    if f.is_file() and f.name.startswith(".") and ".tmp" in f.name and f.name != self.STARTED:
+                        f.unlink(missing_ok=True)
+                        removed.append(f)
+        return removed
 
     def check_new(self, force: bool = False) -> None:
         """Refuse to start a run here: the folder holds a run (resume it instead), is not a
@@ -208,6 +234,8 @@ class RunDir:
         if self.holds_run():
             raise RunFolderError(f"{self.path} already holds a run; pass --resume to continue it, or choose another "
                                  f"--out")
+        if self.started_before_checkpoint():  # ours, stopped before anything worth keeping: reclaim it
+            return
         entries = self._foreign()
         if not entries:
             return
@@ -356,6 +384,10 @@ class RunDir:
             ConfigError, CorruptFileError: either file is unreadable.
         """
         if not (self.checkpoint_path.is_file() and self.config_path.is_file()):
+            if self.started_before_checkpoint():
+                raise RunFolderError(f"cannot resume: the run in {self.path} stopped before its first checkpoint, so "
+                                     f"there is nothing to continue; start it again (robustgame run CONFIG --out "
+                                     f"{self.path}), which reuses the folder")
             raise RunFolderError(f"cannot resume: {self.path} has no {self.CHECKPOINT} and {self.CONFIG}; start the "
                                  f"run without --resume")
         data = self.read_config()

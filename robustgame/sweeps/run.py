@@ -217,6 +217,11 @@ def run_sweeps(
     say = echo or (lambda _msg: None)
     if cpus_per_task <= 0:
         raise ConfigError(f"cpus_per_task must be positive, got {cpus_per_task}")
+    if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1):
+        raise ConfigError(f"num_cpus (the CPUs Ray may use) must be a positive integer, got {num_cpus!r}")
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0.0 < alpha < 1.0:
+        raise ConfigError(f"alpha (the significance level of the per-seed tests) must be in (0, 1), e.g. 0.05; got "
+                          f"{alpha!r}")
     if max_concurrent is not None and max_concurrent < 1:
         raise ConfigError(f"max_concurrent must be at least 1, got {max_concurrent}")
     if not plans:

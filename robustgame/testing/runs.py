@@ -31,7 +31,7 @@ TINY_RUN: tuple[str, ...] = (
     "game.iterations=3", "pgd.iterations=3", "pgd.steps=2", "attack.steps=3", "attack.restarts=1",
     "selection.data={split: extra, dataset: {seed: 99, n_extra: 12}}", "selection.every=2", "selection.attack_steps=2",
     "oracle.data={split: ood, dataset: {seed: 77, n_ood: 32}}", "equilibrium.n_samples=8",
-    "evaluation.closed_loop_steps=3", "checkpoint.every_s=0.0",
+    "evaluation.closed_loop_steps=3",
 )
 
 

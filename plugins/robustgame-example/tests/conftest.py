@@ -14,7 +14,7 @@ CONFIG = PLUGIN / "configs" / "trades_dropout.yaml"
 SMALL = ["dataset.n_train=48", "dataset.n_test=24", "dataset.n_ood=24", "dataset.n_extra=48",
          "selection.data={split: extra, dataset: {seed: 1000, n_extra: 24}}", "selection.every=4",
          "pretrain.epochs=5", "finetune.epochs=2", "pgd.iterations=8", "trades.iterations=8",
-         "trades.diagnostic_steps=5", "attack.steps=5", "equilibrium.n_samples=16", "checkpoint.every_s=0.0"]
+         "trades.diagnostic_steps=5", "attack.steps=5", "equilibrium.n_samples=16"]
 
 
 @pytest.fixture
