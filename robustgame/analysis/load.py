@@ -84,16 +84,25 @@ class Run:
         """The trained forecaster of ``scheme`` (``"pretrained"`` too), in eval mode."""
         models = self._models()
         if scheme not in models:
-            trained = sorted(k for k in models if k != "adversary")
+            trained = sorted(models)
             raise UnknownComponentError(f"run {self.path} has no forecaster {scheme!r}; it has {trained}")
         return self.experiment.forecaster(models[scheme], eval_mode=True)
 
-    def adversary(self) -> torch.nn.Module:
-        """The final network adversary of the ``robust`` game, in eval mode."""
-        models = self._models()
-        if "adversary" not in models:
-            raise UnknownComponentError(f"run {self.path} trained no network adversary (schemes: {self.config.schemes.run})")
-        return self.experiment.adversary(models["adversary"], eval_mode=True)
+    def adversary(self, scheme: str | None = None) -> torch.nn.Module:
+        """The final network adversary a game scheme left for others (the paper game's θa*, which
+        the ``adversarial`` condition applies), in eval mode. ``scheme`` defaults to the first
+        scheme of ``schemes.run`` that left one."""
+        left = self._state.get("left")
+        if not isinstance(left, dict):
+            raise CorruptFileError(f"corrupt checkpoint: {self.rundir.checkpoint_path}: it holds no 'left'")
+        have = [s for s in self.config.schemes.run if isinstance(left.get(s), dict) and "adversary" in left[s]]
+        if scheme is None and have:
+            scheme = have[0]
+        if scheme is None or scheme not in have:
+            which = "" if scheme is None else f" from {scheme!r}"
+            raise UnknownComponentError(f"run {self.path} trained no network adversary{which} (schemes: "
+                                        f"{self.config.schemes.run}; schemes that left one: {have})")
+        return self.experiment.adversary(left[scheme]["adversary"], eval_mode=True)
 
     def histories(self, condition: str, scheme: str) -> torch.Tensor:
         """The perturbed test histories ``[N, H, p]`` that ``scheme`` was scored on under an

@@ -71,7 +71,7 @@ def test_top_level_data_that_is_not_a_mapping_is_a_config_error():
 
 @pytest.mark.parametrize("override", [
     "game.lambda_f=.nan", "game.lambda_a=.inf", "pretrain.lr=.nan", "finetune.weight_decay=-.inf",
-    "schemes.noise_std=.nan", "checkpoint.every_s=.nan", "game.tol=.nan", "checkpoint.every_s=1e400",
+    "random.noise_std=.nan", "checkpoint.every_s=.nan", "game.tol=.nan", "checkpoint.every_s=1e400",
 ])
 def test_non_finite_numbers_are_refused_wherever_a_number_must_be_finite(override):
     key = override.split("=")[0]

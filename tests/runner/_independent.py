@@ -56,7 +56,7 @@ class _CheckpointRun:
 
     def adversary(self) -> torch.nn.Module:
         a = self._build_a(self._cfg, self._data)
-        a.load_state_dict(self._state["models"]["adversary"])
+        a.load_state_dict(self._state["left"]["robust"]["adversary"])
         return a.eval()
 
 

@@ -16,7 +16,7 @@ TINY = [
     "pretrain.epochs=3", "pretrain.batch_size=16", "finetune.epochs=2", "finetune.batch_size=16",
     "game.iterations=4", "equilibrium.n_samples=24", "evaluation.n_trajectories=2",
     "pgd.iterations=4", "attack.steps=10", "attack.restarts=1", "selection.data=null",
-    "schemes.oracle={split: ood, dataset: {seed: 77, n_ood: 96}}",
+    "oracle.data={split: ood, dataset: {seed: 77, n_ood: 96}}",
 ]
 
 

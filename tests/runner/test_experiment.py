@@ -14,8 +14,9 @@ from robustgame.cli import main
 from robustgame.errors import ConfigError, RunFolderError
 from robustgame.runner import OUTPUT_FILES, RunInterrupted, run_experiment
 from robustgame.runner.build import Experiment
-from robustgame.runner.schemes import added_rows, scheme_training_set
-from robustgame.schemes.trainers import ADV_MASK
+from robustgame.runner.schemes import build_scheme
+from robustgame.schemes.rows import added_rows
+from robustgame.keys import ADV_MASK
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 SCHEMES = {"original", "data_added", "random", "robust", "robust_pgd", "oracle"}  # configs/arima_quick.yaml's
@@ -43,7 +44,7 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == results
     assert set(on_disk) == {"config", "schemes", "roles", "improvement_pct", "wilcoxon_p", "comparisons", "headroom",
-                            "equilibrium", "equilibrium_pgd", "selection", "environment", "timing_s"}
+                            "diagnostics", "labels", "selection", "environment", "timing_s"}
     assert on_disk["roles"] == {"original": "baseline", "data_added": "baseline", "random": "baseline",
                                 "robust": "robust", "robust_pgd": "robust", "oracle": "reference"}
     assert on_disk["comparisons"]["robust"]["original"]["ood"]["wilcoxon_p"] == on_disk["wilcoxon_p"]["original"]["ood"]
@@ -63,7 +64,13 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
         for b, row in on_disk[table].items():
             assert set(row) == CONDITIONS and all(_finite(v) for v in row.values())
     assert all(0.0 < p <= 1.0 for row in on_disk["wilcoxon_p"].values() for p in row.values())
-    assert isinstance(on_disk["equilibrium"], dict) and on_disk["equilibrium"]
+    # each game scheme reports its own equilibrium check; the fine-tuned ones have none
+    assert set(on_disk["diagnostics"]) == {"robust", "robust_pgd"}
+    assert all(isinstance(d, dict) and d for d in on_disk["diagnostics"].values())
+    assert set(on_disk["labels"]) == {"schemes", "conditions"}
+    assert set(on_disk["labels"]["schemes"]) == SCHEMES and set(on_disk["labels"]["conditions"]) == CONDITIONS
+    assert on_disk["labels"]["schemes"]["robust"] == "Robust"
+    assert on_disk["labels"]["conditions"]["adversarial"] == "Synthetic Adversarial"
     assert all(_finite(v) and v >= 0 for v in on_disk["timing_s"].values())
     assert on_disk["config"] == tiny().to_dict()
     table = (out / "table.md").read_text()
@@ -166,11 +173,11 @@ def test_a_moving_average_resumes_from_its_checkpoint_exactly(tmp_path, tiny):
 def _trained_boxes(monkeypatch) -> list[float]:
     """Record, for every outer step of robust_pgd, the largest |δ|/σ_H of the perturbed histories."""
     from robustgame import keys
-    from robustgame.schemes import game_training as game
+    from robustgame.schemes import trainers
 
     seen: list[float] = []
 
-    class Recording(game.InnerMaxTrainer):
+    class Recording(trainers.InnerMaxTrainer):
         def __init__(self, game_cost, *args, **kwargs):
             super().__init__(game_cost, *args, **kwargs)
             adv = game_cost.adversary
@@ -182,7 +189,7 @@ def _trained_boxes(monkeypatch) -> list[float]:
                 return history_adv
             adv.maximize = recorded
 
-    monkeypatch.setattr(game, "InnerMaxTrainer", Recording)
+    monkeypatch.setattr(trainers, "InnerMaxTrainer", Recording)
     return seen
 
 
@@ -232,7 +239,7 @@ def test_scheme_training_sets_have_the_same_number_of_added_examples(tiny):
     exp = Experiment.build(cfg, ("train", "extra"))
     data = exp.data
     n = data.splits["train"].batch_size[0]
-    sets = {s: scheme_training_set(s, exp) for s in SCHEMES - {"oracle"} | {"robust_pgd_added"}}
+    sets = {s: build_scheme(cfg, s).training_set(exp) for s in SCHEMES - {"oracle"} | {"robust_pgd_added"}}
     assert sets["original"].batch_size[0] == n
     assert {sets[s].batch_size[0] for s in ("data_added", "random", "robust")} == {2 * n}
     for s in ("data_added", "random", "robust"):  # the originals come first, unchanged

@@ -61,7 +61,7 @@ def rc(tmp_path_factory, tiny) -> Recompute:
     rg.register("dataset", NAME)(MultiChannel)
     try:
         cfg = tiny(f"dataset={{name: {NAME}, n_train: 48, n_test: 24, n_ood: 24, n_extra: 48}}",
-                   "schemes.run=[original, random, robust]", "schemes.noise_channels=adversary",
+                   "schemes.run=[original, random, robust]", "random.noise_channels=adversary",
                    "evaluation.conditions=[original, ood, adversarial]", "equilibrium.enabled=false",
                    "game.iterations=6", "evaluation.extra={}")
         out = tmp_path_factory.mktemp("multichannel") / "run"

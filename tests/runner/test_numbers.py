@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from robustgame.configuration import loader as runner_config
+from robustgame.registry import REGISTRY
 from robustgame.runner import run_experiment
 
 from _independent import Recompute, perturb, tolerance
@@ -26,6 +26,11 @@ LEFT_OUT: dict[str, str] = {}
 #: and the attack, and a named extra test set (a noisier OoD draw)
 OPTIONAL = ("pgd.iterations=4", "attack.steps=10", "attack.restarts=1",
             "evaluation.extra={noisier: {split: ood, dataset: {sigma_ood: 0.1, seed: 123}}}")
+
+
+def _built_in(kind: str) -> list[str]:
+    """The library's own registered schemes or conditions (not those a test or plugin added)."""
+    return [n for n in REGISTRY.available(kind) if REGISTRY.spec(kind, n).source.startswith("robustgame.")]
 
 
 def _everything(tiny):
@@ -47,8 +52,8 @@ def _everything(tiny):
     def make():
         return tiny(*(f"{k}=[{', '.join(v)}]" for k, v in run.items()), "equilibrium.enabled=false", *shrink)
 
-    for key, known in (("schemes.run", runner_config.SCHEMES), ("evaluation.conditions", runner_config.CONDITIONS)):
-        for name in known:
+    for key, kind in (("schemes.run", "scheme"), ("evaluation.conditions", "condition")):
+        for name in _built_in(kind):
             if name in run[key]:
                 continue
             run[key].append(name)
@@ -170,7 +175,7 @@ def test_the_attack_condition_is_an_attack(rc):
     """``attack``: a fresh attack on each scheme's frozen forecaster, on the original test set."""
     schemes = rc.results["schemes"]
     if "attack" not in next(iter(schemes.values())):
-        pytest.skip("the runner has no 'attack' condition yet (runner.config.CONDITIONS)")
+        pytest.skip("the runner has no 'attack' condition yet (robustgame.conditions)")
     for scheme in schemes:
         att, clean = _reported(rc, scheme, "attack"), _reported(rc, scheme, "original")
         assert (att >= clean - tolerance(clean)).all(), f"the attack lowered {scheme}'s cost on some rows"

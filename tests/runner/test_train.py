@@ -66,7 +66,7 @@ def test_inner_max_trainer_cosine_schedule_is_the_closed_form_at_every_step() ->
     schedule's last steps would not (its lr stays 1e-2 where the cosine's is near 0)."""
     import math
 
-    from robustgame.configuration.schema import InnerMaxConfig
+    from robustgame.schemes.options import InnerMaxConfig
     from robustgame.schemes.trainers import InnerMaxTrainer
 
     g = torch.Generator().manual_seed(1)
@@ -112,7 +112,7 @@ def test_inner_max_trainer_ema_keeps_the_closed_form_average_and_resumes_exactly
     the iterates θ_t, computed here by hand from a run without averaging (averaging does not feed
     back, so the iterates are the same). Model selection keeps the average too, and a trainer
     restored from a mid-run checkpoint ends with the same average bit for bit."""
-    from robustgame.configuration.schema import InnerMaxConfig
+    from robustgame.schemes.options import InnerMaxConfig
     from robustgame.schemes.selection import Selection
     from robustgame.schemes.trainers import InnerMaxTrainer
 
