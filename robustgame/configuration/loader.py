@@ -208,13 +208,16 @@ def owned_sections() -> dict[str, tuple[type, list[tuple[str, str]]]]:
     Raises:
         ConfigError: two classes claim one section with different options.
     """
+    from robustgame.conditions.base import ConditionBase
+    from robustgame.schemes.base import SchemeBase
+
     fixed = _fixed_sections()
     out: dict[str, tuple[type, list[tuple[str, str]]]] = {}
-    for kind in ("scheme", "condition"):
+    for kind, base in (("scheme", SchemeBase), ("condition", ConditionBase)):
         for name in REGISTRY.available(kind):
             cls = REGISTRY.spec(kind, name).factory
-            if not isinstance(cls, type):
-                continue  # refused when a run names it
+            if not (isinstance(cls, type) and issubclass(cls, base)):
+                continue  # refused when a run names it (_check_names), no matter to the others
             section, opts = section_of(cls, name), options_class_of(cls)
             if section in fixed:  # a class may read a driver section as its own (the paper game: `game`)
                 if opts is not fixed[section] and dataclasses.fields(opts):

@@ -45,7 +45,8 @@ def test_every_scheme_gets_its_own_colour_and_unknown_names_still_plot(tmp_path)
     rgb = [mcolors.to_rgb(styles[n][1]) for n in names]
     assert len(set(rgb)) == len(names)
     assert styles["robust_pgd"][0] == "Robust (PGD)" and styles["oracle"][0] == "Oracle"
-    assert plots.CONDITION_LABELS["attack"] == "Fresh attack" and plots.CONDITION_LABELS["closed_loop"] == "Closed loop"
+    assert plots.condition_label("attack") == "Fresh attack" and plots.condition_label("closed_loop") == "Closed loop"
+    assert plots.condition_label("some_new_condition") == "some_new_condition"  # an extra set's own name
     rng = np.random.default_rng(2)
     schemes = _schemes(names, ["original", "some_new_condition"], lambda i: rng.normal(5, 1, 50))
     for kind in ("box", "violin", "bar"):

@@ -78,8 +78,11 @@ def test_a_plugin_scheme_is_trained_evaluated_and_compared_like_a_built_in_one(f
 
 
 def test_scheme_options_reach_the_scheme(registered, tmp_path, tiny):
-    cfg = tiny(f"schemes.run=[original, {NAME}]", f"schemes.options={{{NAME}: {{scale: 0.0}}}}",
+    # a plugin's options are a top-level section named after it: its __init__'s keyword arguments
+    cfg = tiny(f"schemes.run=[original, {NAME}]", f"{NAME}={{scale: 0.0}}",
                "evaluation.conditions=[original]", "evaluation.extra={}", "equilibrium.enabled=false")
+    assert (cfg.section(NAME).source, cfg.section(NAME).scale) == ("original", 0.0)
+    assert cfg.to_dict()[NAME] == {"source": "original", "scale": 0.0}  # saved with the run's config.yaml
     res = run_experiment(cfg, tmp_path / "run", progress=False)
     # every weight zero: the scheme's forecaster is not Original's, and neither are its costs
     assert res["schemes"][NAME]["original"]["per_sample"] != res["schemes"]["original"]["original"]["per_sample"]
@@ -91,12 +94,25 @@ def test_scheme_options_reach_the_scheme(registered, tmp_path, tiny):
 def test_scheme_configuration_errors_name_the_problem(registered, tiny):
     with pytest.raises(ConfigError, match=r"unknown scheme 'orignal' \(did you mean 'original'\?\)"):
         tiny("schemes.run=[orignal]")
-    with pytest.raises(ConfigError, match=rf"schemes.options.*{NAME}.*not in schemes.run"):
-        tiny("schemes.run=[original]", f"schemes.options={{{NAME}: {{scale: 2.0}}}}")
-    with pytest.raises(ConfigError, match=r"schemes.options.test_copy_of.*scal"):
-        tiny(f"schemes.run=[original, {NAME}]", f"schemes.options={{{NAME}: {{scal: 2.0}}}}")
-    with pytest.raises(ConfigError, match=r"'epochs' in schemes.options.original. Accepted: \(none\)"):  # the built-in ones take none
-        tiny("schemes.run=[original]", "evaluation.conditions=[original]", "schemes.options={original: {epochs: 3}}")
+    base = ("evaluation.conditions=[original]", "evaluation.extra={}")
+    # the old place of a scheme's options is a named error that says where they are now
+    with pytest.raises(ConfigError, match=r"schemes.options has moved: it is now a top-level section named after "
+                                          r"the scheme"):
+        tiny(f"schemes.run=[original, {NAME}]", f"schemes.options={{{NAME}: {{scale: 2.0}}}}", *base)
+    with pytest.raises(ConfigError, match=r"'scal' \(did you mean 'scale'\?\) in section 'test_copy_of'. "
+                                          r"Accepted: source, scale"):
+        tiny(f"schemes.run=[original, {NAME}]", f"{NAME}={{scal: 2.0}}", *base)
+    # a scheme's section is checked even where the run does not train the scheme
+    with pytest.raises(ConfigError, match=r"'scal' \(did you mean 'scale'\?\) in section 'test_copy_of'"):
+        tiny("schemes.run=[original]", f"{NAME}={{scal: 2.0}}", *base)
+    with pytest.raises(ConfigError, match=r"section 'test_copy_of' must be a mapping of its options, got 3"):
+        tiny(f"schemes.run=[original, {NAME}]", f"{NAME}=3", *base)
+    with pytest.raises(ConfigError, match=r"test_copy_of.scale must be a number, got 'zero'"):  # types from __init__
+        tiny(f"schemes.run=[original, {NAME}]", f"{NAME}.scale=zero", *base)
+    with pytest.raises(ConfigError, match=r"'test_copy_o' \(did you mean 'test_copy_of'\?\) in the configuration"):
+        tiny(f"schemes.run=[original, {NAME}]", "test_copy_o={scale: 2.0}", *base)
+    with pytest.raises(ConfigError, match=r"'epochs' in section 'original'. Accepted: \(none\)"):  # Original takes none
+        tiny("schemes.run=[original]", "original={epochs: 3}", *base)
 
 
 class EarlyCopy(CopyOf):
@@ -129,14 +145,14 @@ def test_a_scheme_must_run_after_the_schemes_it_reads(registered, tmp_path, tiny
         with pytest.raises(ConfigError, match=r"'test_early_copy' \(stage 0\) reads the model of 'original', which "
                                               r"runs after it; give EarlyCopy a later stage"):
             phases_for(cfg)
-        cfg = tiny(f"schemes.run=[original, {NAME}]", f"schemes.options={{{NAME}: {{source: random}}}}",
+        cfg = tiny(f"schemes.run=[original, {NAME}]", f"{NAME}={{source: random}}",
                    "evaluation.conditions=[original]", "evaluation.extra={}")
         with pytest.raises(ConfigError, match=rf"'{NAME}' reads the model of 'random', which is not in schemes.run"):
             phases_for(cfg)
         # listed first, a stage-1 scheme still runs after the stage-0 one it reads
         names = [p.name for p in phases_for(tiny(f"schemes.run=[{NAME}, original]", "evaluation.conditions=[original]",
                                                  "evaluation.extra={}"))]
-        assert names == ["pretrain", "finetune_original", NAME, "evaluate", "equilibrium"]
+        assert names == ["pretrain", "finetune_original", NAME, "evaluate", "diagnostics"]
 
 
 class NotAScheme:
@@ -155,12 +171,16 @@ def test_schemes_that_cannot_run_are_named_errors_before_anything_runs(tiny):
     def factory(**kwargs):
         return NotAScheme()
 
-    with _registered([("scheme", "test_factory", factory), ("scheme", "test_bad_role", BadRole),
+    with _registered([("scheme", "test_factory", factory), ("scheme", "test_not_a_scheme", NotAScheme),
+                      ("scheme", "test_bad_role", BadRole),
                       ("scheme", "pretrained", CopyOf), ("scheme", "test_same_phase", SamePhase)]):
         base = ["evaluation.conditions=[original]", "evaluation.extra={}"]
-        with pytest.raises(ConfigError, match=r"'test_factory' is registered as .*not a subclass of "
-                                              r"robustgame.schemes.SchemeBase"):
+        with pytest.raises(ConfigError, match=r"'test_factory' is registered as .*, not a class; register the "
+                                              r"scheme class"):
             tiny("schemes.run=[original, test_factory]", *base)
+        with pytest.raises(ConfigError, match=r"'test_not_a_scheme' is registered as .*NotAScheme.*which is not a "
+                                              r"subclass of robustgame.schemes.SchemeBase"):
+            tiny("schemes.run=[original, test_not_a_scheme]", *base)
         with pytest.raises(ConfigError, match=r"'test_bad_role' has role 'robst'; a scheme's role is one of "
                                               r"\('baseline', 'robust', 'reference'\)"):
             tiny("schemes.run=[original, test_bad_role]", *base)
@@ -178,24 +198,38 @@ class SecondRobust(CopyOf):
     label = "Second"
 
 
-def test_the_headline_comparison_is_the_built_in_robust_scheme_whatever_the_order(tmp_path, tiny):
+def test_the_headline_comparison_is_the_first_robust_scheme_of_the_run(tmp_path, tiny):
+    """No scheme is special to the driver: the headline (``improvement_pct``) is the first robust
+    scheme in ``schemes.run`` order, a plugin one as much as a built-in one."""
     from robustgame.results.report import build_results, format_table
 
     rng = np.random.default_rng(0)
     per = {s: rng.random(12).tolist() for s in ("original", "test_second", "robust_pgd", "robust")}
-    schemes = {s: {"original": {"mean": float(np.mean(v)), "ci95": [0.0, 1.0], "per_sample": v}} for s, v in per.items()}
     roles = {"original": "baseline", "test_second": "robust", "robust_pgd": "robust", "robust": "robust"}
+
+    def improvement(robust: str) -> float:
+        r, orig = np.array(per[robust]), np.array(per["original"])
+        return 100 * (orig.mean() - r.mean()) / orig.mean()
+
     with _registered([("scheme", "test_second", SecondRobust)]):
-        res = build_results({"name": "t"}, schemes, {}, {}, "two-sided", roles)
-    assert list(res["comparisons"]) == ["robust", "robust_pgd", "test_second"]
-    robust, orig = np.array(per["robust"]), np.array(per["original"])
-    assert res["improvement_pct"]["original"]["original"] == pytest.approx(100 * (orig.mean() - robust.mean()) / orig.mean())
-    # a results.json from before roles existed: the built-in schemes' roles, the others compared with nothing
-    old = {k: v for k, v in res.items() if k != "roles"}
-    old["schemes"] = {s: v for s, v in schemes.items() if s != "test_second"}
-    old["comparisons"] = {r: c for r, c in res["comparisons"].items() if r != "test_second"}
-    table = format_table(old)
-    assert "| **Robust** |" in table and "| **Robust (PGD)** |" in table and "| Original |" in table
+        for order in (["original", "test_second", "robust_pgd", "robust"], ["robust", "original", "robust_pgd",
+                                                                            "test_second"]):
+            schemes = {s: {"original": {"mean": float(np.mean(per[s])), "ci95": [0.0, 1.0], "per_sample": per[s]}}
+                       for s in order}
+            res = build_results({"name": "t"}, schemes, {}, {}, "two-sided", roles)
+            robust = [s for s in order if roles[s] == "robust"]
+            assert list(res["comparisons"]) == robust
+            assert res["improvement_pct"]["original"]["original"] == pytest.approx(improvement(robust[0]))
+            for r in robust:
+                assert res["comparisons"][r]["original"]["original"]["improvement_pct"] == pytest.approx(improvement(r))
+            table = format_table(res)
+            assert "| **Second** |" in table and "| **Robust** |" in table and "| **Robust (PGD)** |" in table
+            assert "| Original |" in table
+    # a results.json whose roles do not name a scheme: that scheme is a reference, compared with nothing
+    res = build_results({"name": "t"}, schemes, {}, {}, "two-sided", {"original": "baseline", "robust": "robust"})
+    assert list(res["comparisons"]) == ["robust"]
+    table = format_table(res)
+    assert "| **Robust** |" in table and "| Robust (PGD) |" in table and "| Original |" in table
 
 
 def test_a_plugin_inner_max_scheme_guards_its_resumable_settings(tmp_path, tiny):
