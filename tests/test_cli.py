@@ -123,6 +123,16 @@ def test_config_prints_values_and_defaults():
     assert rows["game.iterations=7"] == f"default {GameConfig().iterations}"
     assert rows["dataset.history_len=25"] == "default"  # not in the file: the signature's default
     assert rows["forecaster.history_len"].startswith("set by the runner")
+    # the owned sections (a scheme's or condition's options) are top-level keys too, with their defaults
+    from robustgame.conditions.attacked import AttackConfig
+    from robustgame.schemes.options import InnerMaxConfig
+
+    assert rows[f"pgd.iterations={file_data['pgd']['iterations']}"] == f"default {InnerMaxConfig().iterations}"
+    steps = file_data["attack"]["steps"]
+    assert rows[f"attack.steps={steps}"] == ("default" if steps == AttackConfig().steps
+                                             else f"default {AttackConfig().steps}")
+    assert f"random.noise_std={file_data['random']['noise_std']!r}" in rows
+    assert not any(k.startswith("sections") for k in rows)
     # every line is an override that reads back to the same configuration
     cfg = load_config(cli.resolve_config("arima_quick"), ["game.iterations=7"])
     overrides = [k + "=" + v for k, v, note in config_rows(cfg) if v and not note.startswith("set by")

@@ -94,6 +94,21 @@ def _component_rows(section: str, kind: str, comp) -> Iterator[tuple[str, str, s
             yield f"{section}.{name}", _fmt(v), "(passed through **kwargs)"
 
 
+def _field_default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return _NO_DEFAULT
+
+
+def _section_rows(section: str, opts: Any) -> Iterator[tuple[str, str, str]]:
+    """The rows of an owned section (a scheme's or condition's options dataclass)."""
+    for g in dataclasses.fields(opts):
+        val = getattr(opts, g.name)
+        yield f"{section}.{g.name}", _fmt(val), _note(val, _field_default(g))
+
+
 def config_rows(cfg) -> list[tuple[str, str, str]]:
     """``(key, value, note)`` for every key of an :class:`ExperimentConfig`, in file order."""
     from robustgame.configuration.loader import COMPONENT_SECTIONS, Component
@@ -101,6 +116,10 @@ def config_rows(cfg) -> list[tuple[str, str, str]]:
     rows: list[tuple[str, str, str]] = []
     for f in dataclasses.fields(cfg):
         v = getattr(cfg, f.name)
+        if f.name == "sections":  # the owned sections sit at the top level, as in a file
+            for section, opts in v.items():
+                rows.extend(_section_rows(section, opts))
+            continue
         if f.name in COMPONENT_SECTIONS:
             if isinstance(v, Component):
                 rows.extend(_component_rows(f.name, COMPONENT_SECTIONS[f.name], v))
