@@ -14,7 +14,7 @@ from typing import Sequence
 
 from robustgame.errors import ConfigError, UnknownComponentError
 
-__all__ = ["gains_of_runs", "format_gains"]
+__all__ = ["gains_of_runs", "format_gains", "default_split"]
 
 STATS = ("total", "recent", "l1", "l2")
 
@@ -33,11 +33,22 @@ def _split(run, split: str):
     return run.experiment.data_ref(DataRef(split=split), "--split")
 
 
-def gains_of_runs(paths: Sequence[str | Path], split: str = "ood", schemes: Sequence[str] | None = None, *,
+def default_split(run) -> str:
+    """The split :func:`gains_of_runs` reads unless told: the first shifted split a condition
+    of the run reads (``ood`` in the shipped configurations), else the original test split."""
+    from robustgame.conditions.base import ORIGINAL_SPLIT, first_shifted
+
+    shifted = first_shifted(run.config.evaluation.conditions, run.config)
+    return shifted[1] if shifted is not None else ORIGINAL_SPLIT
+
+
+def gains_of_runs(paths: Sequence[str | Path], split: str | None = None, schemes: Sequence[str] | None = None, *,
                   lead: int | None = None, recent: int = 5, out_channel: int = 0,
                   in_channel: int = 0) -> dict[str, dict[str, list[float]]]:
     """``{scheme: {stat: [mean over the split's examples, one per run]}}`` for the runs in
-    ``paths`` (every scheme each run trained, in its order, unless ``schemes`` names some).
+    ``paths`` (every scheme each run trained, in its order, unless ``schemes`` names some), on
+    ``split`` (a split of the runs' dataset or a name of ``evaluation.extra``; default: the
+    first run's :func:`default_split`).
 
     Raises:
         ConfigError: a split the runs do not have.
@@ -49,6 +60,8 @@ def gains_of_runs(paths: Sequence[str | Path], split: str = "ood", schemes: Sequ
     out: dict[str, dict[str, list[float]]] = {}
     for path in paths:
         run = load_run(path)
+        if split is None:
+            split = default_split(run)
         names = list(schemes) if schemes else list(run.config.schemes.run)
         missing = [s for s in names if s not in run.config.schemes.run]
         if missing:

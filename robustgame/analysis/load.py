@@ -171,13 +171,29 @@ def load_forecaster(path: str | Path, map_location: str | torch.device = "cpu") 
     return f.eval()
 
 
-def export_forecaster(run_dir: str | Path, scheme: str, path: str | Path) -> Path:
-    """Write ``scheme``'s forecaster of a finished run to ``path`` as a self-describing file."""
+def headline_scheme(run_dir: str | Path) -> str:
+    """The run's first robust scheme in ``schemes.run`` order (by its results.json's roles): the
+    one its headline comparison (``improvement_pct``) is about."""
+    from robustgame.results.report import robust_order, scheme_roles
+
+    run = Run(run_dir)
+    roles = scheme_roles(run.config.schemes.run, run.results.get("roles"))
+    robust = robust_order(run.config.schemes.run, roles)
+    if not robust:
+        raise UnknownComponentError(f"run {run.path} trained no robust scheme (roles: {roles}); name one with --scheme")
+    return robust[0]
+
+
+def export_forecaster(run_dir: str | Path, scheme: str | None, path: str | Path) -> Path:
+    """Write ``scheme``'s forecaster of a finished run to ``path`` as a self-describing file
+    (``scheme=None``: the run's :func:`headline_scheme`)."""
     import shutil
 
     from robustgame.atomic_io import atomic_path
     from robustgame.runner.rundir import RunDir
 
+    if scheme is None:
+        scheme = headline_scheme(run_dir)
     src = RunDir(run_dir).model_path(scheme)
     if not src.is_file():
         run = Run(run_dir)

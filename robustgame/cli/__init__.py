@@ -197,11 +197,15 @@ def _cmd_gains(args: argparse.Namespace) -> int:
     from robustgame.analysis.gains import format_gains, gains_of_runs
 
     _progress(args)  # regenerating a split may draw a bar (the lane change's simulator)
-    gains = gains_of_runs(args.runs, args.split, args.schemes or None, lead=args.lead, recent=args.recent,
+    from robustgame.analysis.gains import default_split
+    from robustgame.analysis.load import load_run
+
+    split = args.split or default_split(load_run(args.runs[0]))
+    gains = gains_of_runs(args.runs, split, args.schemes or None, lead=args.lead, recent=args.recent,
                           out_channel=args.out_channel, in_channel=args.in_channel)
     lead = "all forecast steps" if args.lead is None else f"the first {args.lead} forecast steps"
     over = f"mean over {len(args.runs)} runs ± their standard deviation" if len(args.runs) > 1 else "one run"
-    print(format_gains(gains, f"history gains on {args.split!r}: {lead}, recent = last {args.recent} steps ({over})"))
+    print(format_gains(gains, f"history gains on {split!r}: {lead}, recent = last {args.recent} steps ({over})"))
     return 0
 
 
@@ -265,7 +269,8 @@ def _parser() -> argparse.ArgumentParser:
 
     ex = sub.add_parser("export", help="save one trained forecaster of a run as a self-describing file")
     ex.add_argument("run", metavar="RUN", help="the --out directory of a finished run")
-    ex.add_argument("--scheme", default="robust", help="which scheme's forecaster (default robust)")
+    ex.add_argument("--scheme", default=None, help="which scheme's forecaster (default: the run's first robust "
+                                                   "scheme, the one its headline comparison is about)")
     ex.add_argument("-o", "--output", required=True, metavar="FILE", help="where to write it (e.g. model.pt)")
     ex.set_defaults(func=_cmd_export)
 
@@ -276,8 +281,9 @@ def _parser() -> argparse.ArgumentParser:
                                    "box attack of one unit per step can move it) and in Euclidean norm (l2: how far "
                                    "independent noise of unit std moves it).")
     g.add_argument("runs", nargs="+", metavar="RUN", help="--out directories of finished runs (e.g. one per seed)")
-    g.add_argument("--split", default="ood", help="a split of the run's dataset or a name of evaluation.extra "
-                                                  "(default ood)")
+    g.add_argument("--split", default=None, help="a split of the run's dataset or a name of evaluation.extra "
+                                                 "(default: the first shifted split the run's conditions read, "
+                                                 "e.g. ood)")
     g.add_argument("--schemes", nargs="+", default=[], metavar="NAME", help="only these schemes")
     g.add_argument("--lead", type=int, default=5, help="forecast steps averaged (default 5)")
     g.add_argument("--recent", type=int, default=5, help="newest history steps in 'recent' (default 5)")

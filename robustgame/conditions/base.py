@@ -34,7 +34,10 @@ from robustgame.scoring import per_sample_costs, prepare_condition
 if TYPE_CHECKING:
     from robustgame.context import RunView
 
-__all__ = ["ConditionBase", "prepared_split"]
+__all__ = ["ConditionBase", "prepared_split", "ORIGINAL_SPLIT", "first_shifted"]
+
+#: The split of the training distribution's test set, which every dataset has.
+ORIGINAL_SPLIT = "test"
 
 
 class ConditionBase(Configurable):
@@ -102,3 +105,25 @@ def prepared_split(ctx: "RunView", cache: dict[str, Any], split: str) -> TensorD
         exp = ctx.exp
         cache[key] = prepare_condition(exp.data.splits[split], exp.controller, None, exp.cfg.evaluation.batch_size)
     return cache[key]
+
+
+def first_shifted(conditions: Any, cfg: Any = None) -> tuple[str, str] | None:
+    """``(condition, split)``: the first registered condition of ``conditions`` (in their order)
+    that reads a split of the run's dataset other than :data:`ORIGINAL_SPLIT` (the shifted test
+    set the paper's headline is about, e.g. ``ood``); ``None`` where none does. The driver's
+    defaults (which split a figure shows, which condition a sweep maps) are derived from it,
+    so that it names no condition itself."""
+    from robustgame.errors import UnknownComponentError
+    from robustgame.registry import REGISTRY
+
+    for name in conditions:
+        try:
+            cls = REGISTRY.spec("condition", name).factory
+        except UnknownComponentError:  # an extra test set, or a results file from elsewhere
+            continue
+        if not (isinstance(cls, type) and issubclass(cls, ConditionBase)):
+            continue
+        for split in (cls.needed_splits(cfg) if cfg is not None else cls.splits):
+            if split != ORIGINAL_SPLIT:
+                return name, split
+    return None

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from robustgame.results import stats
+from robustgame.schemes.base import BASELINE, REFERENCE, ROBUST
 from robustgame.results.figures import condition_label, scheme_styles
 
 __all__ = ["compare", "comparisons", "scheme_roles", "robust_order", "build_results", "format_table", "RESULT_KEYS",
@@ -45,20 +46,19 @@ def config_as_json(obj: Any) -> Any:
         return [config_as_json(v) for v in obj]
     return obj
 
-#: The top-level keys of a complete ``results.json`` (see :mod:`robustgame.results.report`).
 
 
 def scheme_roles(schemes: Iterable[str], roles: Mapping[str, str] | None) -> dict[str, str]:
     """Each scheme's role, as ``roles`` (a results.json's) gives it; a scheme it does not name
     (or every scheme, without ``roles``) counts as a reference: compared with nothing."""
     roles = roles or {}
-    return {s: roles.get(s, "reference") for s in schemes}
+    return {s: roles.get(s, REFERENCE) for s in schemes}
 
 
 def robust_order(schemes: Iterable[str], roles: Mapping[str, str]) -> list[str]:
     """The robust schemes of ``schemes``, in their order (``schemes.run``'s): the first is the
     one a run's headline comparison (``improvement_pct``) and a sweep's top-level numbers are about."""
-    return [s for s in schemes if roles.get(s) == "robust"]
+    return [s for s in schemes if roles.get(s) == ROBUST]
 
 
 def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
@@ -75,7 +75,7 @@ def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative:
     pv: dict[str, dict[str, float]] = {}
     if robust is None:
         return imp, pv
-    for b in [b for b in schemes if role.get(b) == "baseline"]:
+    for b in [b for b in schemes if role.get(b) == BASELINE]:
         imp[b], pv[b] = {}, {}
         for cond, r in schemes[robust].items():
             base = schemes[b][cond]
@@ -177,12 +177,13 @@ def format_table(results: Mapping[str, Any]) -> str:
     first = next(iter(schemes.values()))
     header = "| scheme | " + " | ".join(f"{_label(c)} (n={len(first[c]['per_sample'])})" for c in conds) + " |"
     lines += [header, "|---" * (len(conds) + 1) + "|"]
-    comps = results.get("comparisons") or ({"robust": {b: {c: {"improvement_pct": results["improvement_pct"][b][c],
-                                                               "wilcoxon_p": results["wilcoxon_p"][b][c]}
-                                                           for c in results["improvement_pct"][b]}
-                                                       for b in results["improvement_pct"]}}
-                                           if results.get("improvement_pct") else {})
-    robust = set(comps) | {s for s, r in (results.get("roles") or {}).items() if r == "robust"}
+    comps = results.get("comparisons")
+    if not comps:  # a results.json from before "comparisons": improvement_pct is its headline robust scheme's
+        headline = next(iter(robust_order(schemes, scheme_roles(schemes, results.get("roles")))), None)
+        imp = results.get("improvement_pct") or {}
+        comps = {headline: {b: {c: {"improvement_pct": imp[b][c], "wilcoxon_p": results["wilcoxon_p"][b][c]}
+                                for c in imp[b]} for b in imp}} if imp and headline is not None else {}
+    robust = set(comps) | {s for s, r in (results.get("roles") or {}).items() if r == ROBUST}
     for s, row in schemes.items():
         cells = [f"{_fmt(row[c]['mean'])} [{_fmt(row[c]['ci95'][0])}, {_fmt(row[c]['ci95'][1])}]" for c in conds]
         name = _scheme(s)

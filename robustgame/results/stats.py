@@ -93,7 +93,7 @@ def mean_ci(
 
 def _paired(robust, baseline) -> tuple[np.ndarray, np.ndarray]:
     """The two per-sample cost arrays of a paired test, checked to be of equal length."""
-    r, b = _as_array(robust, "robust"), _as_array(baseline, "baseline")
+    r, b = _as_array(robust, "the robust scheme's costs"), _as_array(baseline, "the baseline's costs")
     if r.shape != b.shape:
         raise ShapeError(f"a paired test needs equal lengths, got {r.size} and {b.size} per-sample costs")
     return r, b

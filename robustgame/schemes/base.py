@@ -34,12 +34,13 @@ if TYPE_CHECKING:
 
     from robustgame.context import ExperimentView, RunView
 
-__all__ = ["SchemeBase", "ROLES", "RESERVED_NAMES", "check_scheme_class"]
+__all__ = ["SchemeBase", "ROLES", "BASELINE", "ROBUST", "REFERENCE", "RESERVED_NAMES", "check_scheme_class"]
 
 #: What a scheme is in the comparison: ``baseline`` (every robust scheme is compared against
 #: it), ``robust`` (compared against every baseline), ``reference`` (reported, compared with
 #: nothing).
-ROLES: tuple[str, ...] = ("baseline", "robust", "reference")
+BASELINE, ROBUST, REFERENCE = "baseline", "robust", "reference"
+ROLES: tuple[str, ...] = (BASELINE, ROBUST, REFERENCE)
 
 #: Names no scheme may have: the run's own phases (``pretrain``, ``evaluate``, ``diagnostics``)
 #: and the pre-trained model every scheme starts from (``pretrained``).

@@ -46,7 +46,7 @@ class FinetuneConfig(TrainConfig):
 
 @dataclass
 class GameConfig:
-    """The robust game (SPEC §1, §3).
+    """The robust game (design §1.2, §3).
 
     Attributes:
         lambda_f, lambda_a: the weights λf and λa of 𝒥.
@@ -72,7 +72,7 @@ class GameConfig:
 
 @dataclass
 class InnerMaxConfig:
-    """The per-sample inner maximisation of the ``robust_pgd`` scheme (SPEC §6; Madry et al.).
+    """The per-sample inner maximisation of the ``robust_pgd`` scheme (design §6.3; Madry et al.).
 
     Each outer step draws the batch, finds δ* for every added row by ``steps`` projected
     sign-gradient ascent steps on 𝒥 inside the adversary's box (``adversary.bound`` in units of
@@ -116,7 +116,7 @@ class InnerMaxConfig:
 
 @dataclass
 class SelectionConfig:
-    """Model selection for the game schemes on validation data, never a test set (SPEC §6).
+    """Model selection for the game schemes on validation data, never a test set (design §6.5).
 
     Every ``every`` outer steps (and at the end) the forecaster is scored on ``data`` — its mean
     clean per-sample cost plus, with ``attack_steps > 0``, its mean cost under a short

@@ -32,6 +32,7 @@ from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import TooFewSamplesWarning
 from robustgame.results import stats
 from robustgame.results.report import robust_order, scheme_roles
+from robustgame.schemes.base import BASELINE
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
@@ -81,7 +82,7 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
             table[s][c] = {"mean": m, "ci95": [lo, hi], "per_seed": per_seed}
     out["schemes"] = table
     roles = scheme_roles(table, res[0].get("roles"))  # results.json says; older ones: the built-in schemes'
-    baselines = [b for b in table if roles.get(b) == "baseline"]
+    baselines = [b for b in table if roles.get(b) == BASELINE]
     by_robust = {r: _robust_vs_baselines(r, baselines, table, res, conds, alpha, alternative)
                  for r in robust_order(table, roles)}
     out["robust_schemes"] = by_robust
@@ -298,12 +299,30 @@ def _per_seed_lines(pts, conds, alpha: float, label) -> list[str]:
     return lines
 
 
-def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str = "random",
-                     condition: str = "ood") -> bool:
-    """Heat map of Robust's improvement over ``baseline`` on ``condition`` over the first two
-    grid keys with more than one value (rows: the first), each cell annotated with the share
-    of significant seeds and of seeds where Robust's mean is lower; one panel per combination of any further keys. Returns whether a
-    figure was written (it needs a swept key and at least one finished run)."""
+def _default_comparison(summary: Mapping[str, Any]) -> tuple[str | None, str | None]:
+    """The baseline and condition the sensitivity map shows unless told: the last baseline of
+    the runs (``schemes.run`` order; the paper's strongest, Random, in the shipped
+    configurations) on the first shifted condition (:func:`~robustgame.conditions.base.first_shifted`,
+    ``ood`` there), else the first condition."""
+    from robustgame.conditions.base import first_shifted
+
+    for p in summary["points"]:
+        table = p.get("improvement_pct") or {}
+        if table:
+            baseline = list(table)[-1]
+            conds = list(table[baseline])
+            shifted = first_shifted(conds)
+            return baseline, shifted[0] if shifted is not None else (conds[0] if conds else None)
+    return None, None
+
+
+def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str | None = None,
+                     condition: str | None = None) -> bool:
+    """Heat map of the headline robust scheme's improvement over ``baseline`` on ``condition``
+    (defaults: :func:`_default_comparison`) over the first two grid keys with more than one
+    value (rows: the first), each cell annotated with the share of significant seeds and of
+    seeds where Robust's mean is lower; one panel per combination of any further keys. Returns
+    whether a figure was written (it needs a swept key and at least one finished run)."""
     from robustgame.results.figures import _save, condition_label, scheme_styles
     import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
@@ -311,6 +330,11 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
     grid = summary["grid"]
     swept = [k for k, v in grid.items() if len(v) > 1] or list(grid)
     if not swept or not any(p.get("n_seeds") for p in summary["points"]):
+        return False
+    default_baseline, default_condition = _default_comparison(summary)
+    baseline = baseline or default_baseline
+    condition = condition or default_condition
+    if baseline is None or condition is None:
         return False
     rows_key = swept[0]
     cols_key = swept[1] if len(swept) > 1 else None

@@ -53,6 +53,22 @@ def test_the_cli_prints_the_mean_and_spread_over_runs(two_runs, capsys):
     assert "| random |" not in out
 
 
+def test_the_default_split_is_the_first_shifted_split_the_runs_conditions_read(two_runs, tiny, capsys):
+    from robustgame.analysis.gains import default_split
+    from robustgame.conditions.base import first_shifted
+
+    # these runs score only the original test set: the gains are on it
+    assert default_split(load_run(two_runs[0])) == "test"
+    assert gains_of_runs(two_runs, lead=3, recent=4) == gains_of_runs(two_runs, "test", lead=3, recent=4)
+    assert main(["gains", *map(str, two_runs), "--lead", "3", "--recent", "4"]) == 0
+    assert "history gains on 'test'" in capsys.readouterr().out
+    # the shipped conditions: OoD is the first shifted one (the closed-loop and real ones come later)
+    assert first_shifted(tiny().evaluation.conditions, tiny()) == ("ood", "ood")
+    assert first_shifted(["original", "adversarial", "attack"]) is None
+    assert first_shifted(["original", "real", "ood"], tiny()) == ("real", "real")  # the configuration's order
+    assert first_shifted(["noisier", "ood"]) == ("ood", "ood")  # an extra set is no registered condition
+
+
 def test_an_unknown_split_or_scheme_is_a_named_error(two_runs, capsys):
     with pytest.raises(ConfigError, match=r"no split or extra test set 'odd'.*'ood'"):
         gains_of_runs(two_runs, "odd")

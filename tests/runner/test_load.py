@@ -77,6 +77,16 @@ def test_an_exported_forecaster_loads_with_weights_only_and_forecasts_identicall
     with pytest.raises(CorruptFileError, match="not a robustgame forecaster file"):
         rg.load_forecaster(bad)
     assert main(["export", str(out), "--scheme", "nope", "-o", str(tmp_path / "x.pt")]) == 2
+    # without --scheme: the run's first robust scheme in schemes.run order (its headline comparison's)
+    from robustgame.analysis import load_results
+
+    results = load_results(out)
+    headline = next(s for s in results["config"]["schemes"]["run"] if results["roles"][s] == "robust")
+    assert main(["export", str(out), "-o", str(tmp_path / "default.pt")]) == 0
+    assert (tmp_path / "default.pt").read_bytes() == (out / "models" / f"{headline}.pt").read_bytes()
+    assert set(results["improvement_pct"]) and all(
+        results["improvement_pct"][b][c] == results["comparisons"][headline][b][c]["improvement_pct"]
+        for b in results["improvement_pct"] for c in results["improvement_pct"][b])
 
 
 def test_metrics_csv_has_one_row_per_training_step(finished):

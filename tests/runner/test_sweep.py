@@ -168,6 +168,18 @@ def _check_summary(summary, plan, alpha):
                 assert ac["min_attainable_p"] == 0.5 and ac["underpowered"] == (0.5 >= alpha)
 
 
+def test_the_sensitivity_map_defaults_to_the_last_baseline_on_the_first_shifted_condition():
+    import json
+
+    from robustgame.sweeps.summary import _default_comparison
+
+    summary = json.loads((Path(__file__).resolve().parents[2] / "docs/sweeps/summary_arima_quick.json").read_text())
+    baselines = list(summary["points"][0]["improvement_pct"])
+    assert baselines == ["original", "data_added", "random"]
+    assert _default_comparison(summary) == ("random", "ood")
+    assert _default_comparison({"points": [{"improvement_pct": {}}]}) == (None, None)
+
+
 def test_the_summary_matches_the_runs_results(swept):
     plan, summary = swept
     _check_summary(summary, plan, 0.05)

@@ -9,12 +9,14 @@ import torch
 
 from robustgame import keys
 from robustgame.atomic_io import atomic_path
+from robustgame.conditions.base import ORIGINAL_SPLIT, first_shifted
 from robustgame.results import figures as plots, report, stats
 from robustgame.runner.build import Experiment, forecaster_spec
 from robustgame.seeding import seed_for
 from robustgame.runner.environment import environment_info
 from robustgame.runner.phases.evaluate import build_conditions, condition_names
 from robustgame.runner.schemes import build_schemes
+from robustgame.schemes.base import REFERENCE
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["write_report", "forecaster_file"]
@@ -63,7 +65,7 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     rd.write_json(rd.RESULTS, results)
     rd.write_text(rd.TABLE, report.format_table(results))
     plots.plot_costs(schemes, rd / "costs.png", title=cfg.name)
-    _plot_trajectories(rd, exp, state, [s for s, b in built.items() if b.role != "reference"])
+    _plot_trajectories(rd, exp, state, [s for s, b in built.items() if b.role != REFERENCE])
     curves = {s: c for s, b in built.items() if (c := b.training_curve(state["logs"])) is not None}
     plots.plot_training(curves, state["logs"].get("pretrain", {}).get("loss", []), rd / "training.png")
     return results
@@ -79,9 +81,11 @@ def _save_model(rd: RunDir, scheme: str, obj: dict) -> None:
 
 def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict, shown: list[str]) -> None:
     """Forecasts of the ``shown`` schemes (the reference ones would crowd the figure) on a few
-    examples of the ``ood`` split (else ``test``)."""
+    examples of the first shifted split a condition of the run reads (``ood`` in the shipped
+    configurations; :func:`~robustgame.conditions.base.first_shifted`), else the original test split."""
     cfg, data = exp.cfg, exp.data
-    which = "ood" if "ood" in data.splits else "test"
+    shifted = first_shifted(cfg.evaluation.conditions, cfg)
+    which = shifted[1] if shifted is not None and shifted[1] in data.splits else ORIGINAL_SPLIT
     base = data.splits[which]
     K = min(cfg.evaluation.n_trajectories, base.batch_size[0])
     g = torch.Generator().manual_seed(seed_for(cfg.seed, "trajectory-examples"))
@@ -98,4 +102,4 @@ def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict, shown: list[str
             costs[s] = exp.controller.control_cost(u, x0, future).detach().cpu().double().numpy()
     names = list(getattr(data.info, "channel_names", []) or [])
     plots.plot_trajectories(td.get(keys.HISTORY).cpu().double().numpy(), future.cpu().double().numpy(), fc, costs,
-                            rd / "trajectories.png", names, title=f"{cfg.name}: {'OoD' if which == 'ood' else 'test'} examples")
+                            rd / "trajectories.png", names, title=f"{cfg.name}: {plots.condition_label(shifted[0]) if which != ORIGINAL_SPLIT else which} examples")
