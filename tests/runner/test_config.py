@@ -120,3 +120,23 @@ def test_schemes_that_train_on_fresh_draws_get_the_extra_split(run, extra):
     cfg = load_config(CONFIGS / "lane_change_residual.yaml", [f"schemes.run=[{','.join(run)}]",
                                                               "evaluation.conditions=[original,ood]"])
     assert ("extra" in needed_splits(cfg)) is extra
+
+
+@pytest.mark.parametrize("override, now", [
+    ("schemes.noise_std=0.5", "random.noise_std"), ("schemes.noise_channels=all", "random.noise_channels"),
+    ("schemes.oracle=null", "oracle.data"), ("schemes.options={robust_pgd: {}}", "a top-level section named after"),
+])
+def test_a_moved_key_is_a_named_error_that_says_where_it_is_now(override, now):
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=rf"^{key} has moved: it is now {now}"):
+        load_config(CONFIGS / "arima_quick.yaml", [override])
+
+
+def test_the_moved_keys_read_from_their_new_sections():
+    cfg = load_config(CONFIGS / "arima_quick.yaml", ["random.noise_std=0.5", "random.noise_channels=adversary",
+                                                     "oracle.data={split: ood, dataset: {seed: 5}}"])
+    assert cfg.section("random").noise_std == 0.5 and cfg.random.noise_channels == "adversary"
+    assert cfg.section("oracle").data.split == "ood" and cfg.oracle.data.dataset == {"seed": 5}
+    again = config_from_dict(cfg.to_dict())  # the owned sections sit at the top level of the saved file
+    assert again.to_dict() == cfg.to_dict() and again.to_dict()["random"]["noise_std"] == 0.5
+    assert "sections" not in cfg.to_dict()

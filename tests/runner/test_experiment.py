@@ -281,3 +281,21 @@ def test_cli_run_show_list_and_errors(finished, tmp_path, capsys):
     # `--resume key=value` is an override of the saved configuration, not a directory
     assert main(["run", "--out", str(out), "--resume", "game.iterations=9", "--no-progress"]) == 2
     assert "phase 'robust' is already done" in capsys.readouterr().err
+
+
+def test_the_resumable_settings_are_the_drivers_and_each_schemes_own(tiny):
+    """What a resumed run may change: the driver's settings (RESUMABLE) and the keys each scheme
+    of the run declares resumable in its own section, mapped to the schemes whose phase they
+    affect; a scheme not in the run adds none."""
+    from robustgame.runner.experiment import RESUMABLE, resumable_settings
+
+    allowed = resumable_settings(tiny())
+    assert set(RESUMABLE) <= set(allowed) and all(allowed[k] == [] for k in RESUMABLE)
+    assert RESUMABLE["equilibrium.enabled"] == "diagnostics" and RESUMABLE["checkpoint.every_s"] is None
+    by_scheme = {k: sorted(s.name for s in v) for k, v in allowed.items() if v}
+    assert by_scheme == {"game.iterations": ["robust"], "game.tol": ["robust"], "game.min_iterations": ["robust"],
+                         "pgd.iterations": ["robust_pgd"]}
+    both = resumable_settings(tiny("schemes.run=[original, robust_pgd, robust_pgd_added]",
+                                   "evaluation.conditions=[original]"))
+    assert sorted(s.name for s in both["pgd.iterations"]) == ["robust_pgd", "robust_pgd_added"]  # one shared section
+    assert "game.iterations" not in both
