@@ -123,6 +123,16 @@ def test_config_prints_values_and_defaults():
     assert rows["game.iterations=7"] == f"default {GameConfig().iterations}"
     assert rows["dataset.history_len=25"] == "default"  # not in the file: the signature's default
     assert rows["forecaster.history_len"].startswith("set by the runner")
+    # the owned sections (a scheme's or condition's options) are top-level keys too, with their defaults
+    from robustgame.conditions.attacked import AttackConfig
+    from robustgame.schemes.options import InnerMaxConfig
+
+    assert rows[f"pgd.iterations={file_data['pgd']['iterations']}"] == f"default {InnerMaxConfig().iterations}"
+    steps = file_data["attack"]["steps"]
+    assert rows[f"attack.steps={steps}"] == ("default" if steps == AttackConfig().steps
+                                             else f"default {AttackConfig().steps}")
+    assert f"random.noise_std={file_data['random']['noise_std']!r}" in rows
+    assert not any(k.startswith("sections") for k in rows)
     # every line is an override that reads back to the same configuration
     cfg = load_config(cli.resolve_config("arima_quick"), ["game.iterations=7"])
     overrides = [k + "=" + v for k, v, note in config_rows(cfg) if v and not note.startswith("set by")
@@ -198,6 +208,8 @@ def test_export_passes_its_arguments_to_export_forecaster(monkeypatch):
     monkeypatch.setattr(analysis, "export_forecaster", lambda run, scheme, path: seen.append((run, scheme, path)))
     assert main(["export", "somewhere", "--scheme", "random", "-o", "m.pt"]) == 0
     assert seen == [("somewhere", "random", "m.pt")]
+    assert main(["export", "somewhere", "-o", "m.pt"]) == 0  # no default name: the run's headline scheme, later
+    assert seen[-1] == ("somewhere", None, "m.pt")
 
 
 def test_help_does_not_import_torch():
