@@ -140,7 +140,7 @@ class Trades(InnerMax):
     def diagnose(self, ctx: Any) -> dict[str, Any]:
         """The kept forecaster's mean clean and attacked 𝒥 on ``equilibrium.n_samples`` of its
         training rows, the attack ``trades.diagnostic_steps`` steps long, and their gap."""
-        exp, cfg = ctx.exp, ctx.cfg
+        exp = ctx.exp
         f = exp.forecaster(ctx.models[self.name], eval_mode=True)
         sub, k = self._subsample(ctx)
         attacked, clean = self._costs(exp, f, self.options.diagnostic_steps, "diagnostics")
