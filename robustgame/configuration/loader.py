@@ -279,8 +279,13 @@ def _parse_sections(cfg: ExperimentConfig, data: Mapping[str, Any]) -> None:
     conditions read (with their defaults)."""
     owned = owned_sections()
     given = [k for k in data if k not in _fixed_sections()]
+    registered = {n for kind in ("scheme", "condition") for n in REGISTRY.available(kind)}
     for k in given:
         if k in owned:
+            continue
+        if k in registered:  # a scheme or condition without options: say so, not "did you mean"
+            value = data[k] if isinstance(data[k], Mapping) else {"": data[k]}
+            check_config_keys(value, [], f"section {k!r}")  # "Accepted: (none)": it takes no options
             continue
         hint = next((f" ({old} moved to {new})" for old, new in MOVED_KEYS.items() if old == k), "")
         check_config_keys({k: None}, sorted([*_fixed_sections(), *owned]), "the configuration" + hint)

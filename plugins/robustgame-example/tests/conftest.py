@@ -18,6 +18,12 @@ SMALL = ["dataset.n_train=48", "dataset.n_test=24", "dataset.n_ood=24", "dataset
 
 
 @pytest.fixture
+def plugin_files():
+    """``(the plugin's configuration file, the overrides that shrink it)``."""
+    return CONFIG, list(SMALL)
+
+
+@pytest.fixture
 def plugin_config():
     import robustgame_example  # noqa: F401
     from robustgame.configuration import load_config

@@ -13,7 +13,6 @@ from robustgame import keys
 from robustgame.errors import ConfigError
 from robustgame.testing import check_scheme
 from robustgame_example.trades import TradesConfig, TradesTrainer
-from conftest import CONFIG, SMALL
 
 
 def test_trades_keeps_the_scheme_contract():
@@ -94,14 +93,15 @@ def test_its_resumable_setting_is_guarded_by_the_driver(tmp_path, plugin_config)
     assert res["config"]["trades"]["iterations"] == 6
 
 
-def test_the_plugin_configuration_sweeps(tmp_path):
+def test_the_plugin_configuration_sweeps(tmp_path, plugin_files):
     """``robustgame sweep`` over two seeds: its Ray workers find the plugin through its entry
     point (the Makefile installs it), as they would any installed plugin."""
     pytest.importorskip("ray")
     from robustgame.cli import main
 
+    config, small = plugin_files
     out = tmp_path / "sweep"
-    assert main(["sweep", str(CONFIG), "--seeds", "0-1", "--out", str(out), "--num-cpus", "1", *SMALL]) == 0
+    assert main(["sweep", str(config), "--seeds", "0-1", "--out", str(out), "--num-cpus", "1", *small]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["points"][0]["schemes"]) >= {"trades", "original"}
     assert "sensor_dropout" in summary["points"][0]["schemes"]["trades"]
