@@ -143,7 +143,7 @@ def load_forecaster(path: str | Path, map_location: str | torch.device = "cpu") 
         CorruptFileError: the file is not such a forecaster file.
     """
     from robustgame.registry import make
-    from robustgame.runner.phases.report import FORECASTER_FORMAT
+    from robustgame.runner.phases.outputs import FORECASTER_FORMAT
 
     p = Path(path)
     try:

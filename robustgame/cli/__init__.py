@@ -194,10 +194,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_gains(args: argparse.Namespace) -> int:
-    from robustgame.analysis.gains import format_gains, gains_of_runs
+    from robustgame.analysis.run_gains import format_gains, gains_of_runs
 
     _progress(args)  # regenerating a split may draw a bar (the lane change's simulator)
-    from robustgame.analysis.gains import default_split
+    from robustgame.analysis.run_gains import default_split
     from robustgame.analysis.load import load_run
 
     split = args.split or default_split(load_run(args.runs[0]))

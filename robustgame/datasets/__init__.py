@@ -21,6 +21,6 @@ training sets. Real univariate series from the statsmodels wheel are in
 """
 
 from robustgame.datasets.base import DatasetInfo, ForecastDataset, Normalizer
-from robustgame.datasets.schemes import data_added, random_noise
+from robustgame.datasets.augment import data_added, random_noise
 
 __all__ = ["DatasetInfo", "ForecastDataset", "Normalizer", "data_added", "random_noise"]

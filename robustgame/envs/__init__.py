@@ -18,7 +18,7 @@ Example::
 
 from __future__ import annotations
 
-from robustgame.envs.evaluate import closed_loop_costs, closed_loop_rollout, long_series
+from robustgame.envs.episodes import closed_loop_costs, closed_loop_rollout, long_series
 from robustgame.envs.policy import FirstControl, TrueFuture, Wired, mpc_policy
 from robustgame.envs.tracking import SeriesTrackingEnv
 

@@ -11,7 +11,7 @@ seconds inside it:
    ``evaluation.conditions`` and each extra set (:mod:`robustgame.conditions`);
 4. ``diagnostics`` — each scheme's own report on itself (the games' equilibrium checks);
 5. the report: ``results.json``, ``table.md``, the figures, and one self-describing file per
-   trained forecaster in ``models/`` (:mod:`robustgame.runner.phases.report`).
+   trained forecaster in ``models/`` (:mod:`robustgame.runner.phases.outputs`).
 
 The driver never names a scheme or a condition: what is specific to one lives in its class.
 Every phase draws its random numbers from generators seeded by the run's seed and the phase's
@@ -43,7 +43,7 @@ from robustgame.runner.phases.evaluate import Evaluate
 from robustgame.runner.phases.training import Pretrain
 from robustgame.runner.preflight import preflight
 from robustgame.runner.progress import no_progress
-from robustgame.runner.phases.report import write_report
+from robustgame.runner.phases.outputs import write_report
 from robustgame.runner.rundir import RunDir
 from robustgame.runner.schemes import build_schemes, options_for
 

@@ -67,7 +67,7 @@ class DataAdded(FinetunedScheme):
     splits = ("extra",)
 
     def training_set(self, exp: "ExperimentView") -> "TensorDict":
-        from robustgame.datasets.schemes import data_added
+        from robustgame.datasets.augment import data_added
 
         return data_added(original_rows(exp), exp.data.splits["extra"], n_added(exp))
 
@@ -104,7 +104,7 @@ class RandomNoise(FinetunedScheme):
     def training_set(self, exp: "ExperimentView") -> "TensorDict":
         import torch
 
-        from robustgame.datasets.schemes import random_noise
+        from robustgame.datasets.augment import random_noise
 
         train = original_rows(exp)
         channels = exp.channels if self.options.noise_channels == "adversary" else None

@@ -232,7 +232,7 @@ class InnerMaxAdded(InnerMax):
     splits = ("extra",)
 
     def training_set(self, exp: "ExperimentView") -> "TensorDict":
-        from robustgame.datasets.schemes import data_added
+        from robustgame.datasets.augment import data_added
 
         train = original_rows(exp)
         return with_adv_mask(data_added(train, exp.data.splits["extra"], n_added(exp)), train.batch_size[0])

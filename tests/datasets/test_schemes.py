@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from robustgame.datasets.base import Normalizer
-from robustgame.datasets.schemes import data_added, random_noise
+from robustgame.datasets.augment import data_added, random_noise
 from robustgame.errors import ConfigError, ShapeError
 
 

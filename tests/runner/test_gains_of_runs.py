@@ -11,7 +11,7 @@ from robustgame.errors import ConfigError, UnknownComponentError
 from robustgame.forecasters.gains import history_gains
 from robustgame.analysis import load_run
 from robustgame.runner import run_experiment
-from robustgame.analysis.gains import gains_of_runs
+from robustgame.analysis.run_gains import gains_of_runs
 
 SCHEMES = ["original", "random", "robust_pgd"]
 
@@ -54,7 +54,7 @@ def test_the_cli_prints_the_mean_and_spread_over_runs(two_runs, capsys):
 
 
 def test_the_default_split_is_the_first_shifted_split_the_runs_conditions_read(two_runs, tiny, capsys):
-    from robustgame.analysis.gains import default_split
+    from robustgame.analysis.run_gains import default_split
     from robustgame.conditions.base import first_shifted
 
     # these runs score only the original test set: the gains are on it
