@@ -20,7 +20,7 @@ from robustgame.conditions import DEFAULT_CONDITIONS  # noqa: E402
 from robustgame.schemes import DEFAULT_SCHEMES  # noqa: E402
 
 __all__ = ["COMPONENT_SECTIONS", "Component", "SchemesConfig", "EvaluationConfig", "EquilibriumConfig",
-           "CheckpointConfig", "ExperimentConfig", "to_plain", "DataRef", "TrainConfig", "GameConfig", "SelectionConfig"]
+           "CheckpointConfig", "ExperimentConfig", "to_plain"]
 
 #: Section name -> registry kind, for the sections that name a component.
 COMPONENT_SECTIONS: dict[str, str] = {
