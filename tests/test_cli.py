@@ -205,7 +205,7 @@ def test_export_passes_its_arguments_to_export_forecaster(monkeypatch):
     import robustgame.analysis as analysis
 
     seen = []
-    monkeypatch.setattr(analysis, "export_forecaster", lambda run, scheme, path: seen.append((run, scheme, path)))
+    monkeypatch.setattr(analysis, "export_forecaster", lambda run, scheme, path, force: seen.append((run, scheme, path)))
     assert main(["export", "somewhere", "--scheme", "random", "-o", "m.pt"]) == 0
     assert seen == [("somewhere", "random", "m.pt")]
     assert main(["export", "somewhere", "-o", "m.pt"]) == 0  # no default name: the run's headline scheme, later

@@ -83,8 +83,8 @@ class Run:
     def forecaster(self, scheme: str) -> torch.nn.Module:
         """The trained forecaster of ``scheme`` (``"pretrained"`` too), in eval mode."""
         models = self._models()
-        if scheme not in models:
-            trained = sorted(models)
+        if scheme not in models or not isinstance(models[scheme], dict):
+            trained = sorted(k for k, v in models.items() if isinstance(v, dict))
             raise UnknownComponentError(f"run {self.path} has no forecaster {scheme!r}; it has {trained}")
         return self.experiment.forecaster(models[scheme], eval_mode=True)
 
@@ -155,6 +155,13 @@ def load_forecaster(path: str | Path, map_location: str | torch.device = "cpu") 
     if not isinstance(obj, dict) or obj.get("format") != FORECASTER_FORMAT:
         raise CorruptFileError(f"{p} is not a robustgame forecaster file (format {FORECASTER_FORMAT!r}); export one "
                                f"with `robustgame export RUN --scheme NAME -o FILE`")
+    missing = [k for k in ("name", "args", "state_dict") if k not in obj]
+    if missing or not isinstance(obj.get("args"), dict) or not isinstance(obj.get("state_dict"), dict):
+        raise CorruptFileError(f"corrupt forecaster file: {p}: it lacks {missing or 'a mapping of args and weights'}; "
+                               f"export it again from its run")
+    if obj.get("dtype", "float32") not in ("float32", "float64"):
+        raise CorruptFileError(f"corrupt forecaster file: {p}: dtype {obj.get('dtype')!r}; robustgame's forecasters "
+                               f"are float32 or float64")
     args = {}
     for k, v in obj["args"].items():
         if isinstance(v, dict) and "__dataset_info__" in v:
@@ -164,12 +171,16 @@ def load_forecaster(path: str | Path, map_location: str | torch.device = "cpu") 
         elif k in ("history_mean", "history_std", "future_mean", "future_std"):
             v = torch.as_tensor(v, dtype=torch.float64)
         args[k] = v
-    f = make("forecaster", obj["name"], **args)
     from robustgame.datasets.base import resolve_dtype
 
-    dtype = resolve_dtype(obj.get("dtype", "float32"))
-    f = f.to(dtype=dtype)
-    f.load_state_dict(obj["state_dict"])
+    try:
+        f = make("forecaster", obj["name"], **args).to(dtype=resolve_dtype(obj.get("dtype", "float32")))
+        f.load_state_dict(obj["state_dict"])
+    except (UnknownComponentError, ConfigError):
+        raise
+    except Exception as exc:  # arguments that do not build it, or weights of another shape
+        raise CorruptFileError(f"corrupt forecaster file: {p}: its arguments and weights do not make forecaster "
+                               f"{obj['name']!r}: {type(exc).__name__}: {str(exc)[:300]}") from None
     return f.eval()
 
 
@@ -186,9 +197,14 @@ def headline_scheme(run_dir: str | Path) -> str:
     return robust[0]
 
 
-def export_forecaster(run_dir: str | Path, scheme: str | None, path: str | Path) -> Path:
+def export_forecaster(run_dir: str | Path, scheme: str | None, path: str | Path, *, force: bool = False) -> Path:
     """Write ``scheme``'s forecaster of a finished run to ``path`` as a self-describing file
-    (``scheme=None``: the run's :func:`headline_scheme`)."""
+    (``scheme=None``: the run's :func:`headline_scheme`).
+
+    Raises:
+        ConfigError: ``scheme`` is not a plain name; ``path`` is a file a run folder's own
+            (``results.json``, a model file, ...: never overwritten), or exists and ``force`` is false.
+    """
     import shutil
 
     from robustgame.atomic_io import atomic_path
@@ -196,13 +212,30 @@ def export_forecaster(run_dir: str | Path, scheme: str | None, path: str | Path)
 
     if scheme is None:
         scheme = headline_scheme(run_dir)
+    if not isinstance(scheme, str) or not scheme or "/" in scheme or "\\" in scheme or scheme.startswith("."):
+        raise ConfigError(f"--scheme {scheme!r} is not a scheme name (a plain name such as robust_pgd)")
+    out = Path(path)
+    _refuse_run_file(out)
+    if out.exists() and not force:
+        raise ConfigError(f"{out} exists; choose another -o, or pass --force to replace it")
     src = RunDir(run_dir).model_path(scheme)
     if not src.is_file():
         run = Run(run_dir)
         raise UnknownComponentError(f"run {run.path} has no saved forecaster {scheme!r} (models/{scheme}.pt); schemes: "
                        f"{run.config.schemes.run}")
     load_forecaster(src)  # refuse to export something that does not load
-    out = Path(path)
     with atomic_path(out) as tmp:
         shutil.copyfile(src, tmp)
     return out
+
+
+def _refuse_run_file(path: Path) -> None:
+    """Refuse ``path`` if it is one of the files of a run folder (a finished run's results would
+    be destroyed): a name the runner writes, in a folder that holds a run."""
+    from robustgame.runner.rundir import RunDir
+
+    folder = path.parent if path.parent.name != RunDir.MODELS else path.parent.parent
+    rd = RunDir(folder)
+    ours = {Path(n).parts[0] for n in RunDir.OUTPUT_FILES} | {RunDir.LOCK, RunDir.STARTED, RunDir.ERROR}
+    if rd.holds_run() and (path.parent == rd.path / RunDir.MODELS or path.name in ours):
+        raise ConfigError(f"{path} is a file of the run in {folder}; export to a file outside the run folder")

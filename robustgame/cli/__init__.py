@@ -188,7 +188,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from robustgame.analysis import export_forecaster
 
-    path = export_forecaster(args.run, args.scheme, args.output)
+    path = export_forecaster(args.run, args.scheme, args.output, force=args.force)
     print(f"wrote {path or args.output}")
     return 0
 
@@ -272,6 +272,7 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--scheme", default=None, help="which scheme's forecaster (default: the run's first robust "
                                                    "scheme, the one its headline comparison is about)")
     ex.add_argument("-o", "--output", required=True, metavar="FILE", help="where to write it (e.g. model.pt)")
+    ex.add_argument("--force", action="store_true", help="replace FILE if it exists (never a file of a run folder)")
     ex.set_defaults(func=_cmd_export)
 
     g = sub.add_parser("gains", help="how each scheme's forecaster responds to its history (the gains dforecast/dhistory)",

@@ -28,7 +28,7 @@ from robustgame.results import stats
 from robustgame.schemes.base import BASELINE, REFERENCE, ROBUST
 from robustgame.results.figures import condition_label, scheme_styles
 
-__all__ = ["compare", "comparisons", "scheme_roles", "robust_order", "build_results", "format_table", "RESULT_KEYS",
+__all__ = ["compare", "comparisons", "scheme_roles", "robust_order", "results_problem", "build_results", "format_table", "RESULT_KEYS",
            "config_as_json"]
 
 #: The keys every complete ``results.json`` has.
@@ -46,6 +46,32 @@ def config_as_json(obj: Any) -> Any:
         return [config_as_json(v) for v in obj]
     return obj
 
+
+
+def results_problem(results: Any) -> str | None:
+    """What makes ``results`` (a parsed ``results.json``) unusable for a table, or ``None``:
+    not a mapping; no ``schemes``; a scheme whose conditions are not those of the first; an
+    entry without a finite-or-null ``mean``, a two-number ``ci95`` and a list ``per_sample``."""
+    if not isinstance(results, dict):
+        return f"it holds a {type(results).__name__}, not a mapping of results"
+    schemes = results.get("schemes")
+    if not isinstance(schemes, dict) or not schemes:
+        return "it has no 'schemes' mapping (scheme -> condition -> numbers)"
+    first = None
+    for s, row in schemes.items():
+        if not isinstance(row, dict) or not row:
+            return f"scheme {s!r} has no conditions"
+        if first is None:
+            first = list(row)
+        elif list(row) != first:
+            return f"scheme {s!r} has conditions {list(row)}, the first scheme {first}"
+        for c, entry in row.items():
+            if not isinstance(entry, dict) or not {"mean", "ci95", "per_sample"} <= set(entry):
+                return f"scheme {s!r} on {c!r} lacks mean, ci95 or per_sample"
+            if not (isinstance(entry["ci95"], list) and len(entry["ci95"]) == 2
+                    and isinstance(entry["per_sample"], list)):
+                return f"scheme {s!r} on {c!r}: ci95 must be two numbers and per_sample a list"
+    return None
 
 
 def scheme_roles(schemes: Iterable[str], roles: Mapping[str, str] | None) -> dict[str, str]:

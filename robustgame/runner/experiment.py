@@ -33,7 +33,7 @@ from typing import Any, Iterator
 import torch
 import yaml
 
-from robustgame.errors import ConfigError
+from robustgame.errors import ConfigError, CorruptFileError
 from robustgame.runner.build import Experiment, check_data_refs
 from robustgame.configuration.loader import ExperimentConfig, config_from_dict, load_config
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
@@ -184,6 +184,22 @@ def _resume_overrides(saved: ExperimentConfig, overrides: list[str], state: dict
     return new, [f"{k}: {get(old_d, k)!r} -> {get(new_d, k)!r}" for k in changed]
 
 
+def _check_state_phases(rd: RunDir, state: dict[str, Any], names: list[str]) -> None:
+    """A checkpoint to continue names only phases of this run (its done ones, and the one it
+    stopped in): else it was written for another run or edited, and continuing would silently
+    redo or skip work.
+
+    Raises:
+        CorruptFileError: naming the unknown phases and the run's own.
+    """
+    cur = state.get("current")
+    named = list(state.get("done") or []) + ([cur.get("phase")] if isinstance(cur, dict) else [])
+    unknown = [n for n in named if n not in names]
+    if unknown or not isinstance(state.get("done"), list) or (cur is not None and not isinstance(cur, dict)):
+        raise CorruptFileError(f"corrupt checkpoint: {rd.checkpoint_path}: it names phases {unknown or named} that this "
+                               f"run does not have (its phases: {names}); start a new run with another --out")
+
+
 def _execute(ctx: RunContext, phases: list) -> None:
     for phase in phases:
         if phase.name in ctx.state["done"]:
@@ -281,6 +297,8 @@ def _run(rd: RunDir, config: ExperimentConfig, state: dict[str, Any] | None, cha
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     phases = phases_for(config)
+    if state is not None:
+        _check_state_phases(rd, state, [p.name for p in phases])
     with _file_log(rd.log_path):
         if state is not None:
             log.info("resuming %s (done: %s)", out, ", ".join(state["done"]) or "nothing")

@@ -66,7 +66,8 @@ def check_memory(ds: Any, info: Any, dtype: str, limit: int | None = None) -> No
         big = max(sizes, key=lambda k: int(sizes[k]))
         raise ConfigError(f"dataset {getattr(ds, 'name', '')!r}: its splits ({', '.join(f'{k} {v}' for k, v in sizes.items())} "
                           f"rows) need about {need / 2**30:.3g} GiB for their arrays alone, more than this machine's "
-                          f"{limit / 2**30:.3g} GiB; make n_{big} and the other sizes smaller")
+                          f"{limit / 2**30:.3g} GiB; make n_{big} and the other sizes smaller, or the history and horizon "
+                          f"({info.history_len} and {info.horizon} steps) shorter")
 
 
 def _stand_in(info: Any) -> build.ExperimentData:

@@ -36,7 +36,7 @@ from typing import Any, Iterator, Mapping
 from robustgame.atomic_io import atomic_write_json, atomic_write_text
 from robustgame.errors import ConfigError, CorruptFileError, RunFolderError, RunLockedError
 from robustgame.plain import json_round_trip
-from robustgame.results.report import RESULT_KEYS, config_as_json
+from robustgame.results.report import RESULT_KEYS, config_as_json, results_problem
 from robustgame.runner import checkpoint
 from robustgame.configuration.loader import dump_config, read_config_file, safe_load
 
@@ -363,9 +363,13 @@ class RunDir:
         if not p.is_file():
             raise FileNotFoundError(f"{p} does not exist: is {self.path} the --out folder of a finished run?")
         try:
-            return json.loads(p.read_bytes().decode("utf-8"))
+            results = json.loads(p.read_bytes().decode("utf-8"))
         except (UnicodeDecodeError, ValueError) as exc:
             raise CorruptFileError(f"corrupt results: {p}: {exc}; run the experiment again") from None
+        problem = results_problem(results)
+        if problem:
+            raise CorruptFileError(f"corrupt results: {p}: {problem}; run the experiment again")
+        return results
 
     def load_checkpoint(self) -> dict[str, Any]:
         """``checkpoints/latest.pt`` (read with ``weights_only=True``; see

@@ -54,3 +54,15 @@ def test_sweep_settings_out_of_range_are_named_errors(flag, message, tmp_path, c
     import re
 
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_an_absurd_horizon_is_a_size_error_before_anything_is_allocated(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", CFG, "--out", str(out), "--no-progress", "dataset.horizon=10000000"]) == 2
+    err = capsys.readouterr().err
+    assert "GiB for their arrays alone" in err and "10000000 steps" in err and "Traceback" not in err
+
+
+def test_a_grid_value_out_of_range_is_named_before_the_sweep_starts(tmp_path, capsys):
+    assert main(["sweep", CFG, "--seeds", "0", "--grid", "pgd.iterations=-1,5", "--out", str(tmp_path / "s")]) == 2
+    assert "grid point pgd.iterations=-1, seed 0: pgd.iterations must be positive" in capsys.readouterr().err
