@@ -1,26 +1,37 @@
-"""Every registered scheme and condition, the built-in ones and any a plugin adds, keeps its
-contract (:func:`robustgame.testing.check_scheme`, :func:`robustgame.testing.check_condition`):
-each runs in tiny real runs of the driver, resumes to the same numbers, and leaves the others'
-numbers alone. A new registration is checked here without a line added."""
+"""Every scheme and condition robustgame registers keeps its contract
+(:func:`robustgame.testing.check_scheme`, :func:`robustgame.testing.check_condition`): each runs
+in tiny real runs of the driver, resumes to the same numbers, and leaves the others' numbers
+alone. A new built-in registration is checked here without a line added; a plugin's are checked
+by its own tests, with options that make them tiny (this suite cannot know them)."""
 
 import pytest
 
-import robustgame as rg
+from robustgame.registry import REGISTRY
 from robustgame.testing import check_condition, check_scheme
+
+
+def builtin(kind: str) -> list[str]:
+    """The names of ``kind`` that robustgame itself registers."""
+    return [n for n in REGISTRY.available(kind) if REGISTRY.spec(kind, n).source.startswith("robustgame.")]
 
 #: what a scheme or condition needs in the run besides itself (the condition that applies the
 #: paper game's final adversary needs that game)
 NEEDS = {"adversarial": ("original", "robust")}
 
 
-@pytest.mark.parametrize("name", rg.available("scheme"))
+@pytest.mark.parametrize("name", builtin("scheme"))
 def test_every_scheme_keeps_the_contract(name):
     check_scheme(name)
 
 
-@pytest.mark.parametrize("name", rg.available("condition"))
+@pytest.mark.parametrize("name", builtin("condition"))
 def test_every_condition_keeps_the_contract(name):
     check_condition(name, schemes=NEEDS.get(name, ("original",)))
+
+
+def test_every_builtin_is_checked():
+    assert {"original", "robust", "robust_pgd", "oracle"} <= set(builtin("scheme"))
+    assert {"original", "attack", "closed_loop"} <= set(builtin("condition"))
 
 
 def test_the_scheme_check_catches_a_scheme_that_does_not_resume(monkeypatch):
