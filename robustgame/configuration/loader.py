@@ -167,17 +167,6 @@ def _check_device(device: str) -> None:
         raise ConfigError(f"device {device!r} is not a torch device; use e.g. 'cpu', 'cuda' or 'cuda:0'") from None
 
 
-def _check_box(where: str, bound: float | list[float] | None) -> None:
-    """A box in units of σ_H: ``None``, a number > 0 or a non-empty list of them (finite numbers
-    are checked by the schema; the adversary checks a list's length against its channels)."""
-    values = [] if bound is None else bound if isinstance(bound, list) else [bound]
-    if isinstance(bound, list) and not bound:
-        raise ConfigError(f"{where} must be a number > 0 or one per attacked channel, got an empty list")
-    if any(v <= 0 for v in values):
-        raise ConfigError(f"{where} must be > 0 (the box |δ| ≤ bound·σ_H), got {bound!r}; "
-                          f"null trains against the threat model's adversary.bound")
-
-
 #: Keys that moved into the section of the scheme that reads them: old key -> where it is now.
 MOVED_KEYS: dict[str, str] = {
     "schemes.noise_std": "random.noise_std", "schemes.noise_channels": "random.noise_channels",

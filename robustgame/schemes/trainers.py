@@ -310,8 +310,7 @@ class InnerMaxTrainer(_OuterLoop):
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         t0 = time.perf_counter()
-        out = self.game_cost(batch)
-        loss = out.get(keys.LOSS_GAME)
+        loss, logged = self.objective(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_sq = sum(float(p.grad.detach().pow(2).sum()) for p in forecaster.parameters() if p.grad is not None)
@@ -319,11 +318,21 @@ class InnerMaxTrainer(_OuterLoop):
         if self.average is not None:
             self.average.update_parameters(forecaster)
         self.iteration += 1
-        row = {"game_cost": float(loss.detach()), "grad_norm_min": math.sqrt(grad_sq),
-               "regret": float(out.get(keys.REGRET).detach().mean()),
-               "perturbation_penalty": float(out.get(keys.PERTURBATION_PENALTY).detach().mean()),
+        row = {"game_cost": float(loss.detach()), "grad_norm_min": math.sqrt(grad_sq), **logged,
                "lr": lr, "step_time_s": time.perf_counter() - t0}
-        return self._record(row, "the game cost 𝒥 at the inner maximiser")
+        return self._record(row, self.objective_name)
+
+    #: what :meth:`objective` is, in the error a non-finite value raises
+    objective_name = "the game cost 𝒥 at the inner maximiser"
+
+    def objective(self, batch: TensorDict) -> tuple[torch.Tensor, dict[str, float]]:
+        """The scalar the forecaster's step descends on ``batch``, and the numbers to log beside
+        it: 𝒥 at the per-sample maximiser δ* (found, then held fixed: Danskin). A scheme with
+        its own objective on the same loop (checkpoints, schedule, averaging, selection)
+        overrides this method only."""
+        out = self.game_cost(batch)
+        return out.get(keys.LOSS_GAME), {"regret": float(out.get(keys.REGRET).detach().mean()),
+                                         "perturbation_penalty": float(out.get(keys.PERTURBATION_PENALTY).detach().mean())}
 
     def _state(self) -> dict[str, Any]:
         inner = getattr(self.game_cost.adversary, "generator", None)  # the maximiser's random starts

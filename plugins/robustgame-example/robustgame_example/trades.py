@@ -15,7 +15,7 @@ What it shows of robustgame's extension points, all from this one file:
 
 * its **options** are the ``trades`` section (:class:`TradesConfig`: β and the inner
   maximisation's settings), checked when the configuration is read;
-* its **training** is its own trainer's step, checkpointed and resumed bit for bit by the run
+* its **training** is its own objective in the inner-max trainer's loop, checkpointed and resumed bit for bit by the run
   (``ctx.run_steps``), with model selection on validation data when ``selection.data`` is set;
 * its **resume**: ``trades.iterations`` may change while its phase is not done;
 * its **diagnostics**: the final forecaster's clean and attacked cost and their gap on a
@@ -25,8 +25,6 @@ What it shows of robustgame's extension points, all from this one file:
 
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,34 +59,23 @@ class TradesConfig(InnerMaxConfig):
 
 
 class TradesTrainer(InnerMaxTrainer):
-    """:class:`~robustgame.schemes.trainers.InnerMaxTrainer` with the TRADES-style step: one Adam
-    step on the clean 𝒥 plus β times the gap to 𝒥 at δ*. Its checkpoint, minibatches, learning
-    rate schedule and model selection are the inner-max trainer's."""
+    """:class:`~robustgame.schemes.trainers.InnerMaxTrainer` with the TRADES-style objective (its
+    one overridden method): each step descends the clean 𝒥 plus β times the gap to 𝒥 at δ*. Its
+    loop, checkpoint, minibatches, learning-rate schedule and model selection are the inner-max
+    trainer's."""
 
     def __init__(self, game_cost, clean_cost, data, cfg: TradesConfig, seed: int, selection=None) -> None:
         super().__init__(game_cost, data, cfg, seed, selection)
         self.clean_cost = clean_cost  # 𝒥 of the same forecaster on the clean histories
 
-    def step(self) -> dict[str, float]:
-        forecaster = self.game_cost.forecaster
-        forecaster.train()
-        batch = self._batch()
-        lr = self.learning_rate(self.iteration)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-        t0 = time.perf_counter()
+    objective_name = "the TRADES objective"
+
+    def objective(self, batch):
+        """clean 𝒥 + β (𝒥 at δ* − clean 𝒥), with both terms logged."""
         attacked = self.game_cost(batch).get(keys.LOSS_GAME)  # δ* found, then held fixed (Danskin)
         clean = self.clean_cost(batch).get(keys.LOSS_GAME)
         loss = clean + self.cfg.beta * (attacked - clean)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_sq = sum(float(p.grad.detach().pow(2).sum()) for p in forecaster.parameters() if p.grad is not None)
-        self.optimizer.step()
-        self.iteration += 1
-        row = {"game_cost": float(loss.detach()), "clean_cost": float(clean.detach()),
-               "attacked_cost": float(attacked.detach()), "grad_norm_min": math.sqrt(grad_sq), "lr": lr,
-               "step_time_s": time.perf_counter() - t0}
-        return self._record(row, "the TRADES objective")
+        return loss, {"clean_cost": float(clean.detach()), "attacked_cost": float(attacked.detach())}
 
 
 @register("scheme", "trades")
