@@ -25,19 +25,22 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from robustgame.controllers._native_factor import RowFactors, chol_solve
 from robustgame.controllers._native_qp import ActiveSet, NativeQP
 
 __all__ = ["correction"]
 
 
 def correction(
-    qp: NativeQP, x0: Tensor, ref: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
-    bounds: tuple[Tensor, Tensor, Tensor, Tensor] | None = None,
+    qp: NativeQP, x0: Tensor, ref: Tensor, aset: ActiveSet, factor: RowFactors,
+    bounds: tuple[Tensor, Tensor, Tensor, Tensor] | None = None, y: Tensor | None = None,
 ) -> Tensor:
     """``dz`` ``[M, nz]`` of rows x0 ``[M, n]``, ref ``[M, F·q]`` on their active sets (see the module
     docstring), differentiable in x0 and ref, to any order. ``bounds``: these rows'
-    ``qp.bounds(x0, ref, source=True)`` if already computed."""
-    return _Correction.apply(x0, ref, qp, aset, factor, bounds)
+    ``qp.bounds(x0, ref, source=True)`` if already computed; ``y`` ``[M, p]``: the multipliers of
+    these very active sets and inputs if the search already solved for them (its final solve is
+    this one: the forward then costs one product instead of a second solve)."""
+    return _Correction.apply(x0, ref, qp, aset, factor, bounds, y)
 
 
 def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> tuple[Tensor, Tensor]:
@@ -45,7 +48,7 @@ def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> t
     M = grad.shape[0]
     pad = grad.new_zeros(M, 1)
     t = torch.cat([grad @ qp.AHinv.T, pad], 1).gather(1, order)  # A_𝒜 H⁻¹ ḡ (padding reads the 0)
-    s_act = torch.cholesky_solve(t.unsqueeze(-1), L).squeeze(-1)  # zero on the padding (S symmetric)
+    s_act = chol_solve(L, t)  # zero on the padding (S symmetric)
     s = torch.cat([grad.new_zeros(M, qp.p), pad], 1).scatter(1, order, s_act)[:, : qp.p]
     # each active row's bound is its raw row's: raw_bound − raw_ox x0 − raw_or Rf
     s_raw = grad.new_zeros(M, qp.raw_ox.shape[0]).scatter_add(1, src, s)
@@ -55,19 +58,30 @@ def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> t
 
 class _Correction(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, x0: Tensor, ref: Tensor, qp: NativeQP, aset: ActiveSet,
-                factor: tuple[Tensor, Tensor, Tensor] | None, bounds: tuple[Tensor, ...] | None) -> Tensor:
+    def forward(ctx: Any, x0: Tensor, ref: Tensor, qp: NativeQP, aset: ActiveSet, factor: RowFactors,
+                bounds: tuple[Tensor, ...] | None, y: Tensor | None) -> Tensor:
         lo, hi, src_lo, src_hi = qp.bounds(x0, ref, source=True) if bounds is None else bounds
-        dz, (order, _, L) = qp.correction(x0, ref, lo, hi, aset, factor)
-        ctx.qp, ctx.order, ctx.L = qp, order, L
+        order, _, L = factor.as_tuple()
+        if y is None:
+            dz, _ = qp.correction(x0, ref, lo, hi, aset, factor.as_tuple())
+        else:
+            dz = -(y @ qp.AHinv)
+        # the factor is read again by the backward: a lease keeps a later call from writing over it
+        # (see _native_factor); saving it also makes autograd's version check catch a write anyway
+        ctx.qp, ctx.lease = qp, factor.lease()
         # inactive rows get s = 0, so their source does not matter
-        ctx.src = torch.where(aset.upper, src_hi, src_lo)
+        ctx.save_for_backward(order, L, torch.where(aset.upper, src_hi, src_lo))
         return dz
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
-        if ctx.order.shape[1] == 0:  # no active row anywhere: dz is constant
+        order, L, src = ctx.saved_tensors
+        if order.shape[1] == 0:  # no active row anywhere: dz is constant
             gx, gr = None, None
         else:
-            gx, gr = _vjp(ctx.qp, ctx.order, ctx.L, ctx.src, grad)
-        return gx, gr, None, None, None, None
+            gx, gr = _vjp(ctx.qp, order, L, src, grad)
+        if not torch.is_grad_enabled():
+            # no graph of this backward reads the factor: the next call may patch it in place (a second
+            # backward of a retained graph after such a patch is caught by the version check)
+            ctx.lease = None
+        return gx, gr, None, None, None, None, None

@@ -44,6 +44,7 @@ import torch
 from torch import Tensor
 
 from robustgame.controllers._condensed import CondensedQP
+from robustgame.controllers._native_factor import chol_solve
 from robustgame.controllers.problem import MPCProblem
 
 __all__ = ["NativeQP", "ActiveSet", "SolveStats"]
@@ -216,6 +217,10 @@ class NativeQP:
         self.delta = 100 * torch.finfo(dtype).eps * float(self.D.diagonal().max()) if self.p else 0.0
         A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
         self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
+        # D with a zero row and column p, flat: the block of an active set is one gather (see _dual_blocks)
+        D_ext = torch.zeros(self.p + 1, self.p + 1, dtype=f64)
+        D_ext[: self.p, : self.p] = A_tilde @ A_tilde.T
+        self.D_ext_flat = D_ext.flatten()
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
         # the unconstrained solution z = Zx x0 + Zr Rf (shared gains)
         self.Zx, self.Zr = -(Hinv @ cq.Gx), -(Hinv @ cq.Gr)
@@ -232,7 +237,7 @@ class NativeQP:
 
         self.dtype, self.device = dtype, device
         for name in (
-            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "Wx", "Wr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo",
+            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "Wx", "Wr", "A", "AHinv", "D", "A_tilde_ext", "D_ext_flat", "Phi", "Gamma", "Psi", "raw_lo",
             "raw_hi", "raw_ox",
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
@@ -254,7 +259,7 @@ class NativeQP:
             self.boxes.append(None if not fin.numel() else (lo.to(dtype=dtype, device=device), hi.to(dtype=dtype, device=device), scale))
         self._box_tol: dict[float, list[tuple[Tensor, Tensor] | None]] = {}
         self._admm_cache: dict[float, Tensor] = {}
-        self._scratch: tuple[Tensor, Tensor] | None = None
+        self._scratch: dict[torch.dtype, tuple[Tensor, Tensor]] = {}
 
     # -- instance data, differentiable in x0 and Rf --------------------------------------------
     def linear_term(self, x0: Tensor, ref: Tensor) -> Tensor:
@@ -346,29 +351,50 @@ class NativeQP:
         where it failed."""
         order, valid = self.order(active, k)
         M, k = order.shape
-        # S = Ã_𝒜 Ã_𝒜ᵀ with Ã = A L_H⁻ᵀ: gathering k rows of Ã [·, nz] is cheaper than gathering a
-        # k × k block of D [p, p]; the dummy row p of Ã is zero and the padding gets a unit diagonal
-        # the two temporaries live in a workspace reused across calls: fresh multi-megabyte
-        # tensors cost page faults that took as long as the factorisation itself (glibc returns
-        # large blocks to the OS); L is returned and must be a new tensor
-        At, S = self._workspace(M, k)
-        torch.index_select(self.A_tilde_ext, 0, order.reshape(-1), out=At.view(M * k, self.nz))
-        torch.bmm(At, At.mT, out=S)
+        S = self._dual_blocks(order)
         S.diagonal(dim1=1, dim2=2).add_((~valid).to(self.dtype) + self.delta)
         L, info = torch.linalg.cholesky_ex(S)
         return order, valid, L, info != 0
 
-    def _workspace(self, M: int, k: int) -> tuple[Tensor, Tensor]:
-        """Scratch tensors ``[M, k, nz]`` and ``[M, k, k]`` (grown on demand, reused)."""
-        need = M * k * max(self.nz, k)
-        if self._scratch is None or self._scratch[0].numel() < M * k * self.nz or self._scratch[1].numel() < M * k * k:
-            grow = max(need, 2 * (self._scratch[0].numel() if self._scratch is not None else 0))
-            self._scratch = (
-                torch.empty(max(grow, M * k * self.nz), dtype=self.dtype, device=self.device),
-                torch.empty(max(grow, M * k * k), dtype=self.dtype, device=self.device),
-            )
-        a, b = self._scratch
-        return a[: M * k * self.nz].view(M, k, self.nz), b[: M * k * k].view(M, k, k)
+    #: below this many decision variables S is formed as Ã_𝒜 Ã_𝒜ᵀ (a product), above it gathered from D
+    GATHER_MIN_NZ = 48
+
+    def _dual_blocks(self, order: Tensor) -> Tensor:
+        """``S = D[order, order]`` ``[M, k, k]`` with zeros on the padding (index ``p``), in a workspace.
+
+        Two ways, chosen by size: gathering k rows of ``Ã = A L_H⁻ᵀ`` ``[·, nz]`` and one batched
+        product (``k²·nz`` flops per row) is the faster one for the paper's small problems; the
+        gather of the ``k × k`` block of ``D`` itself (``k²`` reads per row) wins once ``nz`` is a few
+        dozen (n = 12, F = 50, k ≈ 160: 107 ms against ~10 ms for 256 rows). The temporaries live in
+        a workspace reused across calls: fresh multi-megabyte tensors cost page faults that took as
+        long as the factorisation itself (glibc returns large blocks to the OS). S is used in place
+        by the factorisation and must not outlive the next call.
+        """
+        M, k = order.shape
+        if self.nz < self.GATHER_MIN_NZ:
+            At, S = self._workspace(M, k, self.nz, 0)
+            torch.index_select(self.A_tilde_ext, 0, order.reshape(-1), out=At.view(M * k, self.nz))
+            return torch.bmm(At, At.mT, out=S)
+        idx, S = self._workspace(M, k, 0, k)
+        # flat indices i·(p+1) + j into D_ext, whose row and column p are zero (the padding)
+        torch.add((order * (self.p + 1)).unsqueeze(2), order.unsqueeze(1), out=idx)
+        return torch.take(self.D_ext_flat, idx, out=S)
+
+    def _workspace(self, M: int, k: int, nz: int, kk: int) -> tuple[Tensor, Tensor]:
+        """Scratch tensors: ``[M, k, nz]`` (or, with ``kk``, a long ``[M, k, kk]``) and ``[M, k, k]``,
+        grown on demand and reused."""
+        first = M * k * max(nz, kk)
+        second = M * k * k
+        kind = torch.long if kk else self.dtype
+        buf = self._scratch.get(kind)
+        if buf is None or buf[0].numel() < first or buf[1].numel() < second:
+            old = 0 if buf is None else buf[0].numel()
+            buf = (torch.empty(max(first, 2 * old), dtype=kind, device=self.device),
+                   torch.empty(max(second, 2 * old), dtype=self.dtype, device=self.device))
+            self._scratch[kind] = buf
+        a, b = buf
+        shape = (M, k, kk) if kk else (M, k, nz)
+        return a[:first].view(shape), b[:second].view(M, k, k)
 
     def solve_active(
         self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None = None
@@ -425,7 +451,7 @@ class NativeQP:
             return w.new_zeros(M, self.p), factor, failed
         pad = w.new_zeros(M, 1)
         rhs = torch.cat([torch.where(aset.upper, hi, lo) + w, pad], 1).gather(1, order)  # padding reads the 0
-        y_act = torch.cholesky_solve(-rhs.unsqueeze(-1), L).squeeze(-1)  # zero on the padding
+        y_act = chol_solve(L, -rhs)  # zero on the padding
         return torch.cat([torch.zeros_like(w), pad], 1).scatter(1, order, y_act)[:, : self.p], factor, failed
 
     def active_set_of(self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, rel: float = 1e-7) -> tuple[ActiveSet, Tensor]:

@@ -12,9 +12,10 @@ import math
 import torch
 from torch import Tensor
 
+from robustgame.controllers._native_factor import RowFactors
 from robustgame.controllers._native_qp import ActiveSet, NativeQP
 
-__all__ = ["admm", "pdas_guess", "pdas", "store_factor", "final_factor", "kkt_residuals", "kkt_scales"]
+__all__ = ["admm", "pdas_guess", "pdas", "kkt_residuals", "kkt_scales"]
 
 
 # -- ADMM (OSQP iteration) ------------------------------------------------------------------
@@ -93,16 +94,17 @@ def pdas_guess(qp: NativeQP, z: Tensor, y: Tensor, lo: Tensor, hi: Tensor, c: Te
 
 def pdas(
     qp: NativeQP, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float,
-    factor: tuple[Tensor, Tensor, Tensor] | None = None,
-) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int, Tensor]:
+    factor: RowFactors | None = None,
+) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int, RowFactors]:
     """Primal-dual active-set iterations on every row until each row's KKT residual ≤ tol.
 
-    Works on the shrinking subset of unconverged rows. ``factor`` (optional): the factor
-    ``(order, valid, L)`` of ``aset`` (e.g. a previous call's, for the same active sets), used
-    by the first iteration instead of factoring again. Returns ``(z, y, active set,
-    converged [M] bool, residual [M], iterations, L)``, where ``L`` ``[M, k, k]`` holds each
-    converged row's Cholesky factor of its final active set (``blockdiag(L_𝒜, I)``; see
-    :func:`final_factor`).
+    Works on the shrinking subset of unconverged rows. ``factor`` (optional): the factors of
+    ``aset`` (e.g. a previous call's, for the same active sets), used by the first iteration
+    instead of factoring again; rows whose set then changes are factored again and patched into
+    it in place (see :mod:`robustgame.controllers._native_factor`), so a warm call whose sets
+    mostly hold factors only the rows that changed. Returns ``(z, y, active set, converged [M]
+    bool, residual [M], iterations, factors)``, where ``factors`` holds each converged row's
+    factor of its final active set (``factor`` itself when given).
     """
     M = g.shape[0]
     work = aset.clone()  # updated in place below
@@ -111,7 +113,7 @@ def pdas(
     upper, lower, upper_sat, lower_sat = work.upper, work.lower, work.upper_sat, work.lower_sat
     scales = kkt_scales(qp, g, lo, hi)
     todo = torch.arange(M, device=g.device)
-    z = y = res = Lbuf = None
+    z = y = res = factors = None
     it = 0
     while todo.numel() and it < max_iters:
         it += 1
@@ -119,15 +121,17 @@ def pdas(
         sub = work if full else work.rows(todo)
         gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
         sc = scales if full else (scales[0][todo], scales[1][todo])
-        zs, ys, (_, _, L), failed = qp.solve_active(gs, ls, hs, sub, factor if it == 1 else None)
+        given = factor.as_tuple() if (it == 1 and factor is not None) else None
+        zs, ys, (order, _, L), failed = qp.solve_active(gs, ls, hs, sub, given)
         r, e_hi, e_lo = kkt_residuals(qp, gs, ls, hs, zs, ys, sub, sc)
         r = torch.where(failed | torch.isnan(r), torch.full_like(r, float("inf")), r)
         ok = r <= tol
         if full:
-            z, y, res, Lbuf = zs, ys, r, L
+            z, y, res = zs, ys, r
+            factors = factor if given is not None else RowFactors(order, L, qp.p)
         else:
             z[todo], y[todo], res[todo] = zs, ys, r
-            Lbuf = store_factor(qp, Lbuf, todo[ok], L[ok])
+            factors.patch(todo[ok], order[ok], L[ok])
         # next active set: keep active rows with the right multiplier sign, add violated rows
         act = sub.active
         vtol = tol * sc[0][:, None]
@@ -155,36 +159,8 @@ def pdas(
     if z is None:  # max_iters == 0 or no rows
         z, y = g.new_zeros(M, qp.nz), g.new_zeros(M, qp.p)
         res = g.new_full((M,), float("inf"))
-        Lbuf = g.new_zeros(M, 0, 0)
-    return z, y, work, res <= tol, res, it, Lbuf
-
-
-def store_factor(qp: NativeQP, Lbuf: Tensor, rows: Tensor, L: Tensor) -> Tensor:
-    """The buffer ``[M, K, K]`` with per-row factors ``L`` ``[r, k, k]`` written in (a new tensor; grown if k > K)."""
-    if rows.numel() == 0:
-        return Lbuf
-    M, K, k = Lbuf.shape[0], Lbuf.shape[1], L.shape[1]
-    if k > K:
-        grown = torch.eye(k, dtype=qp.dtype, device=L.device).expand(M, k, k).clone()
-        grown[:, :K, :K] = Lbuf
-        Lbuf, K = grown, k
-    block = torch.eye(K, dtype=qp.dtype, device=L.device).expand(rows.numel(), K, K).clone()
-    block[:, :k, :k] = L
-    # out of place: the buffer may be a factor held elsewhere (the warm-start cache, an autograd tape)
-    return Lbuf.index_copy(0, rows, block)
-
-
-def final_factor(qp: NativeQP, aset: ActiveSet, Lbuf: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """The factor ``(order, valid, L)`` of every row's final active set, from :func:`pdas`.
-
-    Each row's factor is ``blockdiag(L_𝒜, I)``; cut to the batch's largest active set it stays
-    the factor of that row's padded block, so nothing is factored again.
-    """
-    order, valid = qp.order(aset.active)
-    K = order.shape[1]
-    if Lbuf.shape[1] < K:  # not expected (every converged row stored its factor); refactor
-        return order, valid, qp.factor(aset.active)[2]
-    return order, valid, Lbuf[:, :K, :K]
+        factors = RowFactors(torch.full((M, 0), qp.p, dtype=torch.long, device=g.device), g.new_zeros(M, 0, 0), qp.p)
+    return z, y, work, res <= tol, res, it, factors
 
 
 # -- the KKT check ----------------------------------------------------------------------------

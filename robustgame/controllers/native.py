@@ -16,7 +16,8 @@ from torch import Tensor
 
 from robustgame.controllers._native_grad import correction
 from robustgame.controllers._native_qp import ActiveSet, NativeQP, SolveStats
-from robustgame.controllers._native_search import admm, final_factor, pdas, pdas_guess, store_factor
+from robustgame.controllers._native_factor import RowFactors
+from robustgame.controllers._native_search import admm, pdas, pdas_guess
 from robustgame.controllers.base import ControllerBase, SolverFallbackWarning
 from robustgame.controllers.problem import MPCProblem, _rows
 from robustgame.controllers.qp import DEFAULT_STATE_PENALTY
@@ -31,17 +32,19 @@ _DTYPES = {"float64": torch.float64, "float32": torch.float32, "input": None}
 @dataclass
 class _Found:
     """What the search found for the batch rows ``rows`` ``[M]`` that needed one: their decision
-    vectors ``z`` ``[M, nz]`` (no grad), active sets (``None``: no bound any control can move) and
-    factor (``None``: factor again); ``straight`` ``[M]`` marks rows whose value came from the PIQP
+    vectors ``z`` ``[M, nz]`` (no grad), active sets (``None``: no bound any control can move),
+    factors and multipliers ``y`` ``[M, p]`` of those sets (``None``: some row came from the
+    fallback; factor again); ``straight`` ``[M]`` marks rows whose value came from the PIQP
     fallback, ``qp_rows`` the batch rows whose gradient must come from ``mpc_qp``."""
 
     z: Tensor
     rows: Tensor
     aset: ActiveSet | None
-    factor: tuple[Tensor, Tensor, Tensor] | None
+    factor: RowFactors | None
     stats: SolveStats
     straight: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.bool))
     qp_rows: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.long))
+    y: Tensor | None = None
 
 
 @register("controller", "mpc_native")
@@ -177,8 +180,8 @@ class NativeMPC(ControllerBase):
         self.kkt_tol = kkt_tol
         self._qps: dict[tuple[torch.dtype, torch.device], NativeQP] = {}
         self._warm: ActiveSet | None = None
-        # (batch size, searched rows [M], order [M, K], L [M, K, K]): the factors of self._warm's sets
-        self._factors: tuple[int, Tensor, Tensor, Tensor] | None = None
+        # the factors of self._warm's sets (their rows and batch size), patched in place by the next call
+        self._factors: RowFactors | None = None
         # the warm starts of other batch sizes, most recent last: a game alternates sizes (the
         # inner maximisation's attacked rows, then the whole batch; a validation set), and each
         # size's next call is then warm as well
@@ -246,7 +249,7 @@ class NativeMPC(ControllerBase):
             if self.warm_start:  # every row's active set is empty: the next call starts from that
                 empty = torch.zeros(N, qp.p, dtype=torch.bool, device=x0.device)
                 self._warm = ActiveSet(empty, empty.clone())
-                self._factors = (N, todo, todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0))
+                self._factors = RowFactors(todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0), qp.p, todo, N)
             return self._output(x0c, U, X, out_dtype)
         x0t, reft = x0c.index_select(0, todo), ref.index_select(0, todo)  # backward: index_add
         with torch.no_grad():
@@ -261,7 +264,11 @@ class NativeMPC(ControllerBase):
             return self._output(x0c, U.index_copy(0, todo, Ut), X.index_copy(0, todo, Xt), out_dtype)
         # the active set's KKT solve again, with the search's factor, now on the autograd tape: what it
         # adds to the unconstrained plan of these rows
-        dz = correction(qp, x0t, reft, found.aset, found.factor, (lo, hi, src_lo, src_hi))
+        factor = found.factor
+        if factor is None:  # rows from the fallback: factor their active sets
+            order, _, L, _ = qp.factor(found.aset.active)
+            factor = RowFactors(order, L, qp.p)
+        dz = correction(qp, x0t, reft, found.aset, factor, (lo, hi, src_lo, src_hi), found.y)
         if bool(found.straight.any()) or found.qp_rows.numel():
             z0 = -(qp.linear_term(x0t, reft) @ qp.Hinv)  # these rows' unconstrained solution, taped
             if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
@@ -304,12 +311,10 @@ class NativeMPC(ControllerBase):
             zs, ys, it = admm(qp, gt, lt, ht, self.admm_iters)
             stats.admm_iterations += it
             aset0 = pdas_guess(qp, zs, ys, lt, ht, qp.rho_base)
-        zt, _, aset, conv, res, it, Lbuf = pdas(qp, gt, lt, ht, aset0, self.max_active_set_iters, tol, factor0)
+        zt, yt, aset, conv, res, it, factors = pdas(qp, gt, lt, ht, aset0, self.max_active_set_iters, tol, factor0)
         stats.pdas_iterations += it
 
         bad = (~conv).nonzero().flatten()  # positions in todo
-        # every row kept its warm active set: the warm factor is the final one
-        unchanged = factor0 is not None and it == 1 and not bad.numel()
         straight = torch.zeros(todo.numel(), dtype=torch.bool, device=x0.device)
         qp_rows = none
         if bad.numel():
@@ -324,10 +329,10 @@ class NativeMPC(ControllerBase):
                 zs, ys, it = admm(qp, gb, lb, hb, iters, zs, ys)
                 stats.admm_iterations += it
                 guess = pdas_guess(qp, zs, ys, lb, hb, qp.rho_base)
-                zb, _, ab, cb, rb, it, Lb = pdas(qp, gb, lb, hb, guess, self.max_active_set_iters, tol)
+                zb, yb, ab, cb, rb, it, fb = pdas(qp, gb, lb, hb, guess, self.max_active_set_iters, tol)
                 stats.pdas_iterations += it
-                Lbuf = store_factor(qp, Lbuf, bad[cb], Lb[cb])
-                zt[bad], res[bad] = zb, rb
+                factors.patch(bad[cb], fb.order[cb], fb.L[cb])
+                zt[bad], yt[bad], res[bad] = zb, yb, rb
                 aset.set_rows(bad, ab)
                 zs, ys = zs[~cb], ys[~cb]
                 bad = bad[~cb]
@@ -342,37 +347,25 @@ class NativeMPC(ControllerBase):
         stats.active_constraints = float(act.sum()) / N
         stats.max_kkt_residual = float(res.max())
         exact = not bool(straight.any()) and not qp_rows.numel()
-        factor = (factor0 if unchanged else final_factor(qp, aset, Lbuf)) if exact else None
+        factor = factors if exact else None
+        if factor is not None:
+            factor.rows, factor.N = todo, N
         if self.warm_start:
             self._warm = aset.expand_to(N, todo)
             # the factor of every searched row's final active set, which is its next warm start
-            self._factors = None if factor is None else (N, todo, factor[0], factor[2])
-        return _Found(zt, todo, aset, factor, stats, straight, qp_rows)
+            self._factors = factor
+        return _Found(zt, todo, aset, factor, stats, straight, qp_rows, y=yt if exact else None)
 
-    def _warm_factor(self, qp: NativeQP, todo: Tensor) -> tuple[Tensor, Tensor, Tensor] | None:
-        """The factor ``(order, valid, L)`` of the warm active sets of the rows ``todo``: the previous
-        call's factor where that call searched the row, an empty set (identity) elsewhere; ``None``
-        where the previous call kept no factor."""
-        if self._factors is None or self._factors[0] != self._warm.upper.shape[0]:
+    def _warm_factor(self, qp: NativeQP, todo: Tensor) -> RowFactors | None:
+        """The factors of the warm active sets of the rows ``todo``: the previous call's where that call
+        searched the row, an empty set (identity) elsewhere; ``None`` where the previous call kept
+        none. The previous call's own buffer when the rows are the same (patched in place then)."""
+        f = self._factors
+        if f is None or f.N != self._warm.upper.shape[0]:
             return None
-        N, rows, order, L = self._factors
-        if L.dtype != qp.dtype or L.device != todo.device:  # another compute dtype or device
+        if f.L.dtype != qp.dtype or f.L.device != todo.device:  # another compute dtype or device
             return None
-        if rows.numel() == todo.numel() and bool((rows == todo).all()):  # the same rows: no copy
-            return order, order < qp.p, L
-        if rows.numel() == 0:  # the previous call searched no row: every set is empty
-            K = order.shape[1]
-            return (todo.new_full((todo.numel(), K), qp.p), todo.new_zeros(todo.numel(), K, dtype=torch.bool),
-                    torch.eye(K, dtype=L.dtype, device=L.device).expand(todo.numel(), K, K).clone())
-        where = torch.full((N,), -1, dtype=torch.long, device=todo.device)
-        where[rows] = torch.arange(rows.numel(), device=todo.device)
-        pos = where[todo]
-        new = pos < 0  # rows the previous call did not search: empty set, identity factor
-        order, L = order.index_select(0, pos.clamp_min(0)), L.index_select(0, pos.clamp_min(0))
-        if bool(new.any()):
-            order[new] = qp.p
-            L[new] = torch.eye(L.shape[1], dtype=L.dtype, device=L.device)
-        return order, order < qp.p, L
+        return f.for_rows(todo)
 
     def _fallback(self) -> Any:
         """The PIQP controller (``mpc_qp``) on the same problem, built on first use."""

@@ -1,0 +1,123 @@
+"""The per-row Cholesky factors of ``mpc_native``'s active sets, kept between calls and patched.
+
+For the active set 𝒜 of a batch row the equality-constrained solve needs the Cholesky factor of
+its dual block ``S = A_𝒜 H⁻¹ A_𝒜ᵀ`` (``k × k``, padded to the batch's largest ``K`` with an
+identity block). Factoring every row is the expensive part of a solve at robot sizes: at
+n = 12, m = 6, F = 50 with ~160 active bounds per row, one batched factorisation of 256 rows
+reads and writes ~55 MB and takes ~45 ms on one core, five times the whole closed-form plan.
+Between the calls of a game the active sets barely change (references that move by 1e-2 flip
+one bound in ~8 % of the rows), so the factors are kept between calls and only the rows whose
+set changed are factored again and written in place.
+
+In place is safe only when nothing else still reads the buffer: the autograd tape of an earlier
+call whose backward has not run yet holds it. Each holder takes a :meth:`RowFactors.lease` (a
+token it keeps alive as long as it needs the factor); a write while a lease is alive first
+copies the buffer (copy-on-write), so a pending backward never sees another call's factor.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import torch
+from torch import Tensor
+
+__all__ = ["RowFactors", "chol_solve"]
+
+
+def chol_solve(L: Tensor, b: Tensor) -> Tensor:
+    """``S⁻¹ b`` ``[M, k]`` for ``S = L Lᵀ``, L ``[M, k, k]`` lower triangular, b ``[M, k]``.
+
+    Two triangular solves rather than ``torch.cholesky_solve``: on the CPU the latter was 3–6×
+    slower for a batch of one right-hand side each (256 rows of k = 163: 24 ms against 4.5 ms).
+    Differentiable in b (and L) to any order.
+    """
+    w = torch.linalg.solve_triangular(L, b.unsqueeze(-1), upper=False)
+    return torch.linalg.solve_triangular(L.mT, w, upper=True).squeeze(-1)
+
+
+class _Lease:
+    """A token: while it is alive, the factor it was taken from must not be written in place."""
+
+    __slots__ = ("__weakref__",)
+
+
+class RowFactors:
+    """Factors of ``M`` rows: active row indices ``order`` ``[M, K]`` (padded with the dummy index
+    ``p``) and ``L`` ``[M, K, K]`` (``blockdiag(L_𝒜, I)`` per row).
+
+    ``rows`` ``[M]`` are the batch rows they belong to and ``N`` the batch size (for a warm start
+    of the next call of that size).
+    """
+
+    #: columns added when a patch needs a larger K, so that the next few growths need no copy
+    SLACK = 4
+
+    def __init__(self, order: Tensor, L: Tensor, p: int, rows: Tensor | None = None, N: int | None = None) -> None:
+        self.order, self.L, self.p = order, L, p
+        self.rows, self.N = rows, N
+        self._leases: list[weakref.ref] = []
+
+    @property
+    def valid(self) -> Tensor:
+        """``[M, K]``: entries of ``order`` that are active rows (not padding)."""
+        return self.order < self.p
+
+    def as_tuple(self) -> tuple[Tensor, Tensor, Tensor]:
+        """``(order, valid, L)``, the factor form of :meth:`NativeQP.solve_active`."""
+        return self.order, self.valid, self.L
+
+    def lease(self) -> _Lease:
+        """A token for a holder that reads this factor later (an autograd tape); see the module docstring."""
+        token = _Lease()
+        self._leases = [w for w in self._leases if w() is not None]
+        self._leases.append(weakref.ref(token))
+        return token
+
+    def _leased(self) -> bool:
+        self._leases = [w for w in self._leases if w() is not None]
+        return bool(self._leases)
+
+    def patch(self, pos: Tensor, order: Tensor, L: Tensor) -> None:
+        """Write the factors ``order`` ``[r, k]``, ``L`` ``[r, k, k]`` of the rows at positions
+        ``pos`` ``[r]`` (in place unless leased; K grows when k > K)."""
+        if pos.numel() == 0:
+            return
+        M, K = self.order.shape
+        k = order.shape[1]
+        if k > K or self._leased():
+            K_new = K if k <= K else k + self.SLACK
+            grown = torch.eye(K_new, dtype=self.L.dtype, device=self.L.device).expand(M, K_new, K_new).clone()
+            grown[:, :K, :K] = self.L
+            order_new = self.order.new_full((M, K_new), self.p)
+            order_new[:, :K] = self.order
+            self.L, self.order, K = grown, order_new, K_new
+            self._leases = []  # the old buffer stays with its holders
+        block = torch.eye(K, dtype=L.dtype, device=L.device).expand(pos.numel(), K, K).clone()
+        block[:, :k, :k] = L
+        self.L.index_copy_(0, pos, block)
+        padded = order.new_full((pos.numel(), K), self.p)
+        padded[:, :k] = order
+        self.order.index_copy_(0, pos, padded)
+
+    def for_rows(self, todo: Tensor) -> "RowFactors":
+        """The factors of the batch rows ``todo`` ``[M']``: these rows' where they were factored, an
+        empty set (identity) for rows this factor does not cover. Shares the buffer when
+        ``todo`` are this factor's own rows."""
+        rows = self.rows
+        if rows is not None and rows.numel() == todo.numel() and bool((rows == todo).all()):
+            return self
+        K = self.order.shape[1]
+        if rows is None or rows.numel() == 0:
+            return RowFactors(todo.new_full((todo.numel(), K), self.p),
+                              torch.eye(K, dtype=self.L.dtype, device=self.L.device).expand(todo.numel(), K, K).clone(),
+                              self.p, todo, self.N)
+        where = torch.full((self.N,), -1, dtype=torch.long, device=todo.device)
+        where[rows] = torch.arange(rows.numel(), device=todo.device)
+        pos = where[todo]
+        new = pos < 0  # rows the previous call did not search: empty set, identity factor
+        order, L = self.order.index_select(0, pos.clamp_min(0)), self.L.index_select(0, pos.clamp_min(0))
+        if bool(new.any()):
+            order[new] = self.p
+            L[new] = torch.eye(K, dtype=L.dtype, device=L.device)
+        return RowFactors(order, L, self.p, todo, self.N)
