@@ -43,29 +43,46 @@ class _Lease:
 
 
 class RowFactors:
-    """Factors of ``M`` rows: active row indices ``order`` ``[M, K]`` (padded with the dummy index
-    ``p``) and ``L`` ``[M, K, K]`` (``blockdiag(L_𝒜, I)`` per row).
+    """Factors of ``M`` rows, one per row of one of two kinds (``comp`` ``[M]`` bool):
 
-    ``rows`` ``[M]`` are the batch rows they belong to and ``N`` the batch size (for a warm start
-    of the next call of that size).
+    * dual (``comp`` false): the Cholesky factor of ``S = A_𝒜 H⁻¹ A_𝒜ᵀ + δI``; ``order`` lists the
+      active constraint rows (indices ``< p``), padded with ``p``;
+    * complement (``comp`` true, only when every constraint bounds one decision variable): the
+      factor of ``H_ff``, the Hessian on the free variables; ``order`` lists them as ``p + 1 + i``
+      (variable i), padded with ``p + 1 + nz``. Then ``S⁻¹ = H_aa − H_af H_ff⁻¹ H_fa`` (a Schur
+      complement), so a row with more active than free variables factors the smaller block.
+
+    ``order`` ``[M, K]``, ``L`` ``[M, K, K]`` (``blockdiag(L_·, I)`` per row), ``active`` ``[M, p]``
+    the active sets factored. ``rows`` ``[M]`` are the batch rows they belong to and ``N`` the
+    batch size (for a warm start of the next call of that size).
     """
 
     #: columns added when a patch needs a larger K, so that the next few growths need no copy
     SLACK = 4
 
-    def __init__(self, order: Tensor, L: Tensor, p: int, rows: Tensor | None = None, N: int | None = None) -> None:
-        self.order, self.L, self.p = order, L, p
+    def __init__(self, order: Tensor, L: Tensor, comp: Tensor, active: Tensor, p: int, nz: int,
+                 rows: Tensor | None = None, N: int | None = None) -> None:
+        self.order, self.L, self.comp, self.active = order, L, comp, active
+        self.p, self.nz = p, nz
         self.rows, self.N = rows, N
         self._leases: list[weakref.ref] = []
 
+    @classmethod
+    def empty_sets(cls, M: int, K: int, p: int, nz: int, like: Tensor) -> "RowFactors":
+        """Factors of ``M`` empty active sets (identity blocks of width ``K``)."""
+        dev = like.device
+        return cls(torch.full((M, K), p, dtype=torch.long, device=dev),
+                   torch.eye(K, dtype=like.dtype, device=dev).expand(M, K, K).clone(),
+                   torch.zeros(M, dtype=torch.bool, device=dev), torch.zeros(M, p, dtype=torch.bool, device=dev), p, nz)
+
+    def pad_of(self, comp: Tensor) -> Tensor:
+        """``[M', 1]`` padding index of rows of each kind."""
+        return torch.where(comp, self.p + 1 + self.nz, self.p)[:, None]
+
     @property
     def valid(self) -> Tensor:
-        """``[M, K]``: entries of ``order`` that are active rows (not padding)."""
-        return self.order < self.p
-
-    def as_tuple(self) -> tuple[Tensor, Tensor, Tensor]:
-        """``(order, valid, L)``, the factor form of :meth:`NativeQP.solve_active`."""
-        return self.order, self.valid, self.L
+        """``[M, K]``: entries of ``order`` that are rows or variables (not padding)."""
+        return self.order != self.pad_of(self.comp)
 
     def lease(self) -> _Lease:
         """A token for a holder that reads this factor later (an autograd tape); see the module docstring."""
@@ -78,46 +95,65 @@ class RowFactors:
         self._leases = [w for w in self._leases if w() is not None]
         return bool(self._leases)
 
-    def patch(self, pos: Tensor, order: Tensor, L: Tensor) -> None:
-        """Write the factors ``order`` ``[r, k]``, ``L`` ``[r, k, k]`` of the rows at positions
-        ``pos`` ``[r]`` (in place unless leased; K grows when k > K)."""
+    def patch(self, pos: Tensor, other: "RowFactors", sel: Tensor) -> None:
+        """Write the factors of ``other``'s rows ``sel`` (bool ``[M']``) into the rows at positions
+        ``pos`` ``[r]`` (in place unless leased; K grows when they need more)."""
         if pos.numel() == 0:
             return
+        order, L, comp = other.order[sel], other.L[sel], other.comp[sel]
+        # the rows were factored with the width of a larger subset: cut their padding
+        k = int((order != self.pad_of(comp)).sum(1).max()) if order.numel() else 0
+        order, L = order[:, :k], L[:, :k, :k]
         M, K = self.order.shape
-        k = order.shape[1]
         if k > K or self._leased():
             K_new = K if k <= K else k + self.SLACK
             grown = torch.eye(K_new, dtype=self.L.dtype, device=self.L.device).expand(M, K_new, K_new).clone()
             grown[:, :K, :K] = self.L
-            order_new = self.order.new_full((M, K_new), self.p)
+            order_new = self.order.new_empty((M, K_new))
+            order_new[:] = self.pad_of(self.comp)
             order_new[:, :K] = self.order
             self.L, self.order, K = grown, order_new, K_new
-            self._leases = []  # the old buffer stays with its holders
+            self.comp, self.active = self.comp.clone(), self.active.clone()
+            self._leases = []  # the old buffers stay with their holders
         block = torch.eye(K, dtype=L.dtype, device=L.device).expand(pos.numel(), K, K).clone()
         block[:, :k, :k] = L
         self.L.index_copy_(0, pos, block)
-        padded = order.new_full((pos.numel(), K), self.p)
+        padded = order.new_empty((pos.numel(), K))
+        padded[:] = self.pad_of(comp)
         padded[:, :k] = order
         self.order.index_copy_(0, pos, padded)
+        self.comp.index_copy_(0, pos, comp)
+        self.active.index_copy_(0, pos, other.active[sel])
+
+    def compact(self) -> None:
+        """Drop padding columns that no row uses any more (beyond the slack): every solve reads all K."""
+        M, K = self.order.shape
+        k = int(self.valid.sum(1).max()) if self.order.numel() else 0
+        if K > k + 2 * self.SLACK:
+            K_new = k + self.SLACK
+            self.order, self.L = self.order[:, :K_new].contiguous(), self.L[:, :K_new, :K_new].contiguous()
+            self._leases = []  # the old buffers stay with their holders
 
     def for_rows(self, todo: Tensor) -> "RowFactors":
         """The factors of the batch rows ``todo`` ``[M']``: these rows' where they were factored, an
-        empty set (identity) for rows this factor does not cover. Shares the buffer when
+        empty set (identity) for rows this factor does not cover. Shares the buffers when
         ``todo`` are this factor's own rows."""
         rows = self.rows
         if rows is not None and rows.numel() == todo.numel() and bool((rows == todo).all()):
             return self
         K = self.order.shape[1]
         if rows is None or rows.numel() == 0:
-            return RowFactors(todo.new_full((todo.numel(), K), self.p),
-                              torch.eye(K, dtype=self.L.dtype, device=self.L.device).expand(todo.numel(), K, K).clone(),
-                              self.p, todo, self.N)
+            out = RowFactors.empty_sets(todo.numel(), K, self.p, self.nz, self.L)
+            out.rows, out.N = todo, self.N
+            return out
         where = torch.full((self.N,), -1, dtype=torch.long, device=todo.device)
         where[rows] = torch.arange(rows.numel(), device=todo.device)
         pos = where[todo]
         new = pos < 0  # rows the previous call did not search: empty set, identity factor
-        order, L = self.order.index_select(0, pos.clamp_min(0)), self.L.index_select(0, pos.clamp_min(0))
+        take = pos.clamp_min(0)
+        order, L = self.order.index_select(0, take), self.L.index_select(0, take)
+        comp, active = self.comp.index_select(0, take), self.active.index_select(0, take)
         if bool(new.any()):
-            order[new] = self.p
+            order[new], comp[new], active[new] = self.p, False, False
             L[new] = torch.eye(K, dtype=L.dtype, device=L.device)
-        return RowFactors(order, L, self.p, todo, self.N)
+        return RowFactors(order, L, comp, active, self.p, self.nz, todo, self.N)

@@ -25,7 +25,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from robustgame.controllers._native_factor import RowFactors, chol_solve
+from robustgame.controllers._native_factor import RowFactors
 from robustgame.controllers._native_qp import ActiveSet, NativeQP
 
 __all__ = ["correction"]
@@ -43,13 +43,11 @@ def correction(
     return _Correction.apply(x0, ref, qp, aset, factor, bounds, y)
 
 
-def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> tuple[Tensor, Tensor]:
-    """``(∂/∂x0 [M, n], ∂/∂ref [M, F·q])`` of ``⟨grad, dz⟩`` for upstream ``grad`` ``[M, nz]``."""
+def _vjp(qp: NativeQP, factor: tuple[Tensor, Tensor, Tensor, Tensor], src: Tensor, grad: Tensor) -> tuple[Tensor, Tensor]:
+    """``(∂/∂x0 [M, n], ∂/∂ref [M, F·q])`` of ``⟨grad, dz⟩`` for upstream ``grad`` ``[M, nz]``;
+    ``factor``: ``(order, L, comp, active)`` of the rows' :class:`RowFactors`."""
     M = grad.shape[0]
-    pad = grad.new_zeros(M, 1)
-    t = torch.cat([grad @ qp.AHinv.T, pad], 1).gather(1, order)  # A_𝒜 H⁻¹ ḡ (padding reads the 0)
-    s_act = chol_solve(L, t)  # zero on the padding (S symmetric)
-    s = torch.cat([grad.new_zeros(M, qp.p), pad], 1).scatter(1, order, s_act)[:, : qp.p]
+    s = qp.dual_solve(grad @ qp.AHinv.T, *factor)  # S⁻¹ A_𝒜 H⁻¹ ḡ (S symmetric), zero off 𝒜
     # each active row's bound is its raw row's: raw_bound − raw_ox x0 − raw_or Rf
     s_raw = grad.new_zeros(M, qp.raw_ox.shape[0]).scatter_add(1, src, s)
     d = s @ qp.W_in - s_raw @ qp.raw_in  # [M, n + F·q]
@@ -61,25 +59,24 @@ class _Correction(torch.autograd.Function):
     def forward(ctx: Any, x0: Tensor, ref: Tensor, qp: NativeQP, aset: ActiveSet, factor: RowFactors,
                 bounds: tuple[Tensor, ...] | None, y: Tensor | None) -> Tensor:
         lo, hi, src_lo, src_hi = qp.bounds(x0, ref, source=True) if bounds is None else bounds
-        order, _, L = factor.as_tuple()
         if y is None:
-            dz, _ = qp.correction(x0, ref, lo, hi, aset, factor.as_tuple())
+            dz, _ = qp.correction(x0, ref, lo, hi, aset, factor)
         else:
             dz = -(y @ qp.AHinv)
         # the factor is read again by the backward: a lease keeps a later call from writing over it
         # (see _native_factor); saving it also makes autograd's version check catch a write anyway
         ctx.qp, ctx.lease = qp, factor.lease()
         # inactive rows get s = 0, so their source does not matter
-        ctx.save_for_backward(order, L, torch.where(aset.upper, src_hi, src_lo))
+        ctx.save_for_backward(factor.order, factor.L, factor.comp, factor.active, torch.where(aset.upper, src_hi, src_lo))
         return dz
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
-        order, L, src = ctx.saved_tensors
+        order, L, comp, active, src = ctx.saved_tensors
         if order.shape[1] == 0:  # no active row anywhere: dz is constant
             gx, gr = None, None
         else:
-            gx, gr = _vjp(ctx.qp, order, L, src, grad)
+            gx, gr = _vjp(ctx.qp, (order, L, comp, active), src, grad)
         if not torch.is_grad_enabled():
             # no graph of this backward reads the factor: the next call may patch it in place (a second
             # backward of a retained graph after such a patch is caught by the version check)

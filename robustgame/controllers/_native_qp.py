@@ -44,7 +44,7 @@ import torch
 from torch import Tensor
 
 from robustgame.controllers._condensed import CondensedQP
-from robustgame.controllers._native_factor import chol_solve
+from robustgame.controllers._native_factor import RowFactors, chol_solve
 from robustgame.controllers.problem import MPCProblem
 
 __all__ = ["NativeQP", "ActiveSet", "SolveStats"]
@@ -217,10 +217,28 @@ class NativeQP:
         self.delta = 100 * torch.finfo(dtype).eps * float(self.D.diagonal().max()) if self.p else 0.0
         A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
         self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
-        # D with a zero row and column p, flat: the block of an active set is one gather (see _dual_blocks)
+        # box rows: when every constraint row bounds one decision variable (input bounds only, not
+        # pre-stabilised), box_coord [p] is that variable, and a row with more active than free
+        # variables factors H on its free variables instead of S (see _native_factor.RowFactors)
+        self.box_coord = None
+        if self.p and cq.K is None:
+            nnz = (self.A != 0).sum(1)
+            coord = self.A.abs().argmax(1)
+            if bool((nnz == 1).all()) and bool((self.A[torch.arange(self.p), coord] == 1).all()) \
+                    and coord.unique().numel() == self.p:
+                self.box_coord = coord
+        # the rows the blocks of either kind are gathered from, in one index space: 0..p-1 the
+        # constraint rows, p the dual padding, p+1+i the variable i, p+1+nz the complement padding.
+        # S = Ã_𝒜 Ã_𝒜ᵀ with Ã = A L_H⁻ᵀ, and H_ff = L_H[f] L_H[f]ᵀ: rows of one table
+        zrow = torch.zeros(1, nz, dtype=f64)
+        self.gram_rows = torch.cat([A_tilde, zrow, L, zrow], 0)
+        # ... or, for larger nz, D and H themselves with a zero row and column each, flat: the
+        # block of an active set is then one gather (see _dual_blocks)
         D_ext = torch.zeros(self.p + 1, self.p + 1, dtype=f64)
         D_ext[: self.p, : self.p] = A_tilde @ A_tilde.T
-        self.D_ext_flat = D_ext.flatten()
+        H_ext = torch.zeros(nz + 1, nz + 1, dtype=f64)
+        H_ext[:nz, :nz] = H
+        self.gram_flat = torch.cat([D_ext.flatten(), H_ext.flatten()])
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
         # the unconstrained solution z = Zx x0 + Zr Rf (shared gains)
         self.Zx, self.Zr = -(Hinv @ cq.Gx), -(Hinv @ cq.Gr)
@@ -237,7 +255,7 @@ class NativeQP:
 
         self.dtype, self.device = dtype, device
         for name in (
-            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "Wx", "Wr", "A", "AHinv", "D", "A_tilde_ext", "D_ext_flat", "Phi", "Gamma", "Psi", "raw_lo",
+            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "Wx", "Wr", "A", "AHinv", "D", "gram_rows", "gram_flat", "Phi", "Gamma", "Psi", "raw_lo",
             "raw_hi", "raw_ox",
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
@@ -245,6 +263,8 @@ class NativeQP:
         # the gradient of the correction (see _native_grad) in one product per term: [x0, Rf] gains
         self.W_in, self.raw_in = torch.cat([self.Wx, self.Wr], 1), torch.cat([self.raw_ox, self.raw_or], 1)
         self.first_raw = self.first_raw.to(device)
+        if self.box_coord is not None:
+            self.box_coord = self.box_coord.to(device)
         self.soft_rows = self.soft_rows.to(device)
         self.rounds = [js.to(device) for js in self.rounds]
         self.eps = torch.finfo(dtype).eps
@@ -331,54 +351,73 @@ class NativeQP:
         return torch.cat([x0.unsqueeze(1), X.reshape(-1, self.F, self.n)], 1)
 
     # -- the equality-constrained solve on an active set ----------------------------------------
-    def order(self, active: Tensor, k: int | None = None) -> tuple[Tensor, Tensor]:
-        """Active row indices ``[M, k]`` in increasing order, padded with the dummy index ``p``, and
-        their validity ``[M, k]``."""
-        M = active.shape[0]
+    def index_sets(self, active: Tensor) -> tuple[Tensor, Tensor]:
+        """``(order [M, k], comp [M])``: per row, the indices its block is gathered from, in increasing
+        order and padded (see :class:`~robustgame.controllers._native_factor.RowFactors`): its active
+        constraint rows, or, where every constraint bounds one variable and more variables are
+        active than free (``comp``), its free variables."""
+        M, dev = active.shape[0], active.device
         cnt = active.sum(1)
-        if k is None:
-            k = int(cnt.max()) if active.numel() else 0
-        pos = torch.where(active, active.cumsum(1) - 1, k)  # inactive rows go to a dump column
-        order = torch.zeros((M, k + 1), dtype=torch.long, device=active.device)
-        src = torch.arange(self.p, device=active.device).expand(M, self.p)
-        order = order.scatter(1, pos, src)[:, :k]
-        valid = torch.arange(k, device=active.device) < cnt[:, None]
-        return torch.where(valid, order, self.p), valid
+        W = self.p + 1 + self.nz + 1
+        mask = torch.zeros(M, W, dtype=torch.bool, device=dev)
+        mask[:, : self.p] = active
+        comp = torch.zeros(M, dtype=torch.bool, device=dev)
+        if self.box_coord is not None:
+            comp = self.nz - cnt < cnt
+            if bool(comp.any()):
+                free = torch.ones(M, self.nz, dtype=torch.bool, device=dev)
+                free.scatter_(1, self.box_coord.expand(M, self.p), ~active)
+                mask[:, self.p + 1: self.p + 1 + self.nz] = free & comp[:, None]
+                mask[:, : self.p] &= ~comp[:, None]
+        cnt = mask.sum(1)
+        k = int(cnt.max()) if M else 0
+        pos = torch.where(mask, mask.cumsum(1) - 1, k)  # other entries go to a dump column
+        src = torch.arange(W, device=dev).expand(M, W)
+        order = torch.zeros((M, k + 1), dtype=torch.long, device=dev).scatter(1, pos, src)[:, :k]
+        valid = torch.arange(k, device=dev) < cnt[:, None]
+        pad = torch.where(comp, self.p + 1 + self.nz, self.p)[:, None]
+        return torch.where(valid, order, pad), comp
 
-    def factor(self, active: Tensor, k: int | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """``(order, valid, L, failed)``: the Cholesky factor ``L`` ``[M, k, k]`` of the gathered block
-        ``S = A_𝒜 H⁻¹ A_𝒜ᵀ + δI`` of each row (identity on the padding) and a ``[M]`` flag of rows
-        where it failed."""
-        order, valid = self.order(active, k)
+    def factor(self, active: Tensor) -> tuple[RowFactors, Tensor]:
+        """The factors of the active sets ``active`` ``[M, p]`` (:class:`RowFactors`, the block of each
+        row with an identity on its padding) and a ``[M]`` flag of rows where Cholesky failed."""
+        order, comp = self.index_sets(active)
         M, k = order.shape
-        S = self._dual_blocks(order)
-        S.diagonal(dim1=1, dim2=2).add_((~valid).to(self.dtype) + self.delta)
-        L, info = torch.linalg.cholesky_ex(S)
-        return order, valid, L, info != 0
+        f = RowFactors(order, order.new_zeros(0), comp, active, self.p, self.nz)
+        valid = f.valid
+        S = self._blocks(order, comp)
+        # a tiny ridge δ on the dual blocks keeps (rare, degenerate) dependent active rows factorable;
+        # H_ff is a principal block of a positive definite H and needs none
+        S.diagonal(dim1=1, dim2=2).add_((~valid).to(self.dtype) + self.delta * (valid & ~comp[:, None]).to(self.dtype))
+        f.L, info = torch.linalg.cholesky_ex(S)
+        return f, info != 0
 
-    #: below this many decision variables S is formed as Ã_𝒜 Ã_𝒜ᵀ (a product), above it gathered from D
+    #: below this many decision variables the blocks are formed as products of gathered rows, above it gathered
     GATHER_MIN_NZ = 48
 
-    def _dual_blocks(self, order: Tensor) -> Tensor:
-        """``S = D[order, order]`` ``[M, k, k]`` with zeros on the padding (index ``p``), in a workspace.
+    def _blocks(self, order: Tensor, comp: Tensor) -> Tensor:
+        """The gathered block ``[M, k, k]`` of each row (``S`` or ``H_ff``; zeros on the padding), in a workspace.
 
-        Two ways, chosen by size: gathering k rows of ``Ã = A L_H⁻ᵀ`` ``[·, nz]`` and one batched
+        Two ways, chosen by size: gathering k rows of ``[Ã; L_H]`` ``[·, nz]`` and one batched
         product (``k²·nz`` flops per row) is the faster one for the paper's small problems; the
-        gather of the ``k × k`` block of ``D`` itself (``k²`` reads per row) wins once ``nz`` is a few
-        dozen (n = 12, F = 50, k ≈ 160: 107 ms against ~10 ms for 256 rows). The temporaries live in
-        a workspace reused across calls: fresh multi-megabyte tensors cost page faults that took as
-        long as the factorisation itself (glibc returns large blocks to the OS). S is used in place
-        by the factorisation and must not outlive the next call.
+        gather of the ``k × k`` block of ``D`` or ``H`` itself (``k²`` reads per row) wins once
+        ``nz`` is a few dozen (n = 12, F = 50, k ≈ 160: 107 ms against ~10 ms for 256 rows). The
+        temporaries live in a workspace reused across calls: fresh multi-megabyte tensors cost
+        page faults that took as long as the factorisation itself (glibc returns large blocks to
+        the OS). The block is factored in place and must not outlive the next call.
         """
         M, k = order.shape
         if self.nz < self.GATHER_MIN_NZ:
             At, S = self._workspace(M, k, self.nz, 0)
-            torch.index_select(self.A_tilde_ext, 0, order.reshape(-1), out=At.view(M * k, self.nz))
+            torch.index_select(self.gram_rows, 0, order.reshape(-1), out=At.view(M * k, self.nz))
             return torch.bmm(At, At.mT, out=S)
         idx, S = self._workspace(M, k, 0, k)
-        # flat indices i·(p+1) + j into D_ext, whose row and column p are zero (the padding)
-        torch.add((order * (self.p + 1)).unsqueeze(2), order.unsqueeze(1), out=idx)
-        return torch.take(self.D_ext_flat, idx, out=S)
+        # flat indices into [D_ext; H_ext]: i·(p+1) + j, or (p+1)² + i'·(nz+1) + j' with i' = i − (p+1)
+        w = torch.where(comp, self.nz + 1, self.p + 1)[:, None]
+        off = torch.where(comp, (self.p + 1) ** 2 - (self.p + 1) * (self.nz + 1) - (self.p + 1), 0)[:, None]
+        base = order * w + off
+        torch.add(base.unsqueeze(2), order.unsqueeze(1), out=idx)
+        return torch.take(self.gram_flat, idx, out=S)
 
     def _workspace(self, M: int, k: int, nz: int, kk: int) -> tuple[Tensor, Tensor]:
         """Scratch tensors: ``[M, k, nz]`` (or, with ``kk``, a long ``[M, k, kk]``) and ``[M, k, k]``,
@@ -396,14 +435,40 @@ class NativeQP:
         shape = (M, k, kk) if kk else (M, k, nz)
         return a[:first].view(shape), b[:second].view(M, k, k)
 
+    def dual_solve(self, r: Tensor, order: Tensor, L: Tensor, comp: Tensor, active: Tensor) -> Tensor:
+        """``S⁻¹ r_𝒜`` on each row's active entries, zero elsewhere ``[M, p]``, for r ``[M, p]`` (finite
+        on the active entries) and the factors ``(order, L, comp, active)`` of a :class:`RowFactors`.
+
+        Dual rows: one Cholesky solve with the factor of S. Complement rows:
+        ``S⁻¹ v = H_aa v − H_af H_ff⁻¹ H_fa v`` with two products by the shared H and one solve with the
+        factor of ``H_ff``. Both kinds share one batched solve. Differentiable in r to any order.
+        """
+        M, p, nz = r.shape[0], self.p, self.nz
+        if order.shape[1] == 0:
+            return r.new_zeros(M, p)
+        v = torch.where(active, r, 0.0)
+        has_comp = bool(comp.any())
+        if has_comp:  # H v at the variables, v placed at its rows' variables
+            t = v.new_zeros(M, nz).index_add(1, self.box_coord, v) @ self.H
+            table = torch.cat([v, v.new_zeros(M, 1), t, v.new_zeros(M, 1)], 1)
+        else:
+            table = torch.cat([v, v.new_zeros(M, 1)], 1)
+        sol = chol_solve(L, table.gather(1, order))  # the padding reads a 0 and stays 0
+        out = torch.zeros_like(table).scatter(1, order, sol)
+        y = out[:, :p]
+        if has_comp:
+            s = t - out[:, p + 1: p + 1 + nz] @ self.H  # H_aa v − H_af (H_ff⁻¹ H_fa v) on the active variables
+            y = torch.where(comp[:, None], torch.where(active, s.index_select(1, self.box_coord), 0.0), y)
+        return y
+
     def solve_active(
-        self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None = None
-    ) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
+        self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: RowFactors | None = None
+    ) -> tuple[Tensor, Tensor, RowFactors, Tensor]:
         """Exact solution ``(z [M, nz], y [M, p])`` of the QP with the active rows as equalities.
 
         Sign convention: ``y > 0`` on upper-active rows and ``y < 0`` on lower-active rows at a
-        KKT point; ``H z + g + Aᵀ y = 0`` holds by construction. Also returns the factor
-        ``(order, valid, L)`` (for reuse) and a ``[M]`` flag of rows whose Cholesky failed.
+        KKT point; ``H z + g + Aᵀ y = 0`` holds by construction. Also returns the factors
+        (for reuse; ``factor`` itself when given) and a ``[M]`` flag of rows whose Cholesky failed.
         Written in differentiable ops: autograd differentiates it in g, lo and hi (the factor
         is constant data), to any order.
         """
@@ -416,8 +481,8 @@ class NativeQP:
         return z, (y if y_fix is None else y + y_fix), factor, failed
 
     def correction(
-        self, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
-    ) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor]]:
+        self, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: RowFactors | None,
+    ) -> tuple[Tensor, RowFactors]:
         """``dz = z − z_free`` ``[M, nz]``: what the KKT solve of :meth:`solve_active` adds to the
         unconstrained solution ``z_free = −H⁻¹g`` of rows x0 ``[M, n]``, ref ``[M, F·q]`` (the same
         solve, from gains ``A H⁻¹ [Gx, Gr]``, without forming g or z_free), and the factor used.
@@ -436,23 +501,17 @@ class NativeQP:
         return torch.where(aset.upper_sat, self.cap, torch.where(aset.lower_sat, -self.cap, 0.0))
 
     def _multipliers(
-        self, w: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
-    ) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
+        self, w: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: RowFactors | None,
+    ) -> tuple[Tensor, RowFactors, Tensor]:
         """``y`` ``[M, p]`` = −S⁻¹(b_𝒜 + w_𝒜) on the active rows (0 elsewhere), ``w = A H⁻¹ g``; the
-        factor and a ``[M]`` flag of failed Cholesky factorisations."""
-        M = w.shape[0]
+        factors and a ``[M]`` flag of failed Cholesky factorisations."""
         if factor is None:
-            order, valid, L, failed = self.factor(aset.active)
-            factor = (order, valid, L)
+            factor, failed = self.factor(aset.active)
         else:
-            order, valid, L = factor
-            failed = torch.zeros(M, dtype=torch.bool, device=w.device)
-        if order.shape[1] == 0:
-            return w.new_zeros(M, self.p), factor, failed
-        pad = w.new_zeros(M, 1)
-        rhs = torch.cat([torch.where(aset.upper, hi, lo) + w, pad], 1).gather(1, order)  # padding reads the 0
-        y_act = chol_solve(L, -rhs)  # zero on the padding
-        return torch.cat([torch.zeros_like(w), pad], 1).scatter(1, order, y_act)[:, : self.p], factor, failed
+            failed = torch.zeros(w.shape[0], dtype=torch.bool, device=w.device)
+        r = torch.where(aset.upper, hi, lo) + w
+        y = -self.dual_solve(r, factor.order, factor.L, factor.comp, factor.active)
+        return y, factor, failed
 
     def active_set_of(self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, rel: float = 1e-7) -> tuple[ActiveSet, Tensor]:
         """The active set that a known solution z ``[M, nz]`` (another solver's) holds, and a ``[M]``

@@ -121,17 +121,17 @@ def pdas(
         sub = work if full else work.rows(todo)
         gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
         sc = scales if full else (scales[0][todo], scales[1][todo])
-        given = factor.as_tuple() if (it == 1 and factor is not None) else None
-        zs, ys, (order, _, L), failed = qp.solve_active(gs, ls, hs, sub, given)
+        given = factor if it == 1 else None
+        zs, ys, fs, failed = qp.solve_active(gs, ls, hs, sub, given)
         r, e_hi, e_lo = kkt_residuals(qp, gs, ls, hs, zs, ys, sub, sc)
         r = torch.where(failed | torch.isnan(r), torch.full_like(r, float("inf")), r)
         ok = r <= tol
         if full:
             z, y, res = zs, ys, r
-            factors = factor if given is not None else RowFactors(order, L, qp.p)
+            factors = fs
         else:
             z[todo], y[todo], res[todo] = zs, ys, r
-            factors.patch(todo[ok], order[ok], L[ok])
+            factors.patch(todo[ok], fs, ok)
         # next active set: keep active rows with the right multiplier sign, add violated rows
         act = sub.active
         vtol = tol * sc[0][:, None]
@@ -159,7 +159,7 @@ def pdas(
     if z is None:  # max_iters == 0 or no rows
         z, y = g.new_zeros(M, qp.nz), g.new_zeros(M, qp.p)
         res = g.new_full((M,), float("inf"))
-        factors = RowFactors(torch.full((M, 0), qp.p, dtype=torch.long, device=g.device), g.new_zeros(M, 0, 0), qp.p)
+        factors = RowFactors.empty_sets(M, 0, qp.p, qp.nz, g)
     return z, y, work, res <= tol, res, it, factors
 
 

@@ -249,7 +249,8 @@ class NativeMPC(ControllerBase):
             if self.warm_start:  # every row's active set is empty: the next call starts from that
                 empty = torch.zeros(N, qp.p, dtype=torch.bool, device=x0.device)
                 self._warm = ActiveSet(empty, empty.clone())
-                self._factors = RowFactors(todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0), qp.p, todo, N)
+                self._factors = RowFactors.empty_sets(0, 0, qp.p, qp.nz, ref)
+                self._factors.rows, self._factors.N = todo, N
             return self._output(x0c, U, X, out_dtype)
         x0t, reft = x0c.index_select(0, todo), ref.index_select(0, todo)  # backward: index_add
         with torch.no_grad():
@@ -266,8 +267,7 @@ class NativeMPC(ControllerBase):
         # adds to the unconstrained plan of these rows
         factor = found.factor
         if factor is None:  # rows from the fallback: factor their active sets
-            order, _, L, _ = qp.factor(found.aset.active)
-            factor = RowFactors(order, L, qp.p)
+            factor, _ = qp.factor(found.aset.active)
         dz = correction(qp, x0t, reft, found.aset, factor, (lo, hi, src_lo, src_hi), found.y)
         if bool(found.straight.any()) or found.qp_rows.numel():
             z0 = -(qp.linear_term(x0t, reft) @ qp.Hinv)  # these rows' unconstrained solution, taped
@@ -331,7 +331,7 @@ class NativeMPC(ControllerBase):
                 guess = pdas_guess(qp, zs, ys, lb, hb, qp.rho_base)
                 zb, yb, ab, cb, rb, it, fb = pdas(qp, gb, lb, hb, guess, self.max_active_set_iters, tol)
                 stats.pdas_iterations += it
-                factors.patch(bad[cb], fb.order[cb], fb.L[cb])
+                factors.patch(bad[cb], fb, cb)
                 zt[bad], yt[bad], res[bad] = zb, yb, rb
                 aset.set_rows(bad, ab)
                 zs, ys = zs[~cb], ys[~cb]
@@ -350,6 +350,7 @@ class NativeMPC(ControllerBase):
         factor = factors if exact else None
         if factor is not None:
             factor.rows, factor.N = todo, N
+            factor.compact()
         if self.warm_start:
             self._warm = aset.expand_to(N, todo)
             # the factor of every searched row's final active set, which is its next warm start
