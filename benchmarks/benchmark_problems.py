@@ -8,6 +8,11 @@ measures the very instances the tests check. Bounds bind on most rows:
 * lane change: the ego double integrator (dt = 0.1, Q = I4, R = I2, F = 20) with
   |ax| ≤ 2, |ay| ≤ 1, 0 ≤ vx ≤ 30, |vy| ≤ 1; references change lanes (minimum jerk over 2 s)
   and speed.
+* robot (``robot_problem(k, F)``): k decoupled double integrators (n = 2k, m = k, dt = 0.1,
+  Q = I, R = I), |u| ≤ 1, optionally |v| ≤ 2; references are random walks (steps 0.3·N(0, 1))
+  and x0 ~ 3·N(0, 1) (velocities within ±1.5 with state bounds), so a bound binds on every row
+  and the largest active sets hold most of the horizon's controls. The scaling benchmark's
+  problem (``benchmarks/scale.py``).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import torch
 
 from robustgame.controllers.dynamics import double_integrator
 
-__all__ = ["arima_problem", "arima_draw", "lane_change_problem", "lane_change_draw", "PROBLEMS"]
+__all__ = ["arima_problem", "arima_draw", "lane_change_problem", "lane_change_draw", "robot_problem", "robot_draw", "PROBLEMS"]
 
 INF = float("inf")
 
@@ -63,6 +68,28 @@ def lane_change_draw(N: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     blend, dblend = 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / 2.0
     t = torch.arange(1, 21, dtype=d) * 0.1
     ref = torch.stack([vref * t, lane * blend, vref.expand(N, 20), lane * dblend], -1)
+    return x0, ref
+
+
+def robot_problem(k: int = 6, horizon: int = 50, state_bounds: bool = False, **extra: Any) -> dict[str, Any]:
+    """Controller keyword arguments of k decoupled double integrators (n = 2k, m = k), |u| ≤ 1 and,
+    with ``state_bounds``, |v| ≤ 2 on every velocity."""
+    A, B = double_integrator(0.1, k)
+    kw: dict[str, Any] = dict(A=A, B=B, Q=torch.eye(2 * k), R=torch.eye(k), horizon=horizon, u_min=-1.0, u_max=1.0)
+    if state_bounds:
+        kw.update(x_min=[-INF] * k + [-2.0] * k, x_max=[INF] * k + [2.0] * k)
+    return {**kw, **extra}
+
+
+def robot_draw(N: int, seed: int, k: int = 6, horizon: int = 50, state_bounds: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(x0 [N, 2k], reference [N, F, 2k])``, float64: x0 ~ 3·N(0, 1) (velocities clamped to ±1.5
+    with state bounds, so that x0 lies in the box) and random-walk references (steps 0.3·N(0, 1))."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.float64
+    x0 = 3 * torch.randn(N, 2 * k, generator=g, dtype=d)
+    if state_bounds:
+        x0[:, k:] = x0[:, k:].clamp(-1.5, 1.5)
+    ref = 0.3 * torch.randn(N, horizon, 2 * k, generator=g, dtype=d).cumsum(1)
     return x0, ref
 
 

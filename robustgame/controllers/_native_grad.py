@@ -49,8 +49,9 @@ def _vjp(qp: NativeQP, factor: tuple[Tensor, Tensor, Tensor, Tensor], src: Tenso
     M = grad.shape[0]
     s = qp.dual_solve(grad @ qp.AHinv.T, *factor)  # S⁻¹ A_𝒜 H⁻¹ ḡ (S symmetric), zero off 𝒜
     # each active row's bound is its raw row's: raw_bound − raw_ox x0 − raw_or Rf
-    s_raw = grad.new_zeros(M, qp.raw_ox.shape[0]).scatter_add(1, src, s)
-    d = s @ qp.W_in - s_raw @ qp.raw_in  # [M, n + F·q]
+    d = s @ qp.W_in  # [M, n + F·q]
+    if not qp.fixed_bounds:
+        d = d - grad.new_zeros(M, qp.raw_ox.shape[0]).scatter_add(1, src, s) @ qp.raw_in
     return d[:, : qp.n], d[:, qp.n:]
 
 

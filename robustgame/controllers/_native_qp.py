@@ -262,6 +262,8 @@ class NativeQP:
             setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
         # the gradient of the correction (see _native_grad) in one product per term: [x0, Rf] gains
         self.W_in, self.raw_in = torch.cat([self.Wx, self.Wr], 1), torch.cat([self.raw_ox, self.raw_or], 1)
+        # bounds that do not move with (x0, Rf) (input bounds, not pre-stabilised): skip their products
+        self.fixed_bounds = not bool(self.raw_in.any())
         self.first_raw = self.first_raw.to(device)
         if self.box_coord is not None:
             self.box_coord = self.box_coord.to(device)
@@ -289,8 +291,11 @@ class NativeQP:
     def bounds(self, x0: Tensor, ref: Tensor, source: bool = False) -> tuple[Tensor, ...]:
         """Row bounds ``lo, hi`` ``[N, p]`` of ``A z`` after merging parallel rows (±inf allowed); with
         ``source``, also the raw row ``[N, p]`` (long) that each of them comes from."""
-        off = x0 @ self.raw_ox.T + ref @ self.raw_or.T
-        lo_raw, hi_raw = self.raw_lo - off, self.raw_hi - off
+        if self.fixed_bounds:
+            lo_raw, hi_raw = self.raw_lo.expand(x0.shape[0], -1), self.raw_hi.expand(x0.shape[0], -1)
+        else:
+            off = x0 @ self.raw_ox.T + ref @ self.raw_or.T
+            lo_raw, hi_raw = self.raw_lo - off, self.raw_hi - off
         # index_select, not indexing: its backward is an index_add, not a sorting index_put
         lo, hi = lo_raw.index_select(1, self.first_raw), hi_raw.index_select(1, self.first_raw)
         src_lo = src_hi = self.first_raw.expand(x0.shape[0], -1)

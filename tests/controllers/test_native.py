@@ -506,3 +506,99 @@ def test_a_warm_start_after_a_call_that_searched_no_row() -> None:
     assert ctrl.last_stats.warm_started and ctrl.last_stats.searched_rows > 0
     _, u_cold = NativeMPC(**kw, warm_start=False).solve(x0, ref)
     torch.testing.assert_close(u, u_cold, atol=1e-9, rtol=1e-9)
+
+
+# -- robot scale: k decoupled double integrators (n = 12) --------------------------------------------
+# Small horizons keep the cvxpy oracle and the finite differences fast; with |u| ≤ 1 and x0 ~ 3·N(0, 1)
+# some rows hold more active than free controls (they factor H on their free controls) and others
+# fewer (they factor the dual block), so both kinds of factor and their mixed batches are checked.
+ROBOT_F = 12
+
+
+def _robot(state_bounds: bool, N: int, seed: int) -> tuple[dict[str, Any], torch.Tensor, torch.Tensor]:
+    from benchmark_problems import robot_draw, robot_problem
+
+    kw = robot_problem(6, ROBOT_F, state_bounds)
+    x0, ref = robot_draw(N, seed, 6, ROBOT_F, state_bounds)
+    return kw, x0, ref
+
+
+@pytest.mark.parametrize("state_bounds", [False, True], ids=["input bounds", "state bounds"])
+def test_robot_scale_agrees_with_cvxpy(state_bounds: bool) -> None:
+    kw, x0, ref = _robot(state_bounds, 10, seed=31)
+    ctrl = NativeMPC(**kw)
+    x, u = ctrl.solve(x0, ref)
+    u_cvx, cost_cvx, status = CvxpyOracle(kw)(x0, ref)
+    assert all(s == "optimal" for s in status)
+    assert active_share(ctrl, x, u) == 1.0
+    held = ((u.abs() - 1).abs() < 1e-9).flatten(1).sum(1)
+    nz = ROBOT_F * 6
+    if not state_bounds:  # both kinds of factor are used in this batch
+        assert bool((held > nz - held).any()) and bool((held < nz - held).any())
+    else:
+        vel = x[:, 1:, 6:]
+        assert bool(((vel.abs() - 2).abs() < 1e-9).any()), "a state bound should bind somewhere"
+    np.testing.assert_allclose(u.numpy(), u_cvx, atol=1e-6, rtol=0)
+    cost = ctrl.problem.cost(x, u, ref).numpy()
+    # never worse than the tight cvxpy solve by more than 1e-6 relative (and equal to it to rounding)
+    assert np.all(cost <= cost_cvx * (1 + 1e-6))
+    np.testing.assert_allclose(cost, cost_cvx, rtol=1e-8)
+    assert ctrl.last_stats.max_kkt_residual <= 1e-9
+
+
+@pytest.mark.parametrize("state_bounds", [False, True], ids=["input bounds", "state bounds"])
+def test_robot_scale_gradients_and_warm_starts(state_bounds: bool) -> None:
+    """Finite differences of the solution map, and warm-started calls whose references move (sets
+    change in some rows, whose factors are patched) give a cold controller's plans and gradients,
+    also for an earlier call whose backward runs after a later call patched its factors."""
+    kw, x0, ref = _robot(state_bounds, 6, seed=32)
+    ctrl = NativeMPC(**kw)
+    result = check_gradients(ctrl, x0, ref, eps=1e-6, tol=1e-6)
+    assert result.passed, str(result)
+    cold = NativeMPC(**kw, warm_start=False)
+    g = torch.Generator().manual_seed(33)
+    w = torch.randn(x0.shape[0], ROBOT_F, 6, generator=g, dtype=torch.float64)
+    ctrl.solve(x0, ref)
+    pending = []
+    changed = 0
+    for step in range(4):
+        r = (ref + 0.05 * (step + 1) * torch.randn(ref.shape, generator=g, dtype=ref.dtype)).requires_grad_(True)
+        _, u = ctrl.solve(x0, r)
+        assert ctrl.last_stats.warm_started
+        changed += ctrl.last_stats.pdas_iterations > 1
+        pending.append((r, u))
+    assert changed, "the references should move enough to change some active sets"
+    for r, u in reversed(pending):  # backward passes after later calls patched the factors
+        (gw,) = torch.autograd.grad((u * w).sum(), r)
+        rc = r.detach().clone().requires_grad_(True)
+        _, uc = cold.solve(x0, rc)
+        (gc,) = torch.autograd.grad((uc * w).sum(), rc)
+        torch.testing.assert_close(u.detach(), uc.detach(), atol=1e-9, rtol=1e-9)
+        torch.testing.assert_close(gw, gc, atol=1e-9, rtol=1e-9)
+
+
+def test_robot_scale_hessian_vector_product() -> None:
+    """Double backward through rows of both factor kinds: an HVP in a forecaster's weights against a
+    central difference of gradients."""
+    kw, x0, truth = _robot(False, 6, seed=34)
+    ctrl = NativeMPC(**kw)
+    N, F, q = truth.shape
+    g = torch.Generator().manual_seed(35)
+    hist = torch.randn(N, 5, generator=g, dtype=torch.float64)
+    W0 = 0.05 * torch.randn(5, F * q, generator=g, dtype=torch.float64)
+
+    def cost(W: torch.Tensor) -> torch.Tensor:
+        forecast = truth + torch.tanh(hist @ W).reshape(N, F, q)
+        _, u = ctrl.solve(x0, forecast)
+        return ctrl.control_cost(u, x0, truth).sum()
+
+    def grad(W: torch.Tensor, create_graph: bool) -> torch.Tensor:
+        W = W if create_graph else W.detach().requires_grad_(True)
+        return torch.autograd.grad(cost(W), W, create_graph=create_graph)[0]
+
+    W = W0.clone().requires_grad_(True)
+    V = torch.randn(W0.shape, generator=g, dtype=torch.float64)
+    (hvp,) = torch.autograd.grad((grad(W, True) * V).sum(), W)
+    h = 1e-6
+    fd = (grad(W0 + h * V, False) - grad(W0 - h * V, False)) / (2 * h)
+    torch.testing.assert_close(hvp, fd, atol=1e-5 * float(fd.abs().max()), rtol=1e-5)
