@@ -8,6 +8,11 @@ datasets, since only shapes and the share of active bounds matter for timing):
   x ∈ [−2, 12]); ARMA(1,1) series as in the dataset, x0 = 1.
 * ``lane_change``: ``configs/lane_change.yaml``; N = 1000, MLPs (hidden 128), the config's
   ``mpc_native`` (double integrator, F = 20); lane changes with speed changes.
+* ``robot`` (robot scale, not a paper experiment): six decoupled double integrators (n = 12,
+  m = 6, F = 50, |u| ≤ 1; ``benchmark_problems.robot_problem``), N = 256, H = 25, the lane
+  change's players and game weights (MLPs, hidden 128, box 0.3 σ_H on every channel); the
+  histories are random walks of the twelve states, x0 ~ 3·N(0, 1), so a bound binds on every
+  row. Only the robust_pgd step (K = 7 (pgd)) is timed.
 
 One outer step:
 
@@ -32,7 +37,7 @@ call (forward + backward, references that move a little between calls), and stea
 
 Usage::
 
-    python benchmarks/game.py             # both experiments, K = 0 and 7 (about a minute idle)
+    python benchmarks/game.py             # the three experiments (a few minutes idle)
     python benchmarks/game.py --quick     # smaller N, 2 repeats: a smoke test
 """
 
@@ -63,6 +68,17 @@ from robustgame.registry import make
 
 ROOT = Path(__file__).resolve().parents[1]
 BOUND_KEYS = ("u_min", "u_max", "x_min", "x_max")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchmark_problems import robot_problem  # noqa: E402 - benchmarks/ itself
+
+#: the robot-scale experiment's configuration (no file of its own: only its sizes matter here)
+ROBOT_K, ROBOT_F, ROBOT_H = 6, 50, 25
+ROBOT_CONFIG: dict[str, Any] = {
+    "forecaster": {"hidden_size": 128, "num_layers": 2},
+    "adversary": {"hidden_size": 128, "num_layers": 2, "bound": 0.3},
+    "controller": {"name": "mpc_native", **{k: v for k, v in robot_problem(ROBOT_K, ROBOT_F).items() if k != "horizon"}},
+    "game": {"lambda_f": 10.0, "lambda_a": 10.0},
+}
 
 
 def load_config(name: str) -> dict[str, Any]:
@@ -102,6 +118,16 @@ def lane_change_data(N: int, seed: int = 0) -> dict[str, Tensor]:
     return {"history": torch.cat([ego, other], -1), "future": future, "x0": ego[:, -1].clone()}
 
 
+def robot_data(N: int, seed: int = 0) -> dict[str, Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    n, H, F = 2 * ROBOT_K, ROBOT_H, ROBOT_F
+    walk = 0.3 * torch.randn(N, H + F, n, generator=g).cumsum(1)
+    return {"history": walk[:, :H].contiguous(), "future": walk[:, H:].contiguous(), "x0": 3 * torch.randn(N, n, generator=g)}
+
+
+DATA = {"arima": arima_data, "lane_change": lane_change_data, "robot": robot_data}
+
+
 # -- components -------------------------------------------------------------------------------------
 class ZeroPlan(ControllerBase):
     """A free controller: the zero plan (u = 0), still on the autograd tape of the reference."""
@@ -129,8 +155,8 @@ class Experiment:
     """One experiment's data, players and controllers (see the module docstring)."""
 
     def __init__(self, name: str, N: int) -> None:
-        cfg = load_config(f"{name}.yaml")
-        data = (arima_data if name == "arima" else lane_change_data)(N)
+        cfg = ROBOT_CONFIG if name == "robot" else load_config(f"{name}.yaml")
+        data = DATA[name](N)
         self.name, self.N = name, N
         H, p = data["history"].shape[1:]
         F, q = data["future"].shape[1:]
@@ -263,7 +289,7 @@ def run(experiments: list[tuple[str, int]], repeats: int, thread_check: bool) ->
                   "| K | step, mpc_native ms | step, lq_tracking ms | step, free controller ms | controller (native) ms "
                   "| controller (closed form) ms | networks ms | rest ms | native / closed form (controller) |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        for K in (0, 7, "pgd"):
+        for K in (("pgd",) if name == "robot" else (0, 7, "pgd")):
             t = {c: timed(lambda c=c: exp.step(c, K), repeats) for c in ("mpc_native", "lq_tracking", "free")}
             net = timed(lambda: exp.networks(7 if K == "pgd" else K), repeats)
             med = {c: statistics.median(v) for c, v in t.items()}
@@ -281,7 +307,7 @@ def run(experiments: list[tuple[str, int]], repeats: int, thread_check: bool) ->
                   f"{stats['active_share']:.0%} of rows, {stats['searched_rows']} rows searched, "
                   f"{stats['pdas_iterations']} active-set iterations, {stats['fallback_rows']} fallback rows."]
         print(lines[-1], flush=True)
-        if thread_check:
+        if thread_check and name != "robot":
             n0 = torch.get_num_threads()
             for threads in (1, 2):
                 torch.set_num_threads(threads)
@@ -301,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "game.md")
     args = ap.parse_args(argv)
     repeats = args.repeats or (2 if args.quick else 7)
-    experiments = [("arima", 500), ("lane_change", 100)] if args.quick else [("arima", 8000), ("lane_change", 1000)]
+    experiments = ([("arima", 500), ("lane_change", 100), ("robot", 64)] if args.quick
+                   else [("arima", 8000), ("lane_change", 1000), ("robot", 256)])
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
