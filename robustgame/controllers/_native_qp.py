@@ -267,6 +267,9 @@ class NativeQP:
         self.first_raw = self.first_raw.to(device)
         if self.box_coord is not None:
             self.box_coord = self.box_coord.to(device)
+        # every control bounded at every step: A = I, and products with it are skipped
+        self.identity_rows = self.box_coord is not None and self.p == nz and bool(
+            (self.box_coord == torch.arange(nz, device=device)).all())
         self.soft_rows = self.soft_rows.to(device)
         self.rounds = [js.to(device) for js in self.rounds]
         self.eps = torch.finfo(dtype).eps
@@ -354,6 +357,22 @@ class NativeQP:
         """Planned states ``[N, F+1, n]`` from x0, the flat reference and z."""
         X = x0 @ self.Phi.T + ref @ self.Psi.T + z @ self.Gamma.T
         return torch.cat([x0.unsqueeze(1), X.reshape(-1, self.F, self.n)], 1)
+
+    def rows_of(self, z: Tensor) -> Tensor:
+        """``A z`` ``[M, p]`` of z ``[M, nz]`` (a copy-free view when every row bounds its own variable)."""
+        if self.identity_rows:
+            return z
+        if self.box_coord is not None:
+            return z.index_select(1, self.box_coord)
+        return z @ self.A.T
+
+    def rows_T(self, y: Tensor) -> Tensor:
+        """``Aᵀ y`` ``[M, nz]`` of y ``[M, p]``."""
+        if self.identity_rows:
+            return y
+        if self.box_coord is not None:
+            return y.new_zeros(y.shape[0], self.nz).index_add(1, self.box_coord, y)
+        return y @ self.A
 
     # -- the equality-constrained solve on an active set ----------------------------------------
     def index_sets(self, active: Tensor) -> tuple[Tensor, Tensor]:
@@ -451,20 +470,21 @@ class NativeQP:
         M, p, nz = r.shape[0], self.p, self.nz
         if order.shape[1] == 0:
             return r.new_zeros(M, p)
-        v = torch.where(active, r, 0.0)
         has_comp = bool(comp.any())
-        if has_comp:  # H v at the variables, v placed at its rows' variables
-            t = v.new_zeros(M, nz).index_add(1, self.box_coord, v) @ self.H
-            table = torch.cat([v, v.new_zeros(M, 1), t, v.new_zeros(M, 1)], 1)
-        else:
-            table = torch.cat([v, v.new_zeros(M, 1)], 1)
-        sol = chol_solve(L, table.gather(1, order))  # the padding reads a 0 and stays 0
+        if not has_comp:  # dual rows only: the gather reads r on the active rows alone
+            table = torch.cat([r, r.new_zeros(M, 1)], 1)
+            sol = chol_solve(L, table.gather(1, order))  # the padding reads the 0 and stays 0
+            return torch.zeros_like(table).scatter(1, order, sol)[:, :p]
+        # H v at the variables, v = r on the active rows placed at their variables (complement rows)
+        v = torch.where(active, r, 0.0)
+        t = (v if self.identity_rows else self.rows_T(v)) @ self.H
+        zero = v.new_zeros(M, 1)
+        table = torch.cat([r, zero, t, zero], 1)
+        sol = chol_solve(L, table.gather(1, order))
         out = torch.zeros_like(table).scatter(1, order, sol)
-        y = out[:, :p]
-        if has_comp:
-            s = t - out[:, p + 1: p + 1 + nz] @ self.H  # H_aa v − H_af (H_ff⁻¹ H_fa v) on the active variables
-            y = torch.where(comp[:, None], torch.where(active, s.index_select(1, self.box_coord), 0.0), y)
-        return y
+        # H_aa v − H_af (H_ff⁻¹ H_fa v), read on the active variables of complement rows
+        s = t - out[:, p + 1: p + 1 + nz] @ self.H
+        return torch.where(comp[:, None] & active, self.rows_of(s), out[:, :p])
 
     def solve_active(
         self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: RowFactors | None = None
@@ -479,9 +499,10 @@ class NativeQP:
         """
         y_fix = self._saturated(aset)
         if y_fix is not None:  # saturated soft rows: their multiplier is the penalty, a constant force on z
-            g = g + y_fix @ self.A
+            g = g + self.rows_T(y_fix)
         z0 = -(g @ self.Hinv)
-        y, factor, failed = self._multipliers(g @ self.AHinv.T, lo, hi, aset, factor)
+        # A H⁻¹ g = −A z0: one product by A (none for A = I) instead of one by A H⁻¹
+        y, factor, failed = self._multipliers(-self.rows_of(z0), lo, hi, aset, factor)
         z = z0 - y @ self.AHinv
         return z, (y if y_fix is None else y + y_fix), factor, failed
 
@@ -526,7 +547,7 @@ class NativeQP:
         beyond their bound are saturated. On the flagged rows, :meth:`solve_active` on this set is
         the exact (and twice differentiable) solution map of every backend.
         """
-        Az = z @ self.A.T
+        Az = self.rows_of(z)
         tight = rel * self.bound_scale(lo, hi)[:, None]
         upper = ((hi - Az).abs() <= tight) & torch.isfinite(hi)
         lower = ((Az - lo).abs() <= tight) & torch.isfinite(lo) & ~upper

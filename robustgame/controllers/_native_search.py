@@ -132,16 +132,23 @@ def pdas(
         else:
             z[todo], y[todo], res[todo] = zs, ys, r
             factors.patch(todo[ok], fs, ok)
+        # the rows that go on, and only they: a warm call's first pass converges on most rows
+        keep = (~ok).nonzero().flatten()
+        if not keep.numel():
+            todo = keep
+            break
+        part = sub.rows(keep)
+        ys, e_hi, e_lo, failed = ys[keep], e_hi[keep], e_lo[keep], failed[keep]
         # next active set: keep active rows with the right multiplier sign, add violated rows
-        act = sub.active
-        vtol = tol * sc[0][:, None]
-        nu = torch.where(act, sub.upper & (ys > 0), e_hi > vtol)
-        nl = torch.where(act, sub.lower & (ys < 0), e_lo > vtol) & ~nu
+        act = part.active
+        vtol = tol * sc[0][keep][:, None]
+        nu = torch.where(act, part.upper & (ys > 0), e_hi > vtol)
+        nl = torch.where(act, part.lower & (ys < 0), e_lo > vtol) & ~nu
         if qp.has_soft:
             # held soft rows whose multiplier passes the penalty saturate; saturated rows that
             # are back within their bound are held at it again
-            us, ls_ = sub.upper_sat, sub.lower_sat
-            to_us, to_ls = sub.upper & (ys > qp.cap), sub.lower & (ys < -qp.cap)
+            us, ls_ = part.upper_sat, part.lower_sat
+            to_us, to_ls = part.upper & (ys > qp.cap), part.lower & (ys < -qp.cap)
             back_u, back_l = us & (e_hi < -vtol), ls_ & (e_lo < -vtol)
             nus = (us & ~back_u) | to_us
             nls = (ls_ & ~back_l) | to_ls
@@ -150,11 +157,10 @@ def pdas(
         if bool(failed.any()):  # a singular system: restart those rows from the violated set
             nu = torch.where(failed[:, None], (e_hi > 0) & ~act, nu)
             nl = torch.where(failed[:, None], (e_lo > 0) & ~act & ~nu, nl)
-        keep = ~ok
         idx = todo[keep]
-        upper[idx], lower[idx] = nu[keep], nl[keep]
+        upper[idx], lower[idx] = nu, nl
         if qp.has_soft:
-            upper_sat[idx], lower_sat[idx] = nus[keep], nls[keep]
+            upper_sat[idx], lower_sat[idx] = nus, nls
         todo = idx
     if z is None:  # max_iters == 0 or no rows
         z, y = g.new_zeros(M, qp.nz), g.new_zeros(M, qp.p)
@@ -184,8 +190,8 @@ def kkt_residuals(
     ``1 + max|finite bound|`` of the row, multiplier and stationarity terms by ``1 + max|g|``.
     """
     bscale, gscale = kkt_scales(qp, g, lo, hi) if scales is None else scales
-    stat = torch.addmm(torch.addmm(g, z, qp.H), y, qp.A).abs().amax(1)
-    Az = z @ qp.A.T
+    stat = (torch.addmm(g, z, qp.H) + qp.rows_T(y)).abs().amax(1)
+    Az = qp.rows_of(z)
     e_hi, e_lo = Az - hi, lo - Az
     if qp.p == 0:
         return stat / gscale, e_hi, e_lo
