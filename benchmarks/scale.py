@@ -14,11 +14,12 @@ weighted sum of u with respect to the reference:
 
 * ``lq_tracking``: the unconstrained closed form (it ignores the bounds): the floor;
 * ``mpc_native`` warm: the median of ``--calls`` calls whose references move by ``--move``
-  (a game's outer and PGD steps), each warm-started from the call before; ``cold``: the first
-  call of a fresh controller (no warm start);
+  (a game's outer and PGD steps), each warm-started from the call before, alternating call by
+  call with ``lq_tracking``'s on the same references (so that load changes hit both alike);
+  ``cold``: the first call of a fresh controller (no warm start);
 * ``mpc_qp`` (PIQP per row) and mpc.pytorch (PyPI ``mpc`` 0.0.6, box-DDP; input bounds only: it
   has no state bounds) on the first ``--slow-rows`` rows of the batch, one call each;
-* ``mpc_cvxpylayers`` on the first ``--cvx-rows`` rows, where F·m ≤ 300.
+* ``mpc_cvxpylayers`` on the first ``--cvx-rows`` rows, where F·m ≤ 150.
 
 Every method's plan is compared with ``mpc_native``'s on the rows it solved: the largest |Δu| and
 the largest relative excess of its objective (the MPC cost of its plan, rolled out) over
@@ -186,19 +187,21 @@ def run_point(pt: Point, args: argparse.Namespace, mpt: Any | None) -> None:
     w = torch.randn(pt.N, pt.F, pt.k, generator=g, dtype=torch.float64)
     moves = [args.move * torch.randn(ref.shape, generator=g, dtype=ref.dtype) for _ in range(args.calls)]
 
-    def warm_cells(name: str, ctrl: Any) -> tuple[Cell, torch.Tensor]:
-        solve = lambda a, r: ctrl.solve(a, r)[1]  # noqa: E731
-        first, u = fwd_bwd(solve, x0, ref, w)
-        times = [fwd_bwd(solve, x0, ref + dm, w)[0] for dm in moves]
-        return Cell(name, pt.N, statistics.median(times), min(times), max(times), len(times), first), u
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         lq = make("controller", "lq_tracking", **{a: b for a, b in kw.items() if a not in BOUND_KEYS})
-        cell_lq, _ = warm_cells("lq_tracking", lq)
-        cell_lq.first = None
         native = make("controller", "mpc_native", **kw)
-        cell_nat, u_nat = warm_cells("mpc_native", native)
+        solve_lq = lambda a, r: lq.solve(a, r)[1]  # noqa: E731
+        solve_nat = lambda a, r: native.solve(a, r)[1]  # noqa: E731
+        fwd_bwd(solve_lq, x0, ref, w)
+        first, u_nat = fwd_bwd(solve_nat, x0, ref, w)
+        # the two alternate call by call, so that a change of the machine's load hits both alike
+        t_lq, t_nat = [], []
+        for dm in moves:
+            t_lq.append(fwd_bwd(solve_lq, x0, ref + dm, w)[0])
+            t_nat.append(fwd_bwd(solve_nat, x0, ref + dm, w)[0])
+        cell_lq = Cell("lq_tracking", pt.N, statistics.median(t_lq), min(t_lq), max(t_lq), len(t_lq))
+        cell_nat = Cell("mpc_native", pt.N, statistics.median(t_nat), min(t_nat), max(t_nat), len(t_nat), first)
         pt.cells += [cell_lq, cell_nat]
         p = native.problem
         held = ((u_nat - p.u_max).abs() < 1e-9) | ((u_nat - p.u_min).abs() < 1e-9)
@@ -228,7 +231,7 @@ def run_point(pt: Point, args: argparse.Namespace, mpt: Any | None) -> None:
             cell = Cell("mpc.pytorch", rows, t, t, t, 1)
             compare(cell, u)
             pt.cells.append(cell)
-        if pt.F * pt.k <= 300 and args.cvx_rows:
+        if pt.F * pt.k <= 150 and args.cvx_rows:
             try:
                 cvx = make("controller", "mpc_cvxpylayers", **kw)
                 rc = min(pt.N, args.cvx_rows)
@@ -239,7 +242,7 @@ def run_point(pt: Point, args: argparse.Namespace, mpt: Any | None) -> None:
             except Exception as exc:  # noqa: BLE001 - an optional backend: say why, go on
                 cell = Cell("mpc_cvxpylayers", 0, note=f"failed: {type(exc).__name__}")
         else:
-            cell = Cell("mpc_cvxpylayers", 0, note="F·m > 300 (cvxpy's canonicalisation alone takes long)")
+            cell = Cell("mpc_cvxpylayers", 0, note="F·m > 150 (tens of seconds for 4 rows)")
         pt.cells.append(cell)
 
 

@@ -20,9 +20,13 @@ Solving (all under ``no_grad``, batched over rows, never a Python loop over inst
    three small matrix products);
 2. primal-dual active-set iterations (PDAS): on the current active set 𝒜 solve the
    equality-constrained QP exactly, ``y_𝒜 = −S⁻¹(b_𝒜 + A_𝒜 H⁻¹ g)``, ``S = A_𝒜 H⁻¹ A_𝒜ᵀ`` (a
-   gathered block of the shared dual Hessian ``D = A H⁻¹ Aᵀ``, Cholesky per row),
+   gathered block of the shared dual Hessian ``D = A H⁻¹ Aᵀ``, Cholesky per row; with input
+   bounds only, a row with more active than free variables factors ``H_ff`` on its free
+   variables instead and applies ``S⁻¹`` as the Schur complement ``H_aa − H_af H_ff⁻¹ H_fa``),
    ``z = −H⁻¹(g + A_𝒜ᵀ y_𝒜)``; keep rows whose multiplier has the right sign, add violated
-   rows; stop a row when its KKT conditions hold to tolerance;
+   rows; stop a row when its KKT conditions hold to tolerance. The factors are kept between
+   calls (:mod:`robustgame.controllers._native_factor`): a warm call factors only the rows
+   whose active set changed;
 3. rows that have not converged get a long ADMM run from their current point and PDAS again;
    a row that still fails raises (infeasible or solver failure, naming the rows).
 
@@ -211,12 +215,10 @@ class NativeQP:
         self.AHinv = self.A @ Hinv  # [p, nz]
         D = self.AHinv @ self.A.T
         self.D = 0.5 * (D + D.T)  # dual Hessian [p, p]
-        # D = Ã Ãᵀ with Ã = A L⁻ᵀ, plus a zero dummy row p (the padding of gathered blocks); a tiny
-        # ridge δ keeps (rare, degenerate) dependent active rows factorable; its effect on a
+        # D = Ã Ãᵀ with Ã = A L⁻ᵀ (the rows its blocks are gathered from, below); a tiny ridge δ keeps (rare, degenerate) dependent active rows factorable; its effect on a
         # solution is about δ·|y|, far below the KKT tolerance
         self.delta = 100 * torch.finfo(dtype).eps * float(self.D.diagonal().max()) if self.p else 0.0
         A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
-        self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
         # box rows: when every constraint row bounds one decision variable (input bounds only, not
         # pre-stabilised), box_coord [p] is that variable, and a row with more active than free
         # variables factors H on its free variables instead of S (see _native_factor.RowFactors)

@@ -67,7 +67,9 @@ class NativeMPC(ControllerBase):
     one solve and its KKT check), else a short ADMM run — and made exact by primal-dual
     active-set iterations, each of which solves the equality-constrained KKT system of the
     current active set exactly (a Cholesky factor per row of a gathered block of the shared
-    dual Hessian). Rows that do not converge get a long ADMM run and more active-set
+    dual Hessian, or, with input bounds only and more active than free controls, of the
+    Hessian on the free controls; the factors are kept between calls and a warm call factors
+    only the rows whose active set changed, see :mod:`robustgame.controllers._native_factor`). Rows that do not converge get a long ADMM run and more active-set
     iterations; rows that still miss ``kkt_tol`` are re-solved by PIQP (``mpc_qp``) with a
     :class:`~robustgame.controllers.base.SolverFallbackWarning` that counts them (also
     ``stats_dict()["fallback_rows"]``); only a failure of that fallback too raises. There is no
@@ -103,8 +105,11 @@ class NativeMPC(ControllerBase):
     reads a few scalars back to the host (batch-wide maxima and "all converged?" flags). Per
     batch, the work is a handful of small matrix products per ADMM iteration, and per
     active-set iteration one gather, one batched Cholesky factorisation of blocks of size
-    ``k`` (the largest number of active bounds in the batch) and one solve, on the rows that
-    have not converged yet; no batched LU is ever used. The controller keeps scratch buffers
+    ``k`` (the largest number of active bounds in the batch, or of free controls where that is
+    smaller) and one solve, on the rows that have not converged yet; no batched LU is ever
+    used. A warm call whose active sets hold costs one batched solve forward and one backward
+    with the kept factors (at n = 12, m = 6, F = 50, N = 256 about 5× ``lq_tracking``, see
+    ``benchmarks/results/scale.md``). The controller keeps scratch buffers
     and the last active set: use one instance per thread.
 
     Args:
