@@ -28,10 +28,13 @@ __all__ = ["RowFactors", "chol_solve"]
 def chol_solve(L: Tensor, b: Tensor) -> Tensor:
     """``S⁻¹ b`` ``[M, k]`` for ``S = L Lᵀ``, L ``[M, k, k]`` lower triangular, b ``[M, k]``.
 
-    Two triangular solves rather than ``torch.cholesky_solve``: on the CPU the latter was 3–6×
-    slower for a batch of one right-hand side each (256 rows of k = 163: 24 ms against 4.5 ms).
-    Differentiable in b (and L) to any order.
+    Two triangular solves rather than ``torch.cholesky_solve`` from k = 17 on: on the CPU the
+    latter was 2–6× slower there for a batch of one right-hand side each (256 rows of k = 163:
+    24 ms against 4.5 ms; 1000 of k = 40: 2.9 against 1.4 ms), and faster for small blocks
+    (8000 of k = 4: 0.56 against 0.93 ms). Differentiable in b (and L) to any order.
     """
+    if L.shape[-1] <= 16:
+        return torch.cholesky_solve(b.unsqueeze(-1), L).squeeze(-1)
     w = torch.linalg.solve_triangular(L, b.unsqueeze(-1), upper=False)
     return torch.linalg.solve_triangular(L.mT, w, upper=True).squeeze(-1)
 

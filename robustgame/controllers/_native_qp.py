@@ -384,18 +384,17 @@ class NativeQP:
         active than free (``comp``), its free variables."""
         M, dev = active.shape[0], active.device
         cnt = active.sum(1)
-        W = self.p + 1 + self.nz + 1
-        mask = torch.zeros(M, W, dtype=torch.bool, device=dev)
-        mask[:, : self.p] = active
-        comp = torch.zeros(M, dtype=torch.bool, device=dev)
-        if self.box_coord is not None:
-            comp = self.nz - cnt < cnt
-            if bool(comp.any()):
-                free = torch.ones(M, self.nz, dtype=torch.bool, device=dev)
-                free.scatter_(1, self.box_coord.expand(M, self.p), ~active)
-                mask[:, self.p + 1: self.p + 1 + self.nz] = free & comp[:, None]
-                mask[:, : self.p] &= ~comp[:, None]
-        cnt = mask.sum(1)
+        comp = self.nz - cnt < cnt if self.box_coord is not None else torch.zeros(M, dtype=torch.bool, device=dev)
+        if bool(comp.any()):  # the index space of both kinds
+            W = self.p + 1 + self.nz + 1
+            mask = torch.zeros(M, W, dtype=torch.bool, device=dev)
+            mask[:, : self.p] = active & ~comp[:, None]
+            free = torch.ones(M, self.nz, dtype=torch.bool, device=dev)
+            free.scatter_(1, self.box_coord.expand(M, self.p), ~active)
+            mask[:, self.p + 1: self.p + 1 + self.nz] = free & comp[:, None]
+            cnt = mask.sum(1)
+        else:  # dual rows only: the constraint rows alone
+            W, mask = self.p, active
         k = int(cnt.max()) if M else 0
         pos = torch.where(mask, mask.cumsum(1) - 1, k)  # other entries go to a dump column
         src = torch.arange(W, device=dev).expand(M, W)
