@@ -3,7 +3,7 @@
 Shared by ``benchmarks/mpc.py`` and the native controller's tests (which put ``benchmarks/`` on the path), so that the benchmark
 measures the very instances the tests check. Bounds bind on most rows:
 
-* ARIMA (SPEC §4): n = m = 1, A = 1, B = −1, Q = R = 1, F = 25, |u| ≤ 0.5, |x| ≤ 1.5;
+* ARIMA (the paper's ARIMA experiment): n = m = 1, A = 1, B = −1, Q = R = 1, F = 25, |u| ≤ 0.5, |x| ≤ 1.5;
   references move from x0 towards levels in [−3, 3].
 * lane change: the ego double integrator (dt = 0.1, Q = I4, R = I2, F = 20) with
   |ax| ≤ 2, |ay| ≤ 1, 0 ≤ vx ≤ 30, |vy| ≤ 1; references change lanes (minimum jerk over 2 s)

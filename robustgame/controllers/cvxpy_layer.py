@@ -21,7 +21,7 @@ __all__ = ["MPCCvxpyLayers", "SolverFallbackWarning", "DEFAULT_SOLVER_ARGS", "DE
 
 #: diffcp arguments: Clarabel at tight tolerances and the dense (exact) derivative. With
 #: cvxpylayers' defaults (SCS, or Clarabel with the iterative "lsqr" derivative) the
-#: lane-change gradients were typically 6 % and up to 44 % wrong (research/mpc_baselines.md).
+#: lane-change gradients were typically 6 % and up to 44 % wrong (on the benchmark's lane-change instances).
 #: The derivative mode (``mode``) and ``n_jobs_backward`` are added only when a gradient is
 #: needed, since diffcp's solve-only path passes unknown keys on to Clarabel's settings.
 DEFAULT_SOLVER_ARGS: dict[str, Any] = {

@@ -51,7 +51,7 @@ class _Found:
 class NativeMPC(ControllerBase):
     """The MPC problem of :mod:`robustgame.controllers.problem`, solved exactly for a whole batch.
 
-    Index convention (SPEC §1): given x_0 and a reference r_1..r_F (``reference[:, t-1] = r_t``),
+    Index convention (:mod:`robustgame.controllers.problem`): given x_0 and a reference r_1..r_F (``reference[:, t-1] = r_t``),
     minimise Σ_{t=1..F} (C x_t − r_t)ᵀQ(C x_t − r_t) (Q_F at t = F) + Σ_{t=0..F−1} u_tᵀRu_t subject
     to x_{t+1} = A x_t + B u_t + E r_{t+1}, u_min ≤ u_t ≤ u_max (t = 0..F−1) and
     x_min ≤ x_t ≤ x_max (t = 1..F). Returns x ``[N, F+1, n]`` (``x[:, 0] = x0``) and u ``[N, F, m]``.
@@ -143,6 +143,8 @@ class NativeMPC(ControllerBase):
     (the runner's ``threads``) unless the cores are yours alone.
 
     Raises:
+        InvalidInputError: (when built) a problem whose dense condensed matrices would take more
+            than :attr:`MAX_DENSE_BYTES` (e.g. an absurd horizon), before anything is allocated.
         InfeasibleProblemError: rows with no feasible plan (named), e.g. state bounds that the
             control bounds cannot meet (found early, or by the PIQP fallback).
         SolverFailedError: rows that neither this solver nor its PIQP fallback could solve (named).
@@ -175,6 +177,7 @@ class NativeMPC(ControllerBase):
             raise InvalidInputError(f"kkt_tol must be positive, got {kkt_tol!r}")
         if not (isinstance(state_penalty, (int, float)) and 0 < state_penalty < float("inf")):
             raise InvalidInputError(f"state_penalty must be a positive finite number, got {state_penalty!r}")
+        self._check_size()
         self.soft_state_bounds = bool(soft_state_bounds)
         self.state_penalty = float(state_penalty)
         self.compute_dtype = _DTYPES[compute_dtype]
@@ -193,6 +196,34 @@ class NativeMPC(ControllerBase):
         self._other_sizes: OrderedDict[int, tuple[ActiveSet, tuple | None]] = OrderedDict()
         self._fallback_qp: Any = None
         self.last_stats = SolveStats()
+
+    #: the most memory (bytes) the dense condensed matrices of one compute dtype may take
+    MAX_DENSE_BYTES = 8 * 2**30
+
+    def dense_bytes(self) -> int:
+        """An estimate of the memory of the condensed problem's dense matrices in float64: the
+        predictions Φ, Γ, Ψ and their gains (``[F·n, F·m + F·q]`` each), H and its inverse
+        (``[F·m, F·m]``), the constraint rows and the dual Hessian (``p ≤ F·(m + n)`` rows)."""
+        p = self.problem
+        F, n, m, q = p.horizon, p.n, p.m, p.q
+        nz = F * m
+        rows = F * (int(torch.isfinite(p.u_min).sum() + torch.isfinite(p.u_max).sum()) // 2 + 1
+                    + int((torch.isfinite(p.x_min) | torch.isfinite(p.x_max)).sum()))
+        rows = min(rows, F * (m + n))
+        entries = (3 * F * n * (nz + F * q) + 4 * nz * nz + 4 * nz * F * q + 3 * rows * nz + 2 * rows * rows
+                   + 2 * rows * F * q + (F * q) ** 2)
+        return 8 * entries
+
+    def _check_size(self) -> None:
+        """Refuse, before allocating anything, a problem whose dense condensed form cannot fit."""
+        need = self.dense_bytes()
+        if need > self.MAX_DENSE_BYTES:
+            p = self.problem
+            raise InvalidInputError(
+                f"mpc_native condenses the problem into dense matrices of about {need / 2**30:.1f} GiB for "
+                f"horizon F = {p.horizon}, n = {p.n}, m = {p.m} (they grow like F²·(n + m)²), more than "
+                f"NativeMPC.MAX_DENSE_BYTES = {self.MAX_DENSE_BYTES / 2**30:.1f} GiB; shorten the horizon, or "
+                f"raise the limit if the memory is there")
 
     # -- cached shared data ---------------------------------------------------------------------
     def qp(self, dtype: torch.dtype, device: torch.device) -> NativeQP:

@@ -1,6 +1,6 @@
 """The linear-quadratic MPC problem that every controller solves, and its cost.
 
-Index convention (SPEC §1). Given the initial state x_0 and a reference r_1..r_F:
+Index convention. Given the initial state x_0 and a reference r_1..r_F:
 
     minimise   Σ_{t=1..F-1} (C x_t − r_t)ᵀ Q (C x_t − r_t) + (C x_F − r_F)ᵀ Q_F (C x_F − r_F)
                + Σ_{t=0..F-1} u_tᵀ R u_t
@@ -19,7 +19,7 @@ whose state bounds cannot be met is an :class:`~robustgame.errors.InfeasibleProb
 instead (same solution whenever the hard problem is feasible and the penalty is large
 enough), for training against adversarial forecasts that can make hard bounds infeasible.
 
-The same cost scores a plan against the *truth* (J^C in SPEC §1, :meth:`MPCProblem.control_cost`):
+The same cost scores a plan against the *truth* (J^C, :meth:`MPCProblem.control_cost`):
 the plan u is rolled out from x0 with the true future as the exogenous input and tracked
 against it. ``control_cost`` computes it in condensed form; ``cost(rollout(x0, u, future), u,
 future)`` is the plain loop over time steps it is tested against.

@@ -81,7 +81,7 @@ class MPCQP(ControllerBase):
         solver_options: keyword options for the solver, merged over tight defaults.
         soft_state_bounds: replace the hard state bounds by an exact penalty
             ``state_penalty · Σ_t Σ_j max(0, x_{t,j} − x_max_j, x_min_j − x_{t,j})`` (slack
-            variables). Default ``False``: the hard bounds are the problem SPEC §1 states, and an
+            variables). Default ``False``: the hard bounds are the problem of :mod:`robustgame.controllers.problem`, and an
             infeasible row is an error that names it instead of a silently different plan. Turn
             it on for training with adversarial forecasts, which can push the state where no
             admissible control keeps it in the box. Whenever the hard problem is feasible and

@@ -602,3 +602,16 @@ def test_robot_scale_hessian_vector_product() -> None:
     h = 1e-6
     fd = (grad(W0 + h * V, False) - grad(W0 - h * V, False)) / (2 * h)
     torch.testing.assert_close(hvp, fd, atol=1e-5 * float(fd.abs().max()), rtol=1e-5)
+
+
+def test_an_absurd_horizon_is_refused_before_anything_is_allocated() -> None:
+    from benchmark_problems import robot_problem
+
+    with pytest.raises(InvalidInputError, match=r"GiB for horizon F = 2000, n = 12, m = 6"):
+        NativeMPC(**robot_problem(6, 2000))
+    # the estimate covers what the solver then holds (float64), within a small factor
+    for kw in (robot_problem(6, 20), robot_problem(6, 20, True), lane_change_problem(), arima_problem()):
+        ctrl = NativeMPC(**kw)
+        qp = ctrl.qp(torch.float64, torch.device("cpu"))
+        held = sum(v.numel() * v.element_size() for v in vars(qp).values() if isinstance(v, torch.Tensor))
+        assert held <= ctrl.dense_bytes() <= 2 * held
