@@ -51,8 +51,8 @@ class _Found:
 class NativeMPC(ControllerBase):
     """The MPC problem of :mod:`robustgame.controllers.problem`, solved exactly for a whole batch.
 
-    Index convention (:mod:`robustgame.controllers.problem`): given x_0 and a reference r_1..r_F (``reference[:, t-1] = r_t``),
-    minimise Σ_{t=1..F} (C x_t − r_t)ᵀQ(C x_t − r_t) (Q_F at t = F) + Σ_{t=0..F−1} u_tᵀRu_t subject
+    Index convention (:mod:`robustgame.controllers.problem`): given x_0 and a reference
+    r_1..r_F (``reference[:, t-1] = r_t``), minimise Σ_{t=1..F} (C x_t − r_t)ᵀQ(C x_t − r_t) (Q_F at t = F) + Σ_{t=0..F−1} u_tᵀRu_t subject
     to x_{t+1} = A x_t + B u_t + E r_{t+1}, u_min ≤ u_t ≤ u_max (t = 0..F−1) and
     x_min ≤ x_t ≤ x_max (t = 1..F). Returns x ``[N, F+1, n]`` (``x[:, 0] = x0``) and u ``[N, F, m]``.
 
@@ -69,8 +69,8 @@ class NativeMPC(ControllerBase):
     current active set exactly (a Cholesky factor per row of a gathered block of the shared
     dual Hessian, or, with input bounds only and more active than free controls, of the
     Hessian on the free controls; the factors are kept between calls and a warm call factors
-    only the rows whose active set changed, see :mod:`robustgame.controllers._native_factor`). Rows that do not converge get a long ADMM run and more active-set
-    iterations; rows that still miss ``kkt_tol`` are re-solved by PIQP (``mpc_qp``) with a
+    only the rows whose active set changed, see :mod:`robustgame.controllers._native_factor`).
+    Rows that do not converge get a long ADMM run and more active-set iterations; rows that still miss ``kkt_tol`` are re-solved by PIQP (``mpc_qp``) with a
     :class:`~robustgame.controllers.base.SolverFallbackWarning` that counts them (also
     ``stats_dict()["fallback_rows"]``); only a failure of that fallback too raises. There is no
     Python loop over instances.
@@ -109,8 +109,8 @@ class NativeMPC(ControllerBase):
     smaller) and one solve, on the rows that have not converged yet; no batched LU is ever
     used. A warm call whose active sets hold costs one batched solve forward and one backward
     with the kept factors (at n = 12, m = 6, F = 50, N = 256 about 5× ``lq_tracking``, see
-    ``benchmarks/results/scale.md``). The controller keeps scratch buffers
-    and the last active set: use one instance per thread.
+    ``benchmarks/results/scale.md``). The controller keeps scratch buffers, the last active
+    sets and their factors: use one instance per thread.
 
     Args:
         problem, A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the MPC problem, as for
@@ -207,9 +207,8 @@ class NativeMPC(ControllerBase):
         p = self.problem
         F, n, m, q = p.horizon, p.n, p.m, p.q
         nz = F * m
-        rows = F * (int(torch.isfinite(p.u_min).sum() + torch.isfinite(p.u_max).sum()) // 2 + 1
-                    + int((torch.isfinite(p.x_min) | torch.isfinite(p.x_max)).sum()))
-        rows = min(rows, F * (m + n))
+        bounded = (torch.isfinite(p.u_min) | torch.isfinite(p.u_max)).sum() + (torch.isfinite(p.x_min) | torch.isfinite(p.x_max)).sum()
+        rows = F * int(bounded)  # one two-sided row per bounded channel and step
         entries = (3 * F * n * (nz + F * q) + 4 * nz * nz + 4 * nz * F * q + 3 * rows * nz + 2 * rows * rows
                    + 2 * rows * F * q + (F * q) ** 2)
         return 8 * entries
