@@ -10,14 +10,17 @@ one bound in ~8 % of the rows), so the factors are kept between calls and only t
 set changed are factored again and written in place.
 
 In place is safe only when nothing else still reads the buffer: the autograd tape of an earlier
-call whose backward has not run yet holds it. Each holder takes a :meth:`RowFactors.lease` (a
-token it keeps alive as long as it needs the factor); a write while a lease is alive first
-copies the buffer (copy-on-write), so a pending backward never sees another call's factor.
+call whose backward has not run yet (or whose graph was retained) holds it. Each such autograd
+node registers itself with :meth:`RowFactors.hold`; a write while a registered node is alive and
+still has its saved tensors first copies the buffer (copy-on-write), so a pending or repeated
+backward never sees another call's factor. A node whose backward ran without ``retain_graph``
+has freed them and no longer blocks an in-place write.
 """
 
 from __future__ import annotations
 
 import weakref
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -37,12 +40,6 @@ def chol_solve(L: Tensor, b: Tensor) -> Tensor:
         return torch.cholesky_solve(b.unsqueeze(-1), L).squeeze(-1)
     w = torch.linalg.solve_triangular(L, b.unsqueeze(-1), upper=False)
     return torch.linalg.solve_triangular(L.mT, w, upper=True).squeeze(-1)
-
-
-class _Lease:
-    """A token: while it is alive, the factor it was taken from must not be written in place."""
-
-    __slots__ = ("__weakref__",)
 
 
 class RowFactors:
@@ -68,7 +65,7 @@ class RowFactors:
         self.order, self.L, self.comp, self.active = order, L, comp, active
         self.p, self.nz = p, nz
         self.rows, self.N = rows, N
-        self._leases: list[weakref.ref] = []
+        self._holders: list[weakref.ref] = []
 
     @classmethod
     def empty_sets(cls, M: int, K: int, p: int, nz: int, like: Tensor) -> "RowFactors":
@@ -87,20 +84,28 @@ class RowFactors:
         """``[M, K]``: entries of ``order`` that are rows or variables (not padding)."""
         return self.order != self.pad_of(self.comp)
 
-    def lease(self) -> _Lease:
-        """A token for a holder that reads this factor later (an autograd tape); see the module docstring."""
-        token = _Lease()
-        self._leases = [w for w in self._leases if w() is not None]
-        self._leases.append(weakref.ref(token))
-        return token
+    def hold(self, ctx: Any) -> None:
+        """Register an autograd node's context ``ctx`` whose backward reads this factor (from the
+        tensors it saved): while it may still run, writes copy first (see the module docstring)."""
+        self._holders.append(weakref.ref(ctx))
 
-    def _leased(self) -> bool:
-        self._leases = [w for w in self._leases if w() is not None]
-        return bool(self._leases)
+    def _held(self) -> bool:
+        alive = []
+        for ref in self._holders:
+            ctx = ref()
+            if ctx is None:
+                continue
+            try:
+                ctx.saved_tensors
+            except RuntimeError:  # its backward ran and freed what it saved: done with the factor
+                continue
+            alive.append(ref)
+        self._holders = alive
+        return bool(alive)
 
     def patch(self, pos: Tensor, other: "RowFactors", sel: Tensor) -> None:
         """Write the factors of ``other``'s rows ``sel`` (bool ``[M']``) into the rows at positions
-        ``pos`` ``[r]`` (in place unless leased; K grows when they need more)."""
+        ``pos`` ``[r]`` (in place unless held, see :meth:`hold`; K grows when they need more)."""
         if pos.numel() == 0:
             return
         order, L, comp = other.order[sel], other.L[sel], other.comp[sel]
@@ -108,7 +113,7 @@ class RowFactors:
         k = int((order != self.pad_of(comp)).sum(1).max()) if order.numel() else 0
         order, L = order[:, :k], L[:, :k, :k]
         M, K = self.order.shape
-        if k > K or self._leased():
+        if k > K or self._held():
             K_new = K if k <= K else k + self.SLACK
             grown = torch.eye(K_new, dtype=self.L.dtype, device=self.L.device).expand(M, K_new, K_new).clone()
             grown[:, :K, :K] = self.L
@@ -117,7 +122,7 @@ class RowFactors:
             order_new[:, :K] = self.order
             self.L, self.order, K = grown, order_new, K_new
             self.comp, self.active = self.comp.clone(), self.active.clone()
-            self._leases = []  # the old buffers stay with their holders
+            self._holders = []  # the old buffers stay with their holders
         block = torch.eye(K, dtype=L.dtype, device=L.device).expand(pos.numel(), K, K).clone()
         block[:, :k, :k] = L
         self.L.index_copy_(0, pos, block)
@@ -135,7 +140,7 @@ class RowFactors:
         if K > k + 2 * self.SLACK:
             K_new = k + self.SLACK
             self.order, self.L = self.order[:, :K_new].contiguous(), self.L[:, :K_new, :K_new].contiguous()
-            self._leases = []  # the old buffers stay with their holders
+            self._holders = []  # the old buffers stay with their holders
 
     def for_rows(self, todo: Tensor) -> "RowFactors":
         """The factors of the batch rows ``todo`` ``[M']``: these rows' where they were factored, an

@@ -64,9 +64,11 @@ class _Correction(torch.autograd.Function):
             dz, _ = qp.correction(x0, ref, lo, hi, aset, factor)
         else:
             dz = -(y @ qp.AHinv)
-        # the factor is read again by the backward: a lease keeps a later call from writing over it
-        # (see _native_factor); saving it also makes autograd's version check catch a write anyway
-        ctx.qp, ctx.lease = qp, factor.lease()
+        # the factor is read again by the backward: registering keeps a later call from writing over it
+        # while this node may still run (see _native_factor); saving it also lets autograd's version
+        # check catch a write anyway
+        ctx.qp = qp
+        factor.hold(ctx)
         # inactive rows get s = 0, so their source does not matter
         ctx.save_for_backward(factor.order, factor.L, factor.comp, factor.active, torch.where(aset.upper, src_hi, src_lo))
         return dz
@@ -78,8 +80,4 @@ class _Correction(torch.autograd.Function):
             gx, gr = None, None
         else:
             gx, gr = _vjp(ctx.qp, (order, L, comp, active), src, grad)
-        if not torch.is_grad_enabled():
-            # no graph of this backward reads the factor: the next call may patch it in place (a second
-            # backward of a retained graph after such a patch is caught by the version check)
-            ctx.lease = None
         return gx, gr, None, None, None, None, None

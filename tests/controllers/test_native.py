@@ -615,3 +615,25 @@ def test_an_absurd_horizon_is_refused_before_anything_is_allocated() -> None:
         qp = ctrl.qp(torch.float64, torch.device("cpu"))
         held = sum(v.numel() * v.element_size() for v in vars(qp).values() if isinstance(v, torch.Tensor))
         assert held <= ctrl.dense_bytes() <= 2 * held
+
+
+def test_a_retained_graph_keeps_its_factors_when_later_calls_patch_them() -> None:
+    """A backward with retain_graph=True, then a warm call whose active sets change (its factors
+    are patched), then the same backward again: both equal a cold controller's gradient."""
+    kw, x0, ref = _robot(False, 6, seed=36)
+    ctrl, cold = NativeMPC(**kw), NativeMPC(**kw, warm_start=False)
+    g = torch.Generator().manual_seed(37)
+    w = torch.randn(x0.shape[0], ROBOT_F, 6, generator=g, dtype=torch.float64)
+    ctrl.solve(x0, ref)
+    r1 = (ref + 1e-3 * torch.randn(ref.shape, generator=g, dtype=ref.dtype)).requires_grad_(True)
+    _, u1 = ctrl.solve(x0, r1)
+    loss = (u1 * w).sum()
+    (first,) = torch.autograd.grad(loss, r1, retain_graph=True)
+    ctrl.solve(x0, ref + 0.2 * torch.randn(ref.shape, generator=g, dtype=ref.dtype))
+    assert ctrl.last_stats.pdas_iterations > 1  # sets changed: factors were patched
+    (again,) = torch.autograd.grad(loss, r1)
+    rc = r1.detach().clone().requires_grad_(True)
+    _, uc = cold.solve(x0, rc)
+    (gc,) = torch.autograd.grad((uc * w).sum(), rc)
+    torch.testing.assert_close(first, gc, atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(again, gc, atol=1e-9, rtol=1e-9)
