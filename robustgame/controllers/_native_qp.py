@@ -20,9 +20,13 @@ Solving (all under ``no_grad``, batched over rows, never a Python loop over inst
    three small matrix products);
 2. primal-dual active-set iterations (PDAS): on the current active set 𝒜 solve the
    equality-constrained QP exactly, ``y_𝒜 = −S⁻¹(b_𝒜 + A_𝒜 H⁻¹ g)``, ``S = A_𝒜 H⁻¹ A_𝒜ᵀ`` (a
-   gathered block of the shared dual Hessian ``D = A H⁻¹ Aᵀ``, Cholesky per row),
+   gathered block of the shared dual Hessian ``D = A H⁻¹ Aᵀ``, Cholesky per row; with input
+   bounds only, a row with more active than free variables factors ``H_ff`` on its free
+   variables instead and applies ``S⁻¹`` as the Schur complement ``H_aa − H_af H_ff⁻¹ H_fa``),
    ``z = −H⁻¹(g + A_𝒜ᵀ y_𝒜)``; keep rows whose multiplier has the right sign, add violated
-   rows; stop a row when its KKT conditions hold to tolerance;
+   rows; stop a row when its KKT conditions hold to tolerance. The factors are kept between
+   calls (:mod:`robustgame.controllers._native_factor`): a warm call factors only the rows
+   whose active set changed;
 3. rows that have not converged get a long ADMM run from their current point and PDAS again;
    a row that still fails raises (infeasible or solver failure, naming the rows).
 
@@ -44,6 +48,7 @@ import torch
 from torch import Tensor
 
 from robustgame.controllers._condensed import CondensedQP
+from robustgame.controllers._native_factor import RowFactors, chol_solve
 from robustgame.controllers.problem import MPCProblem
 
 __all__ = ["NativeQP", "ActiveSet", "SolveStats"]
@@ -210,12 +215,32 @@ class NativeQP:
         self.AHinv = self.A @ Hinv  # [p, nz]
         D = self.AHinv @ self.A.T
         self.D = 0.5 * (D + D.T)  # dual Hessian [p, p]
-        # D = Ã Ãᵀ with Ã = A L⁻ᵀ, plus a zero dummy row p (the padding of gathered blocks); a tiny
-        # ridge δ keeps (rare, degenerate) dependent active rows factorable; its effect on a
+        # D = Ã Ãᵀ with Ã = A L⁻ᵀ (the rows its blocks are gathered from, below); a tiny ridge δ keeps (rare, degenerate) dependent active rows factorable; its effect on a
         # solution is about δ·|y|, far below the KKT tolerance
         self.delta = 100 * torch.finfo(dtype).eps * float(self.D.diagonal().max()) if self.p else 0.0
         A_tilde = torch.linalg.solve_triangular(L, self.A.T, upper=False).T  # [p, nz]
-        self.A_tilde_ext = torch.cat([A_tilde, torch.zeros(1, nz, dtype=f64)], 0)
+        # box rows: when every constraint row bounds one decision variable (input bounds only, not
+        # pre-stabilised), box_coord [p] is that variable, and a row with more active than free
+        # variables factors H on its free variables instead of S (see _native_factor.RowFactors)
+        self.box_coord = None
+        if self.p and cq.K is None:
+            nnz = (self.A != 0).sum(1)
+            coord = self.A.abs().argmax(1)
+            if bool((nnz == 1).all()) and bool((self.A[torch.arange(self.p), coord] == 1).all()) \
+                    and coord.unique().numel() == self.p:
+                self.box_coord = coord
+        # the rows the blocks of either kind are gathered from, in one index space: 0..p-1 the
+        # constraint rows, p the dual padding, p+1+i the variable i, p+1+nz the complement padding.
+        # S = Ã_𝒜 Ã_𝒜ᵀ with Ã = A L_H⁻ᵀ, and H_ff = L_H[f] L_H[f]ᵀ: rows of one table
+        zrow = torch.zeros(1, nz, dtype=f64)
+        self.gram_rows = torch.cat([A_tilde, zrow, L, zrow], 0)
+        # ... or, for larger nz, D and H themselves with a zero row and column each, flat: the
+        # block of an active set is then one gather (see _dual_blocks)
+        D_ext = torch.zeros(self.p + 1, self.p + 1, dtype=f64)
+        D_ext[: self.p, : self.p] = A_tilde @ A_tilde.T
+        H_ext = torch.zeros(nz + 1, nz + 1, dtype=f64)
+        H_ext[:nz, :nz] = H
+        self.gram_flat = torch.cat([D_ext.flatten(), H_ext.flatten()])
         self.Phi, self.Gamma, self.Psi = cq.Phi, cq.Gamma, cq.Psi
         # the unconstrained solution z = Zx x0 + Zr Rf (shared gains)
         self.Zx, self.Zr = -(Hinv @ cq.Gx), -(Hinv @ cq.Gr)
@@ -232,14 +257,21 @@ class NativeQP:
 
         self.dtype, self.device = dtype, device
         for name in (
-            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "Wx", "Wr", "A", "AHinv", "D", "A_tilde_ext", "Phi", "Gamma", "Psi", "raw_lo",
+            "H", "Hinv", "Gx", "Gr", "Zx", "Zr", "Ux0", "Ur0", "Xx", "Xr", "Wx", "Wr", "A", "AHinv", "D", "gram_rows", "gram_flat", "Phi", "Gamma", "Psi", "raw_lo",
             "raw_hi", "raw_ox",
             "raw_or", "const_lo", "const_hi", "const_ox", "const_or", "rho_base", "cap",
         ):
             setattr(self, name, getattr(self, name).to(dtype=dtype, device=device))
         # the gradient of the correction (see _native_grad) in one product per term: [x0, Rf] gains
         self.W_in, self.raw_in = torch.cat([self.Wx, self.Wr], 1), torch.cat([self.raw_ox, self.raw_or], 1)
+        # bounds that do not move with (x0, Rf) (input bounds, not pre-stabilised): skip their products
+        self.fixed_bounds = not bool(self.raw_in.any())
         self.first_raw = self.first_raw.to(device)
+        if self.box_coord is not None:
+            self.box_coord = self.box_coord.to(device)
+        # every control bounded at every step: A = I, and products with it are skipped
+        self.identity_rows = self.box_coord is not None and self.p == nz and bool(
+            (self.box_coord == torch.arange(nz, device=device)).all())
         self.soft_rows = self.soft_rows.to(device)
         self.rounds = [js.to(device) for js in self.rounds]
         self.eps = torch.finfo(dtype).eps
@@ -254,7 +286,7 @@ class NativeQP:
             self.boxes.append(None if not fin.numel() else (lo.to(dtype=dtype, device=device), hi.to(dtype=dtype, device=device), scale))
         self._box_tol: dict[float, list[tuple[Tensor, Tensor] | None]] = {}
         self._admm_cache: dict[float, Tensor] = {}
-        self._scratch: tuple[Tensor, Tensor] | None = None
+        self._scratch: dict[torch.dtype, tuple[Tensor, Tensor]] = {}
 
     # -- instance data, differentiable in x0 and Rf --------------------------------------------
     def linear_term(self, x0: Tensor, ref: Tensor) -> Tensor:
@@ -264,8 +296,11 @@ class NativeQP:
     def bounds(self, x0: Tensor, ref: Tensor, source: bool = False) -> tuple[Tensor, ...]:
         """Row bounds ``lo, hi`` ``[N, p]`` of ``A z`` after merging parallel rows (±inf allowed); with
         ``source``, also the raw row ``[N, p]`` (long) that each of them comes from."""
-        off = x0 @ self.raw_ox.T + ref @ self.raw_or.T
-        lo_raw, hi_raw = self.raw_lo - off, self.raw_hi - off
+        if self.fixed_bounds:
+            lo_raw, hi_raw = self.raw_lo.expand(x0.shape[0], -1), self.raw_hi.expand(x0.shape[0], -1)
+        else:
+            off = x0 @ self.raw_ox.T + ref @ self.raw_or.T
+            lo_raw, hi_raw = self.raw_lo - off, self.raw_hi - off
         # index_select, not indexing: its backward is an index_add, not a sorting index_put
         lo, hi = lo_raw.index_select(1, self.first_raw), hi_raw.index_select(1, self.first_raw)
         src_lo = src_hi = self.first_raw.expand(x0.shape[0], -1)
@@ -325,73 +360,156 @@ class NativeQP:
         X = x0 @ self.Phi.T + ref @ self.Psi.T + z @ self.Gamma.T
         return torch.cat([x0.unsqueeze(1), X.reshape(-1, self.F, self.n)], 1)
 
+    def rows_of(self, z: Tensor) -> Tensor:
+        """``A z`` ``[M, p]`` of z ``[M, nz]`` (a copy-free view when every row bounds its own variable)."""
+        if self.identity_rows:
+            return z
+        if self.box_coord is not None:
+            return z.index_select(1, self.box_coord)
+        return z @ self.A.T
+
+    def rows_T(self, y: Tensor) -> Tensor:
+        """``Aᵀ y`` ``[M, nz]`` of y ``[M, p]``."""
+        if self.identity_rows:
+            return y
+        if self.box_coord is not None:
+            return y.new_zeros(y.shape[0], self.nz).index_add(1, self.box_coord, y)
+        return y @ self.A
+
     # -- the equality-constrained solve on an active set ----------------------------------------
-    def order(self, active: Tensor, k: int | None = None) -> tuple[Tensor, Tensor]:
-        """Active row indices ``[M, k]`` in increasing order, padded with the dummy index ``p``, and
-        their validity ``[M, k]``."""
-        M = active.shape[0]
+    def index_sets(self, active: Tensor) -> tuple[Tensor, Tensor]:
+        """``(order [M, k], comp [M])``: per row, the indices its block is gathered from, in increasing
+        order and padded (see :class:`~robustgame.controllers._native_factor.RowFactors`): its active
+        constraint rows, or, where every constraint bounds one variable and more variables are
+        active than free (``comp``), its free variables."""
+        M, dev = active.shape[0], active.device
         cnt = active.sum(1)
-        if k is None:
-            k = int(cnt.max()) if active.numel() else 0
-        pos = torch.where(active, active.cumsum(1) - 1, k)  # inactive rows go to a dump column
-        order = torch.zeros((M, k + 1), dtype=torch.long, device=active.device)
-        src = torch.arange(self.p, device=active.device).expand(M, self.p)
-        order = order.scatter(1, pos, src)[:, :k]
-        valid = torch.arange(k, device=active.device) < cnt[:, None]
-        return torch.where(valid, order, self.p), valid
+        comp = self.nz - cnt < cnt if self.box_coord is not None else torch.zeros(M, dtype=torch.bool, device=dev)
+        if bool(comp.any()):  # the index space of both kinds
+            W = self.p + 1 + self.nz + 1
+            mask = torch.zeros(M, W, dtype=torch.bool, device=dev)
+            mask[:, : self.p] = active & ~comp[:, None]
+            free = torch.ones(M, self.nz, dtype=torch.bool, device=dev)
+            free.scatter_(1, self.box_coord.expand(M, self.p), ~active)
+            mask[:, self.p + 1: self.p + 1 + self.nz] = free & comp[:, None]
+            cnt = mask.sum(1)
+        else:  # dual rows only: the constraint rows alone
+            W, mask = self.p, active
+        k = int(cnt.max()) if M else 0
+        pos = torch.where(mask, mask.cumsum(1) - 1, k)  # other entries go to a dump column
+        src = torch.arange(W, device=dev).expand(M, W)
+        order = torch.zeros((M, k + 1), dtype=torch.long, device=dev).scatter(1, pos, src)[:, :k]
+        valid = torch.arange(k, device=dev) < cnt[:, None]
+        pad = torch.where(comp, self.p + 1 + self.nz, self.p)[:, None]
+        return torch.where(valid, order, pad), comp
 
-    def factor(self, active: Tensor, k: int | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """``(order, valid, L, failed)``: the Cholesky factor ``L`` ``[M, k, k]`` of the gathered block
-        ``S = A_𝒜 H⁻¹ A_𝒜ᵀ + δI`` of each row (identity on the padding) and a ``[M]`` flag of rows
-        where it failed."""
-        order, valid = self.order(active, k)
+    def factor(self, active: Tensor) -> tuple[RowFactors, Tensor]:
+        """The factors of the active sets ``active`` ``[M, p]`` (:class:`RowFactors`, the block of each
+        row with an identity on its padding) and a ``[M]`` flag of rows where Cholesky failed."""
+        order, comp = self.index_sets(active)
         M, k = order.shape
-        # S = Ã_𝒜 Ã_𝒜ᵀ with Ã = A L_H⁻ᵀ: gathering k rows of Ã [·, nz] is cheaper than gathering a
-        # k × k block of D [p, p]; the dummy row p of Ã is zero and the padding gets a unit diagonal
-        # the two temporaries live in a workspace reused across calls: fresh multi-megabyte
-        # tensors cost page faults that took as long as the factorisation itself (glibc returns
-        # large blocks to the OS); L is returned and must be a new tensor
-        At, S = self._workspace(M, k)
-        torch.index_select(self.A_tilde_ext, 0, order.reshape(-1), out=At.view(M * k, self.nz))
-        torch.bmm(At, At.mT, out=S)
-        S.diagonal(dim1=1, dim2=2).add_((~valid).to(self.dtype) + self.delta)
-        L, info = torch.linalg.cholesky_ex(S)
-        return order, valid, L, info != 0
+        f = RowFactors(order, order.new_zeros(0), comp, active, self.p, self.nz)
+        valid = f.valid
+        S = self._blocks(order, comp)
+        # a tiny ridge δ on the dual blocks keeps (rare, degenerate) dependent active rows factorable;
+        # H_ff is a principal block of a positive definite H and needs none
+        S.diagonal(dim1=1, dim2=2).add_((~valid).to(self.dtype) + self.delta * (valid & ~comp[:, None]).to(self.dtype))
+        f.L, info = torch.linalg.cholesky_ex(S)
+        return f, info != 0
 
-    def _workspace(self, M: int, k: int) -> tuple[Tensor, Tensor]:
-        """Scratch tensors ``[M, k, nz]`` and ``[M, k, k]`` (grown on demand, reused)."""
-        need = M * k * max(self.nz, k)
-        if self._scratch is None or self._scratch[0].numel() < M * k * self.nz or self._scratch[1].numel() < M * k * k:
-            grow = max(need, 2 * (self._scratch[0].numel() if self._scratch is not None else 0))
-            self._scratch = (
-                torch.empty(max(grow, M * k * self.nz), dtype=self.dtype, device=self.device),
-                torch.empty(max(grow, M * k * k), dtype=self.dtype, device=self.device),
-            )
-        a, b = self._scratch
-        return a[: M * k * self.nz].view(M, k, self.nz), b[: M * k * k].view(M, k, k)
+    #: below this many decision variables the blocks are formed as products of gathered rows, above it gathered
+    GATHER_MIN_NZ = 48
+
+    def _blocks(self, order: Tensor, comp: Tensor) -> Tensor:
+        """The gathered block ``[M, k, k]`` of each row (``S`` or ``H_ff``; zeros on the padding), in a workspace.
+
+        Two ways, chosen by size: gathering k rows of ``[Ã; L_H]`` ``[·, nz]`` and one batched
+        product (``k²·nz`` flops per row) is the faster one for the paper's small problems; the
+        gather of the ``k × k`` block of ``D`` or ``H`` itself (``k²`` reads per row) wins once
+        ``nz`` is a few dozen (n = 12, F = 50, k ≈ 160: 107 ms against ~10 ms for 256 rows). The
+        temporaries live in a workspace reused across calls: fresh multi-megabyte tensors cost
+        page faults that took as long as the factorisation itself (glibc returns large blocks to
+        the OS). The block is factored in place and must not outlive the next call.
+        """
+        M, k = order.shape
+        if self.nz < self.GATHER_MIN_NZ:
+            At, S = self._workspace(M, k, self.nz, 0)
+            torch.index_select(self.gram_rows, 0, order.reshape(-1), out=At.view(M * k, self.nz))
+            return torch.bmm(At, At.mT, out=S)
+        idx, S = self._workspace(M, k, 0, k)
+        # flat indices into [D_ext; H_ext]: i·(p+1) + j, or (p+1)² + i'·(nz+1) + j' with i' = i − (p+1)
+        w = torch.where(comp, self.nz + 1, self.p + 1)[:, None]
+        off = torch.where(comp, (self.p + 1) ** 2 - (self.p + 1) * (self.nz + 1) - (self.p + 1), 0)[:, None]
+        base = order * w + off
+        torch.add(base.unsqueeze(2), order.unsqueeze(1), out=idx)
+        return torch.take(self.gram_flat, idx, out=S)
+
+    def _workspace(self, M: int, k: int, nz: int, kk: int) -> tuple[Tensor, Tensor]:
+        """Scratch tensors: ``[M, k, nz]`` (or, with ``kk``, a long ``[M, k, kk]``) and ``[M, k, k]``,
+        grown on demand and reused."""
+        first = M * k * max(nz, kk)
+        second = M * k * k
+        kind = torch.long if kk else self.dtype
+        buf = self._scratch.get(kind)
+        if buf is None or buf[0].numel() < first or buf[1].numel() < second:
+            old = 0 if buf is None else buf[0].numel()
+            buf = (torch.empty(max(first, 2 * old), dtype=kind, device=self.device),
+                   torch.empty(max(second, 2 * old), dtype=self.dtype, device=self.device))
+            self._scratch[kind] = buf
+        a, b = buf
+        shape = (M, k, kk) if kk else (M, k, nz)
+        return a[:first].view(shape), b[:second].view(M, k, k)
+
+    def dual_solve(self, r: Tensor, order: Tensor, L: Tensor, comp: Tensor, active: Tensor) -> Tensor:
+        """``S⁻¹ r_𝒜`` on each row's active entries, zero elsewhere ``[M, p]``, for r ``[M, p]`` (finite
+        on the active entries) and the factors ``(order, L, comp, active)`` of a :class:`RowFactors`.
+
+        Dual rows: one Cholesky solve with the factor of S. Complement rows:
+        ``S⁻¹ v = H_aa v − H_af H_ff⁻¹ H_fa v`` with two products by the shared H and one solve with the
+        factor of ``H_ff``. Both kinds share one batched solve. Differentiable in r to any order.
+        """
+        M, p, nz = r.shape[0], self.p, self.nz
+        if order.shape[1] == 0:
+            return r.new_zeros(M, p)
+        has_comp = bool(comp.any())
+        if not has_comp:  # dual rows only: the gather reads r on the active rows alone
+            table = torch.cat([r, r.new_zeros(M, 1)], 1)
+            sol = chol_solve(L, table.gather(1, order))  # the padding reads the 0 and stays 0
+            return torch.zeros_like(table).scatter(1, order, sol)[:, :p]
+        # H v at the variables, v = r on the active rows placed at their variables (complement rows)
+        v = torch.where(active, r, 0.0)
+        t = (v if self.identity_rows else self.rows_T(v)) @ self.H
+        zero = v.new_zeros(M, 1)
+        table = torch.cat([r, zero, t, zero], 1)
+        sol = chol_solve(L, table.gather(1, order))
+        out = torch.zeros_like(table).scatter(1, order, sol)
+        # H_aa v − H_af (H_ff⁻¹ H_fa v), read on the active variables of complement rows
+        s = t - out[:, p + 1: p + 1 + nz] @ self.H
+        return torch.where(comp[:, None] & active, self.rows_of(s), out[:, :p])
 
     def solve_active(
-        self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None = None
-    ) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
+        self, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: RowFactors | None = None
+    ) -> tuple[Tensor, Tensor, RowFactors, Tensor]:
         """Exact solution ``(z [M, nz], y [M, p])`` of the QP with the active rows as equalities.
 
         Sign convention: ``y > 0`` on upper-active rows and ``y < 0`` on lower-active rows at a
-        KKT point; ``H z + g + Aᵀ y = 0`` holds by construction. Also returns the factor
-        ``(order, valid, L)`` (for reuse) and a ``[M]`` flag of rows whose Cholesky failed.
+        KKT point; ``H z + g + Aᵀ y = 0`` holds by construction. Also returns the factors
+        (for reuse; ``factor`` itself when given) and a ``[M]`` flag of rows whose Cholesky failed.
         Written in differentiable ops: autograd differentiates it in g, lo and hi (the factor
         is constant data), to any order.
         """
         y_fix = self._saturated(aset)
         if y_fix is not None:  # saturated soft rows: their multiplier is the penalty, a constant force on z
-            g = g + y_fix @ self.A
+            g = g + self.rows_T(y_fix)
         z0 = -(g @ self.Hinv)
-        y, factor, failed = self._multipliers(g @ self.AHinv.T, lo, hi, aset, factor)
+        # A H⁻¹ g = −A z0: one product by A (none for A = I) instead of one by A H⁻¹
+        y, factor, failed = self._multipliers(-self.rows_of(z0), lo, hi, aset, factor)
         z = z0 - y @ self.AHinv
         return z, (y if y_fix is None else y + y_fix), factor, failed
 
     def correction(
-        self, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
-    ) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor]]:
+        self, x0: Tensor, ref: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: RowFactors | None,
+    ) -> tuple[Tensor, RowFactors]:
         """``dz = z − z_free`` ``[M, nz]``: what the KKT solve of :meth:`solve_active` adds to the
         unconstrained solution ``z_free = −H⁻¹g`` of rows x0 ``[M, n]``, ref ``[M, F·q]`` (the same
         solve, from gains ``A H⁻¹ [Gx, Gr]``, without forming g or z_free), and the factor used.
@@ -410,23 +528,17 @@ class NativeQP:
         return torch.where(aset.upper_sat, self.cap, torch.where(aset.lower_sat, -self.cap, 0.0))
 
     def _multipliers(
-        self, w: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
-    ) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
+        self, w: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, factor: RowFactors | None,
+    ) -> tuple[Tensor, RowFactors, Tensor]:
         """``y`` ``[M, p]`` = −S⁻¹(b_𝒜 + w_𝒜) on the active rows (0 elsewhere), ``w = A H⁻¹ g``; the
-        factor and a ``[M]`` flag of failed Cholesky factorisations."""
-        M = w.shape[0]
+        factors and a ``[M]`` flag of failed Cholesky factorisations."""
         if factor is None:
-            order, valid, L, failed = self.factor(aset.active)
-            factor = (order, valid, L)
+            factor, failed = self.factor(aset.active)
         else:
-            order, valid, L = factor
-            failed = torch.zeros(M, dtype=torch.bool, device=w.device)
-        if order.shape[1] == 0:
-            return w.new_zeros(M, self.p), factor, failed
-        pad = w.new_zeros(M, 1)
-        rhs = torch.cat([torch.where(aset.upper, hi, lo) + w, pad], 1).gather(1, order)  # padding reads the 0
-        y_act = torch.cholesky_solve(-rhs.unsqueeze(-1), L).squeeze(-1)  # zero on the padding
-        return torch.cat([torch.zeros_like(w), pad], 1).scatter(1, order, y_act)[:, : self.p], factor, failed
+            failed = torch.zeros(w.shape[0], dtype=torch.bool, device=w.device)
+        r = torch.where(aset.upper, hi, lo) + w
+        y = -self.dual_solve(r, factor.order, factor.L, factor.comp, factor.active)
+        return y, factor, failed
 
     def active_set_of(self, g: Tensor, lo: Tensor, hi: Tensor, z: Tensor, rel: float = 1e-7) -> tuple[ActiveSet, Tensor]:
         """The active set that a known solution z ``[M, nz]`` (another solver's) holds, and a ``[M]``
@@ -436,7 +548,7 @@ class NativeQP:
         beyond their bound are saturated. On the flagged rows, :meth:`solve_active` on this set is
         the exact (and twice differentiable) solution map of every backend.
         """
-        Az = z @ self.A.T
+        Az = self.rows_of(z)
         tight = rel * self.bound_scale(lo, hi)[:, None]
         upper = ((hi - Az).abs() <= tight) & torch.isfinite(hi)
         lower = ((Az - lo).abs() <= tight) & torch.isfinite(lo) & ~upper

@@ -12,9 +12,10 @@ import math
 import torch
 from torch import Tensor
 
+from robustgame.controllers._native_factor import RowFactors
 from robustgame.controllers._native_qp import ActiveSet, NativeQP
 
-__all__ = ["admm", "pdas_guess", "pdas", "store_factor", "final_factor", "kkt_residuals", "kkt_scales"]
+__all__ = ["admm", "pdas_guess", "pdas", "kkt_residuals", "kkt_scales"]
 
 
 # -- ADMM (OSQP iteration) ------------------------------------------------------------------
@@ -93,16 +94,17 @@ def pdas_guess(qp: NativeQP, z: Tensor, y: Tensor, lo: Tensor, hi: Tensor, c: Te
 
 def pdas(
     qp: NativeQP, g: Tensor, lo: Tensor, hi: Tensor, aset: ActiveSet, max_iters: int, tol: float,
-    factor: tuple[Tensor, Tensor, Tensor] | None = None,
-) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int, Tensor]:
+    factor: RowFactors | None = None,
+) -> tuple[Tensor, Tensor, ActiveSet, Tensor, Tensor, int, RowFactors]:
     """Primal-dual active-set iterations on every row until each row's KKT residual ≤ tol.
 
-    Works on the shrinking subset of unconverged rows. ``factor`` (optional): the factor
-    ``(order, valid, L)`` of ``aset`` (e.g. a previous call's, for the same active sets), used
-    by the first iteration instead of factoring again. Returns ``(z, y, active set,
-    converged [M] bool, residual [M], iterations, L)``, where ``L`` ``[M, k, k]`` holds each
-    converged row's Cholesky factor of its final active set (``blockdiag(L_𝒜, I)``; see
-    :func:`final_factor`).
+    Works on the shrinking subset of unconverged rows. ``factor`` (optional): the factors of
+    ``aset`` (e.g. a previous call's, for the same active sets), used by the first iteration
+    instead of factoring again; rows whose set then changes are factored again and patched into
+    it in place (see :mod:`robustgame.controllers._native_factor`), so a warm call whose sets
+    mostly hold factors only the rows that changed. Returns ``(z, y, active set, converged [M]
+    bool, residual [M], iterations, factors)``, where ``factors`` holds each converged row's
+    factor of its final active set (``factor`` itself when given).
     """
     M = g.shape[0]
     work = aset.clone()  # updated in place below
@@ -111,7 +113,7 @@ def pdas(
     upper, lower, upper_sat, lower_sat = work.upper, work.lower, work.upper_sat, work.lower_sat
     scales = kkt_scales(qp, g, lo, hi)
     todo = torch.arange(M, device=g.device)
-    z = y = res = Lbuf = None
+    z = y = res = factors = None
     it = 0
     while todo.numel() and it < max_iters:
         it += 1
@@ -119,25 +121,34 @@ def pdas(
         sub = work if full else work.rows(todo)
         gs, ls, hs = (g, lo, hi) if full else (g[todo], lo[todo], hi[todo])
         sc = scales if full else (scales[0][todo], scales[1][todo])
-        zs, ys, (_, _, L), failed = qp.solve_active(gs, ls, hs, sub, factor if it == 1 else None)
+        given = factor if it == 1 else None
+        zs, ys, fs, failed = qp.solve_active(gs, ls, hs, sub, given)
         r, e_hi, e_lo = kkt_residuals(qp, gs, ls, hs, zs, ys, sub, sc)
         r = torch.where(failed | torch.isnan(r), torch.full_like(r, float("inf")), r)
         ok = r <= tol
         if full:
-            z, y, res, Lbuf = zs, ys, r, L
+            z, y, res = zs, ys, r
+            factors = fs
         else:
             z[todo], y[todo], res[todo] = zs, ys, r
-            Lbuf = store_factor(qp, Lbuf, todo[ok], L[ok])
+            factors.patch(todo[ok], fs, ok)
+        # the rows that go on, and only they: a warm call's first pass converges on most rows
+        keep = (~ok).nonzero().flatten()
+        if not keep.numel():
+            todo = keep
+            break
+        part = sub.rows(keep)
+        ys, e_hi, e_lo, failed = ys[keep], e_hi[keep], e_lo[keep], failed[keep]
         # next active set: keep active rows with the right multiplier sign, add violated rows
-        act = sub.active
-        vtol = tol * sc[0][:, None]
-        nu = torch.where(act, sub.upper & (ys > 0), e_hi > vtol)
-        nl = torch.where(act, sub.lower & (ys < 0), e_lo > vtol) & ~nu
+        act = part.active
+        vtol = tol * sc[0][keep][:, None]
+        nu = torch.where(act, part.upper & (ys > 0), e_hi > vtol)
+        nl = torch.where(act, part.lower & (ys < 0), e_lo > vtol) & ~nu
         if qp.has_soft:
             # held soft rows whose multiplier passes the penalty saturate; saturated rows that
             # are back within their bound are held at it again
-            us, ls_ = sub.upper_sat, sub.lower_sat
-            to_us, to_ls = sub.upper & (ys > qp.cap), sub.lower & (ys < -qp.cap)
+            us, ls_ = part.upper_sat, part.lower_sat
+            to_us, to_ls = part.upper & (ys > qp.cap), part.lower & (ys < -qp.cap)
             back_u, back_l = us & (e_hi < -vtol), ls_ & (e_lo < -vtol)
             nus = (us & ~back_u) | to_us
             nls = (ls_ & ~back_l) | to_ls
@@ -146,45 +157,16 @@ def pdas(
         if bool(failed.any()):  # a singular system: restart those rows from the violated set
             nu = torch.where(failed[:, None], (e_hi > 0) & ~act, nu)
             nl = torch.where(failed[:, None], (e_lo > 0) & ~act & ~nu, nl)
-        keep = ~ok
         idx = todo[keep]
-        upper[idx], lower[idx] = nu[keep], nl[keep]
+        upper[idx], lower[idx] = nu, nl
         if qp.has_soft:
-            upper_sat[idx], lower_sat[idx] = nus[keep], nls[keep]
+            upper_sat[idx], lower_sat[idx] = nus, nls
         todo = idx
     if z is None:  # max_iters == 0 or no rows
         z, y = g.new_zeros(M, qp.nz), g.new_zeros(M, qp.p)
         res = g.new_full((M,), float("inf"))
-        Lbuf = g.new_zeros(M, 0, 0)
-    return z, y, work, res <= tol, res, it, Lbuf
-
-
-def store_factor(qp: NativeQP, Lbuf: Tensor, rows: Tensor, L: Tensor) -> Tensor:
-    """The buffer ``[M, K, K]`` with per-row factors ``L`` ``[r, k, k]`` written in (a new tensor; grown if k > K)."""
-    if rows.numel() == 0:
-        return Lbuf
-    M, K, k = Lbuf.shape[0], Lbuf.shape[1], L.shape[1]
-    if k > K:
-        grown = torch.eye(k, dtype=qp.dtype, device=L.device).expand(M, k, k).clone()
-        grown[:, :K, :K] = Lbuf
-        Lbuf, K = grown, k
-    block = torch.eye(K, dtype=qp.dtype, device=L.device).expand(rows.numel(), K, K).clone()
-    block[:, :k, :k] = L
-    # out of place: the buffer may be a factor held elsewhere (the warm-start cache, an autograd tape)
-    return Lbuf.index_copy(0, rows, block)
-
-
-def final_factor(qp: NativeQP, aset: ActiveSet, Lbuf: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """The factor ``(order, valid, L)`` of every row's final active set, from :func:`pdas`.
-
-    Each row's factor is ``blockdiag(L_𝒜, I)``; cut to the batch's largest active set it stays
-    the factor of that row's padded block, so nothing is factored again.
-    """
-    order, valid = qp.order(aset.active)
-    K = order.shape[1]
-    if Lbuf.shape[1] < K:  # not expected (every converged row stored its factor); refactor
-        return order, valid, qp.factor(aset.active)[2]
-    return order, valid, Lbuf[:, :K, :K]
+        factors = RowFactors.empty_sets(M, 0, qp.p, qp.nz, g)
+    return z, y, work, res <= tol, res, it, factors
 
 
 # -- the KKT check ----------------------------------------------------------------------------
@@ -208,8 +190,8 @@ def kkt_residuals(
     ``1 + max|finite bound|`` of the row, multiplier and stationarity terms by ``1 + max|g|``.
     """
     bscale, gscale = kkt_scales(qp, g, lo, hi) if scales is None else scales
-    stat = torch.addmm(torch.addmm(g, z, qp.H), y, qp.A).abs().amax(1)
-    Az = z @ qp.A.T
+    stat = (torch.addmm(g, z, qp.H) + qp.rows_T(y)).abs().amax(1)
+    Az = qp.rows_of(z)
     e_hi, e_lo = Az - hi, lo - Az
     if qp.p == 0:
         return stat / gscale, e_hi, e_lo
