@@ -607,8 +607,16 @@ def test_robot_scale_hessian_vector_product() -> None:
 def test_an_absurd_horizon_is_refused_before_anything_is_allocated() -> None:
     from benchmark_problems import robot_problem
 
-    with pytest.raises(InvalidInputError, match=r"GiB for horizon F = 2000, n = 12, m = 6"):
+    # beyond the machine's memory, the problem itself refuses it (MPCProblem's size check) ...
+    with pytest.raises(InvalidInputError, match=r"horizon F = 2000 is too long|GiB for horizon F = 2000, n = 12, m = 6"):
         NativeMPC(**robot_problem(6, 2000))
+
+    # ... and beyond the solver's own limit, mpc_native does, before allocating its dense form
+    class Capped(NativeMPC):
+        MAX_DENSE_BYTES = 2**20
+
+    with pytest.raises(InvalidInputError, match=r"GiB for horizon F = 40, n = 12, m = 6"):
+        Capped(**robot_problem(6, 40))
     # the estimate covers what the solver then holds (float64), within a small factor
     for kw in (robot_problem(6, 20), robot_problem(6, 20, True), lane_change_problem(), arima_problem()):
         ctrl = NativeMPC(**kw)
