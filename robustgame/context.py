@@ -43,6 +43,11 @@ class ExperimentView(Protocol):
                   seed: int = 0, bound: float | list[float] | None = None) -> torch.nn.Module:
         """A per-sample PGD maximiser of 𝒥 in the threat model's box (or in ``bound``·σ_H)."""
 
+    def per_sample_adversary(self, name: str, *, bound: float | list[float] | None = None,
+                             **args: Any) -> torch.nn.Module:
+        """The registered per-sample adversary ``name`` (``"random_search"``, ...) with its own
+        ``args``, in the threat model's box (or in ``bound``·σ_H)."""
+
     def solver(self, forecaster: torch.nn.Module, adversary: torch.nn.Module) -> Any:
         """The configured game solver over the two players' parameters."""
 

@@ -23,7 +23,8 @@ from tensordict import TensorDict, TensorDictBase
 from robustgame import keys
 from robustgame.costs import GameCost, control_cost
 
-__all__ = ["true_plan_costs", "prepare_condition", "per_sample_costs", "attack_histories"]
+__all__ = ["true_plan_costs", "prepare_condition", "per_sample_costs", "attack_histories", "candidate_values",
+           "worst_case"]
 
 
 def true_plan_costs(controller, td: TensorDictBase, batch_size: int = 4096) -> torch.Tensor:
@@ -92,17 +93,21 @@ def per_sample_costs(
     return res
 
 
-def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int = 4096) -> torch.Tensor:
+def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int = 4096, *,
+                     compare: GameCost | None = None) -> torch.Tensor:
     """The worst case per sample over an ensemble of per-sample attacks.
 
     Args:
         game_costs: one 𝒥 per attack, each with a per-sample maximiser as its adversary and
             the same frozen forecaster (e.g. sign and ℓ2 steps).
         td: the clean condition ``[N]``, prepared by :func:`prepare_condition`.
+        compare: the cost the attacks' histories are judged by (its total, e.g. a game with
+            λa = 0 for the reported, penalty-free cost); default: each attack's own game's
+            total (the max player's payoff of the game it maximised).
 
     Returns:
-        ``history_adv [N, H, p]``: for each sample, the attack's history with the largest 𝒥
-        (the max player's payoff, penalty included), detached.
+        ``history_adv [N, H, p]``: for each sample, the attack's history with the largest
+        value of that cost, detached.
     """
     best_h, best_total = None, None
     for game in game_costs:
@@ -113,6 +118,8 @@ def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int
             hs.append(out.get(keys.HISTORY_ADV).detach())
             totals.append(out.get(keys.GAME_COST).detach())
         h, total = torch.cat(hs), torch.cat(totals)
+        if compare is not None:
+            total = candidate_values(compare, td, h, batch_size)
         if best_h is None:
             best_h, best_total = h, total
         else:
@@ -120,3 +127,49 @@ def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int
             best_total = torch.where(better, total, best_total)
             best_h = torch.where(better.reshape(-1, *([1] * (h.ndim - 1))), h, best_h)
     return best_h
+
+
+@torch.no_grad()
+def candidate_values(game: GameCost, td: TensorDict, history_adv: torch.Tensor, batch_size: int = 4096
+                     ) -> torch.Tensor:
+    """``game``'s per-sample total ``[N]`` (detached) with the forecast made from ``history_adv``
+    ``[N, H, p]`` (``game``'s forecaster, controller and λ's; its own adversary is not used)."""
+    fixed = game.with_adversary(GameCost.PRECOMPUTED)
+    fixed.forecaster.eval()
+    out = []
+    for start in range(0, td.batch_size[0], batch_size):
+        chunk = td[start:start + batch_size].clone(recurse=False)
+        chunk.set(keys.HISTORY_ADV, history_adv[start:start + batch_size])
+        out.append(fixed(chunk).get(keys.GAME_COST).detach())
+    return torch.cat(out)
+
+
+def worst_case(game: GameCost, td: TensorDict, candidates: dict[str, torch.Tensor], batch_size: int = 4096
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """Per sample, the candidate perturbed history with the largest value of ``game``'s total.
+
+    Args:
+        game: the cost the candidates are judged by (:func:`candidate_values`).
+        td: the clean condition ``[N]``.
+        candidates: name -> ``history_adv [N, H, p]`` (e.g. one per member of an attack
+            ensemble), in order: a tie goes to the first.
+
+    Returns:
+        ``(history_adv [N, H, p], value [N], winner [N], values)``: the worst history, its
+        value, the index into ``candidates`` of the candidate it came from, and each
+        candidate's values ``[N]`` by name.
+    """
+    if not candidates:
+        raise ValueError("worst_case needs at least one candidate")
+    values = {name: candidate_values(game, td, h, batch_size) for name, h in candidates.items()}
+    best_h, best_v, winner = None, None, None
+    for i, (name, h) in enumerate(candidates.items()):
+        v = values[name]
+        if best_h is None:
+            best_h, best_v, winner = h.detach(), v, torch.zeros_like(v, dtype=torch.long)
+            continue
+        better = v > best_v
+        best_v = torch.where(better, v, best_v)
+        best_h = torch.where(better.reshape(-1, *([1] * (h.ndim - 1))), h.detach(), best_h)
+        winner = torch.where(better, torch.full_like(winner, i), winner)
+    return best_h, best_v, winner, values

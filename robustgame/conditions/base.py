@@ -2,8 +2,11 @@
 
 The evaluation phase (:mod:`robustgame.runner.phases.evaluate`) calls, for each condition of
 ``evaluation.conditions`` in order: :meth:`~ConditionBase.prepare` once (what every scheme
-shares), then for each scheme :meth:`~ConditionBase.inputs` (its own, e.g. an attack on its
-frozen forecaster) and :meth:`~ConditionBase.score` (the per-sample cost ``[N]``). It never
+shares); :meth:`~ConditionBase.prepare_schemes` once, with every scheme's frozen forecaster
+(what a condition needs of all of them together, e.g. an attack transferred between schemes);
+then for each scheme :meth:`~ConditionBase.inputs` (its own, e.g. an attack on its frozen
+forecaster) and :meth:`~ConditionBase.score` (the per-sample cost ``[N]``); at the end
+:meth:`~ConditionBase.report` (what it says about itself, into ``results.json``). It never
 names a condition. What a condition may ask of the run is :class:`~robustgame.context.RunView`.
 
 Subclassing
@@ -71,6 +74,21 @@ class ConditionBase(Configurable):
                 several of them (:func:`prepared_split`).
         """
         raise NotImplementedError(f"{type(self).__name__} does not define prepare()")
+
+    def prepare_schemes(self, ctx: "RunView", forecasters: dict[str, torch.nn.Module], shared: Any) -> None:
+        """Called once after :meth:`prepare` and before any :meth:`inputs`, with every scheme's
+        forecaster (frozen, in eval mode, by scheme in ``schemes.run`` order) and this
+        condition's shared inputs: for what needs all of them (e.g. a transfer attack, each
+        scheme attacked with the worst cases found against the others). Default: nothing."""
+        return None
+
+    def report(self) -> dict[str, Any] | None:
+        """What the condition says about how it scored, beyond the costs, as plain data (called
+        once after every scheme is scored; ``results.json``'s ``condition_reports[name]``).
+        ``table.md`` prints two optional keys: ``note`` (a sentence) and ``wins``
+        (``{scheme: {member: count}}``, e.g. which member of an attack ensemble found each
+        sample's worst case). Default: ``None`` (nothing to say)."""
+        return None
 
     def inputs(self, ctx: "RunView", scheme: str, forecaster: torch.nn.Module, shared: Any) -> Any:
         """This scheme's inputs (default: the shared ones). ``forecaster`` is the scheme's,

@@ -88,10 +88,12 @@ pgd:                     # the robust_pgd scheme (design §6): the forecaster ag
   batch_size: null       # full batch
 
 attack:                  # the `attack` condition: a fresh per-sample attack on each frozen forecaster
-  steps: 50              # box |delta| <= adversary.bound * sigma_H, -lambda_a |delta|^2 inside
-  restarts: 2            # per norm; every sample keeps the worst case over the ensemble
-  norms: [sign, l2]
+  objective: reported    # maximise the cost the table reports (penalty-free); `penalised`: J_i, then reported
+  members: [sign, l2, random_search, transfer]   # every sample keeps the worst case over the ensemble
+  steps: 50              # PGD (sign, l2) in the box |delta| <= adversary.bound * sigma_H
+  restarts: 2            # per PGD member
   step_size: null
+  queries: 100           # the gradient-free random search's evaluations per sample
 
 selection:               # keep the game iterate that is best on validation data (never the test set)
   data: {split: extra, dataset: {seed: 1000, n_extra: 100}}   # a fresh draw of the training distribution

@@ -7,7 +7,10 @@
      "roles": {SCHEME: "baseline" | "robust" | "reference"},
      "improvement_pct": {BASELINE: {CONDITION: float}},      # the first robust scheme vs each baseline
      "wilcoxon_p": {BASELINE: {CONDITION: float}},
-     "comparisons": {ROBUST_SCHEME: {BASELINE: {CONDITION: {"improvement_pct": float, "wilcoxon_p": float}}}},
+     "comparisons": {ROBUST_SCHEME: {BASELINE: {CONDITION: {"improvement_pct": float, "wilcoxon_p": float,
+                     "mean_diff": float, "mean_diff_ci95": [lo, hi], "t_p": float, "test": str}}}},
+                                                             # mean_diff = mean(robust − baseline); verdicts use t_p
+     "condition_reports": {CONDITION: {...what it says of itself, e.g. an attack's objective and members}},
      "headroom": {SCHEME: {CONDITION: float}},                # share of the Original-to-oracle gap closed
      "diagnostics": {SCHEME: {...its own report, e.g. an equilibrium check...}},
      "labels": {"schemes": {SCHEME: str}, "conditions": {CONDITION: str}},
@@ -85,14 +88,25 @@ def compare(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative:
 
 
 def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternative: str = "two-sided",
-                roles: Mapping[str, str] | None = None) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
+                roles: Mapping[str, str] | None = None, *, n_resamples: int = 10000, seed: int = 0
+                ) -> dict[str, dict[str, dict[str, dict[str, Any]]]]:
     """Every robust scheme that ran against every baseline that ran (see :func:`compare`), in
-    :func:`robust_order`: the first is the headline one."""
+    :func:`robust_order`: the first is the headline one. Each entry has the improvement of the
+    mean, the Wilcoxon p, and the test of means (:func:`~robustgame.results.stats.paired_mean_test`:
+    ``mean_diff`` = mean(robust − baseline), its paired bootstrap ``mean_diff_ci95`` with
+    ``n_resamples`` resamples seeded by ``seed``, and the paired t-test's ``t_p``), which is
+    the test a verdict about mean cost uses (``test``)."""
     role = scheme_roles(schemes, roles)
     out = {}
     for r in robust_order(schemes, role):
         imp, pv = compare(schemes, alternative, r, role)
-        out[r] = {b: {c: {"improvement_pct": imp[b][c], "wilcoxon_p": pv[b][c]} for c in imp[b]} for b in imp}
+        out[r] = {}
+        for b in imp:
+            out[r][b] = {}
+            for c in imp[b]:
+                mt = stats.paired_mean_test(schemes[r][c]["per_sample"], schemes[b][c]["per_sample"], alternative,
+                                            n_resamples=n_resamples, seed=seed)
+                out[r][b][c] = {"improvement_pct": imp[b][c], "wilcoxon_p": pv[b][c], **mt, "test": stats.MEAN_TEST}
     return out
 
 
@@ -116,12 +130,14 @@ def headroom(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], floor: str 
 
 def build_results(config: dict[str, Any], schemes: dict, diagnostics: dict, timing: dict,
                   alternative: str = "two-sided", roles: Mapping[str, str] | None = None,
-                  headroom_ends: tuple[str | None, str | None] = (None, None), **extra: Any) -> dict[str, Any]:
+                  headroom_ends: tuple[str | None, str | None] = (None, None), n_resamples: int = 10000,
+                  seed: int = 0, **extra: Any) -> dict[str, Any]:
     """Assemble ``results.json`` (``config`` with ±inf written as ``"inf"``/``"-inf"``,
     non-finite numbers elsewhere as ``null``); ``roles``: each scheme's role; ``headroom_ends``:
-    the schemes at the floor and the ceiling of the headroom scale; ``extra`` entries
-    (``selection``, ``environment``, ``labels``) are added as given."""
-    comps = comparisons(schemes, alternative, roles)
+    the schemes at the floor and the ceiling of the headroom scale; ``n_resamples``, ``seed``:
+    the paired bootstrap of the mean differences; ``extra`` entries (``selection``,
+    ``environment``, ``labels``, ``condition_reports``) are added as given."""
+    comps = comparisons(schemes, alternative, roles, n_resamples=n_resamples, seed=seed)
     primary = comps[next(iter(comps))] if comps else {}  # the headline robust scheme (robust_order's first)
     imp = {b: {c: v["improvement_pct"] for c, v in row.items()} for b, row in primary.items()}
     pv = {b: {c: v["wilcoxon_p"] for c, v in row.items()} for b, row in primary.items()}
@@ -135,6 +151,40 @@ def build_results(config: dict[str, Any], schemes: dict, diagnostics: dict, timi
 
 def _label(c: str) -> str:
     return condition_label(c)
+
+
+def _fmt_mean_test(v: Mapping[str, Any]) -> str:
+    """``Δ −0.12 [−0.2, −0.05], t p = 0.003`` (the test of means), or '' for an older results.json."""
+    if "t_p" not in v or v.get("mean_diff") is None:
+        return ""
+    lo, hi = (v.get("mean_diff_ci95") or [None, None])
+    return f"; Δ {_fmt(v['mean_diff'])} [{_fmt(lo)}, {_fmt(hi)}], t p = {_fmt_p(v['t_p'])}"
+
+
+def _report_lines(reports: Mapping[str, Any]) -> list[str]:
+    """What each condition said about itself (``condition_reports``): its note, and per scheme
+    how many samples each member of its ensemble won."""
+    lines: list[str] = []
+    for c, rep in (reports or {}).items():
+        if not isinstance(rep, Mapping):
+            continue
+        if rep.get("note"):
+            lines += ["", f"{_label(c)}: {rep['note']}" if not str(rep["note"]).startswith(_label(c)) else rep["note"]]
+        wins = rep.get("wins") or {}
+        members = list(dict.fromkeys(m for row in wins.values() for m in row))
+        if wins and members:
+            lines += ["", f"{_label(c)}: samples on which each member found the worst case (ties go to the member "
+                          f"listed first){'; mean cost each member reached alone in brackets' if rep.get('member_mean') else ''}:",
+                      "", "| scheme | " + " | ".join(members) + " |", "|---" * (len(members) + 1) + "|"]
+            means = rep.get("member_mean") or {}
+            for s, row in wins.items():
+                cells = []
+                for m in members:
+                    text = str(row.get(m, "—"))
+                    mean = (means.get(s) or {}).get(m)
+                    cells.append(text + (f" ({_fmt(mean)})" if mean is not None else ""))
+                lines.append(f"| {_scheme(s)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _scheme(s: str) -> str:
@@ -180,13 +230,19 @@ def format_table(results: Mapping[str, Any]) -> str:
     for r, by_base in comps.items():
         if not by_base:
             continue
+        has_mean = any("t_p" in v for row in by_base.values() for v in row.values())
         lines += ["", f"{_scheme(r)} against each baseline: improvement of the mean, 100·(baseline − {r})/baseline, "
-                      f"and the paired Wilcoxon signed-rank p-value ({alt}).", ""]
+                      f"and the paired Wilcoxon signed-rank p-value ({alt})"
+                      + (f"; then the test of means a verdict about mean cost uses ({stats.MEAN_TEST}): Δ = mean of "
+                         f"{r} − baseline over paired examples (negative: {r} lower) with its 95 % paired bootstrap "
+                         f"interval, and the t-test's p ({alt})." if has_mean else "."), ""]
         lines += [f"| {_scheme(r)} vs | " + " | ".join(_label(c) for c in conds) + " |",
                   "|---" * (len(conds) + 1) + "|"]
         for b, row in by_base.items():
-            cells = [f"{row[c]['improvement_pct']:+.2f} % (p = {_fmt_p(row[c]['wilcoxon_p'])})" for c in conds]
+            cells = [f"{row[c]['improvement_pct']:+.2f} % (Wilcoxon p = {_fmt_p(row[c]['wilcoxon_p'])}"
+                     f"{_fmt_mean_test(row[c])})" for c in conds]
             lines.append(f"| {_scheme(b)} | " + " | ".join(cells) + " |")
+    lines += _report_lines(results.get("condition_reports") or {})
     head = results.get("headroom") or {}
     if head:
         lines += ["", "Share of the Original-to-Oracle gap each scheme closes (1 = as good as the oracle trained "

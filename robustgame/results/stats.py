@@ -1,4 +1,5 @@
-"""Statistics of per-sample costs: confidence intervals, paired Wilcoxon tests, improvements.
+"""Statistics of per-sample costs: confidence intervals, paired tests of the mean difference and
+paired Wilcoxon tests, improvements.
 
 Every function takes plain sequences or arrays of per-sample costs (one number per test
 example, as :mod:`robustgame.keys` defines them) and returns Python floats, so the results go
@@ -17,7 +18,11 @@ from scipy import stats as _st
 from robustgame.errors import InvalidInputError, ShapeError, TooFewSamplesWarning
 
 __all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "stratified_wilcoxon_p", "improvement_pct",
-           "summarize", "MIN_SAMPLES", "TooFewSamplesWarning"]
+           "paired_mean_test", "summarize", "MIN_SAMPLES", "TooFewSamplesWarning", "MEAN_TEST"]
+
+#: What a verdict about mean cost rests on (design §4.6, §7.5): the paired t-test of the mean
+#: difference, with the paired bootstrap interval of that difference beside it.
+MEAN_TEST = "paired t-test of the mean difference"
 
 #: Below this many samples (or pairs) the statistics warn: it is the smallest n at which the
 #: exact two-sided Wilcoxon test can reach p < 0.05 (its floor is 2/2ⁿ), and with n = 1 an
@@ -114,6 +119,43 @@ def wilcoxon_p(
     if not np.any(d != 0):
         return 1.0
     return float(_st.wilcoxon(r, b, zero_method="wilcox", alternative=alternative).pvalue)
+
+
+def paired_mean_test(
+    robust: Sequence[float] | np.ndarray, baseline: Sequence[float] | np.ndarray, alternative: str = "two-sided",
+    level: float = 0.95, n_resamples: int = 10000, seed: int = 0, method: str = "BCa",
+) -> dict[str, float | list[float]]:
+    """A test of the mean of the paired differences d = robust − baseline (design §7.5).
+
+    Returns ``{"mean_diff": d̄, "mean_diff_ci95": [lo, hi], "t_p": p}``: d̄ (negative: the
+    robust scheme's mean cost is lower); the paired bootstrap interval of d̄
+    (``scipy.stats.bootstrap`` with ``paired=True``, ``method`` ``"BCa"`` or ``"percentile"``,
+    ``n_resamples`` resamples, seeded); and the p-value of the paired t-test
+    (``scipy.stats.ttest_rel``; ``alternative="less"``: the robust scheme's mean is lower).
+    Degenerate cases: every difference zero gives p = 1 and the interval [0, 0]; a constant
+    nonzero difference gives p = 0 (in the direction of ``alternative``) and the interval
+    [d̄, d̄]; one pair gives p = 1.
+    """
+    if alternative not in ("two-sided", "less", "greater"):
+        raise InvalidInputError(f"alternative must be 'two-sided', 'less' or 'greater', got {alternative!r}")
+    if method not in ("BCa", "percentile", "basic"):
+        raise InvalidInputError(f"method must be 'BCa', 'percentile' or 'basic', got {method!r}")
+    r, b = _paired(robust, baseline)
+    _warn_few(r.size, "interval")
+    d = r - b
+    m = float(d.mean())
+    if r.size < 2 or float(np.ptp(d)) == 0.0:
+        if m == 0.0 or r.size < 2:
+            p = 1.0
+        else:
+            p = 0.0 if (alternative == "two-sided" or (alternative == "less") == (m < 0)) else 1.0
+        return {"mean_diff": m, "mean_diff_ci95": [m, m], "t_p": p}
+    p = float(_st.ttest_rel(r, b, alternative=alternative).pvalue)
+    res = _st.bootstrap((r, b), lambda x, y, axis=-1: np.mean(x - y, axis=axis), paired=True, vectorized=True,
+                        n_resamples=n_resamples, confidence_level=level, method=method,
+                        rng=np.random.default_rng(seed))
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return {"mean_diff": m, "mean_diff_ci95": [lo, hi], "t_p": p}
 
 
 def stratified_wilcoxon_p(

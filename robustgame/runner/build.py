@@ -247,6 +247,19 @@ def build_inner_max(cfg: ExperimentConfig, data: ExperimentData, *, steps: int, 
     return a.to(device=cfg.device, dtype=resolve_dtype(cfg.dtype))
 
 
+def build_per_sample_adversary(cfg: ExperimentConfig, data: ExperimentData, name: str,
+                               bound: float | list[float] | None = None, **args: Any):
+    """The registered per-sample adversary ``name`` (e.g. a gradient-free search) on the
+    adversary's channels, in the run's threat model (its box ``adversary.bound``) unless
+    ``bound`` names another box; ``args`` are its own (``queries``, ``seed``, ...)."""
+    if bound is None:
+        bound = cfg.adversary.args.get("bound")
+    a = make("adversary", name, **_adversary_args(cfg, data, {"bound": bound, **args}))
+    if getattr(a, "per_sample", False) is not True:
+        raise ConfigError(f"adversary {name!r} is not a per-sample adversary (it has no per_sample = True)")
+    return a.to(device=cfg.device, dtype=resolve_dtype(cfg.dtype))
+
+
 def build_controller(cfg: ExperimentConfig, data: ExperimentData):
     """The configured controller for the dataset's horizon."""
     args = inject("controller", {"horizon": int(data.info.horizon)}, cfg.controller.args)
@@ -321,6 +334,10 @@ class Experiment:
         """A per-sample PGD maximiser under the run's threat model (or in the box ``bound``)."""
         return build_inner_max(self.cfg, self.data, steps=steps, restarts=restarts, norm=norm,
                                step_size=step_size, seed=seed, bound=bound)
+
+    def per_sample_adversary(self, name: str, *, bound: float | list[float] | None = None, **args: Any):
+        """The registered per-sample adversary ``name`` under the run's threat model (or in ``bound``)."""
+        return build_per_sample_adversary(self.cfg, self.data, name, bound, **args)
 
     def game_cost(self, forecaster, adversary=None) -> GameCost:
         """𝒥 for ``forecaster`` against ``adversary`` (``None``: clean histories)."""

@@ -40,8 +40,9 @@ def build_conditions(cfg) -> dict[str, ConditionBase]:
 
 
 class Evaluate:
-    """Per-sample costs ``state["evaluation"][scheme][condition]`` (lists of floats), and the
-    perturbed histories each scheme was scored on (``state["attacked_histories"]``)."""
+    """Per-sample costs ``state["evaluation"][scheme][condition]`` (lists of floats), the
+    perturbed histories each scheme was scored on (``state["attacked_histories"]``), and what
+    each condition reports about itself (``state["condition_reports"]``)."""
 
     name = "evaluate"
 
@@ -52,9 +53,14 @@ class Evaluate:
             conditions = build_conditions(cfg)
             cache: dict[str, Any] = {}
             shared = {c: cond.prepare(ctx, cache) for c, cond in conditions.items()}
+            forecasters = {s: ctx.exp.forecaster(ctx.models[s], eval_mode=True) for s in cfg.schemes.run}
+            for c, cond in conditions.items():  # what needs every scheme's forecaster at once
+                cond.prepare_schemes(ctx, dict(forecasters), shared[c])
             out: dict[str, dict[str, list[float]]] = {}
             attacked: dict[str, dict[str, torch.Tensor]] = {}  # for load_run
             for scheme in progress_bar(cfg.schemes.run, desc="evaluate", disable=not ctx.progress, leave=False):
+                # built again, as before prepare_schemes existed: building seeds torch's global
+                # generator, so every scheme's scoring starts from the same state as it always did
                 f = ctx.exp.forecaster(ctx.models[scheme], eval_mode=True)
                 out[scheme], attacked[scheme] = {}, {}
                 inputs = {c: cond.inputs(ctx, scheme, f, shared[c]) for c, cond in conditions.items()}
@@ -67,3 +73,5 @@ class Evaluate:
                     log.info("[evaluate] %s on %s: mean %.6g", scheme, c, float(cost.mean()))
             ctx.state["evaluation"] = out
             ctx.state["attacked_histories"] = attacked
+            reports = {c: cond.report() for c, cond in conditions.items()}
+            ctx.state["condition_reports"] = {c: r for c, r in reports.items() if r is not None}

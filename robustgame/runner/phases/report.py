@@ -55,9 +55,11 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     labels = {"schemes": {s: styles[s][0] for s in built},
               "conditions": {c: cond.label or c for c, cond in build_conditions(cfg).items()}}
     extra = {"selection": _selection(state, {s: b.phase_name for s, b in built.items()}),
-             "environment": environment_info(), "labels": labels}
+             "environment": environment_info(), "labels": labels,
+             "condition_reports": dict(state.get("condition_reports") or {})}
     results = report.build_results(cfg.to_dict(), schemes, dict(state["diagnostics"] or {}), timing,
-                                   cfg.evaluation.alternative, roles, ends, **extra)
+                                   cfg.evaluation.alternative, roles, ends,
+                                   n_resamples=cfg.evaluation.bootstrap_samples, seed=cfg.seed, **extra)
     for s in cfg.schemes.run:
         _save_model(rd, s, forecaster_file(exp, state["models"][s], s))
     rd.write_json(rd.RESULTS, results)
