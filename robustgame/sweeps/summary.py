@@ -7,8 +7,11 @@ For each grid point, over the seeds whose run finished:
   change with the seed), and the per-seed means;
 * Robust against each baseline on each condition: the improvement of the across-seed means,
   100·(baseline − robust)/|baseline|; the share of seeds where Robust's mean is lower *and* the
-  run's own paired Wilcoxon p (``results.json``'s ``wilcoxon_p``, over test examples) is below
-  ``alpha``; and a test across seeds, the paired Wilcoxon signed-rank test on the per-seed
+  run's own test of means (the paired t-test of the mean difference over test examples,
+  ``comparisons[...]["t_p"]``, design §7.5) is below ``alpha`` (``significant_share``), with the
+  same count by the run's paired Wilcoxon p beside it (``significant_share_wilcoxon``); a run
+  whose results.json predates the test of means counts by its Wilcoxon p, and the count says
+  so (``test``); and a test across seeds, the paired Wilcoxon signed-rank test on the per-seed
   means. With n seeds the exact two-sided test cannot give p below 2/2ⁿ (0.0625 for 5 seeds,
   0.031 for 6), so with fewer than 6 seeds no across-seed test can reach p < 0.05; the
   summary gives that floor next to every p and flags such tests as underpowered; beside it,
@@ -95,10 +98,11 @@ def _point_summary(values, rows: list[tuple[int, dict]], alpha: float, alternati
     return out
 
 
-def _run_p(r: Mapping[str, Any], robust: str, b: str, c: str) -> float | None:
-    """A run's own paired Wilcoxon p of ``robust`` vs ``b`` on ``c``."""
+def _run_p(r: Mapping[str, Any], robust: str, b: str, c: str, key: str = "wilcoxon_p") -> float | None:
+    """A run's own p of ``robust`` vs ``b`` on ``c``: its paired Wilcoxon p, or (``key="t_p"``)
+    its paired t-test of the mean difference (``None`` where the run has none)."""
     comp = (r.get("comparisons") or {}).get(robust)
-    return None if comp is None else comp[b][c]["wilcoxon_p"]
+    return None if comp is None else comp[b][c].get(key)
 
 
 def _per_sample(r: Mapping[str, Any], scheme: str, c: str) -> list[float] | None:
@@ -108,18 +112,26 @@ def _per_sample(r: Mapping[str, Any], scheme: str, c: str) -> list[float] | None
 
 def _robust_vs_baselines(robust: str, baselines: list[str], table, res, conds, alpha: float, alternative: str
                          ) -> dict[str, Any]:
-    imp, imp_seed, p_seed, share, across, pooled = {}, {}, {}, {}, {}, {}
+    imp, imp_seed, p_seed, t_seed, share, share_w, across, pooled = {}, {}, {}, {}, {}, {}, {}, {}
     floor = min_attainable_p(len(res), alternative)
     for b in baselines:
-        imp[b], imp_seed[b], p_seed[b], share[b], across[b], pooled[b] = {}, {}, {}, {}, {}, {}
+        imp[b], imp_seed[b], p_seed[b], t_seed[b], share[b], share_w[b], across[b], pooled[b] = (
+            {}, {}, {}, {}, {}, {}, {}, {})
         for c in conds:
             rm, bm = table[robust][c]["per_seed"], table[b][c]["per_seed"]
             imp[b][c] = _finite_or_none(stats.improvement_pct(table[robust][c]["mean"], table[b][c]["mean"]))
             imp_seed[b][c] = [_finite_or_none(stats.improvement_pct(r, q)) for r, q in zip(rm, bm)]
             pvals = [_run_p(r, robust, b, c) for r in res]
+            tvals = [_run_p(r, robust, b, c, "t_p") for r in res]
             p_seed[b][c] = [_finite_or_none(p) for p in pvals]
-            wins = [bool(r_ < q_ and p is not None and p < alpha) for r_, q_, p in zip(rm, bm, pvals)]
-            share[b][c] = {"share": sum(wins) / len(wins), "count": int(sum(wins)), "n": len(wins)}
+            t_seed[b][c] = [_finite_or_none(p) for p in tvals]
+            old = any(t is None and p is not None for t, p in zip(tvals, pvals))
+            used = [p if t is None else t for t, p in zip(tvals, pvals)]  # an older run: its Wilcoxon p
+            wins = [bool(r_ < q_ and p is not None and p < alpha) for r_, q_, p in zip(rm, bm, used)]
+            share[b][c] = {"share": sum(wins) / len(wins), "count": int(sum(wins)), "n": len(wins),
+                           "test": stats.MEAN_TEST + (" (Wilcoxon for runs without it)" if old else "")}
+            wins_w = [bool(r_ < q_ and p is not None and p < alpha) for r_, q_, p in zip(rm, bm, pvals)]
+            share_w[b][c] = {"share": sum(wins_w) / len(wins_w), "count": int(sum(wins_w)), "n": len(wins_w)}
             p = stats.wilcoxon_p(rm, bm, alternative) if len(res) >= 2 else None
             across[b][c] = {"p": p, "n": len(res), "min_attainable_p": floor, "underpowered": floor >= alpha,
                             "robust_lower_in": int(sum(r_ < q_ for r_, q_ in zip(rm, bm)))}
@@ -129,7 +141,7 @@ def _robust_vs_baselines(robust: str, baselines: list[str], table, res, conds, a
             else:  # a run without per-sample costs (or unpaired ones): no pooled test
                 pooled[b][c] = None
     return {"improvement_pct": imp, "improvement_pct_per_seed": imp_seed, "wilcoxon_p_per_seed": p_seed,
-            "significant_share": share,
+            "t_p_per_seed": t_seed, "significant_share": share, "significant_share_wilcoxon": share_w,
             "across_seeds": across, "pooled_over_seeds": pooled}
 
 
@@ -219,7 +231,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         floor = min_attainable_p(n_min, summary["alternative"])
         lines += ["", f"Each cell: improvement of Robust's across-seed mean cost over the baseline's, "
                       f"100·(baseline − robust)/|baseline|; *sig* = seeds where Robust's mean is lower and the run's "
-                      f"paired Wilcoxon p (over test examples, {summary['alternative']}) < {a}; *p* = paired Wilcoxon "
+                      f"test of means ({stats.MEAN_TEST}, over test examples, {summary['alternative']}) gives p < {a}, "
+                      f"the verdict's test; *sig W* = the same count by the run's paired Wilcoxon p; *p* = paired Wilcoxon "
                       f"signed-rank test across seeds on the per-seed means; *pooled* = the stratified signed-rank test "
                       f"over every test example of every seed (ranks within each seed): whether Robust's costs are "
                       f"lower or higher by its statistic, and its p; it asks whether these seeds' Robust models beat "
@@ -242,8 +255,10 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                     cells = []
                     for c in conds:
                         sh, ac = q["significant_share"][b][c], q["across_seeds"][b][c]
+                        sw = (q.get("significant_share_wilcoxon") or {}).get(b, {}).get(c)
                         po = (q.get("pooled_over_seeds") or {}).get(b, {}).get(c)
                         cells.append(f"{_fmt(q['improvement_pct'][b][c])} % · sig {sh['count']}/{sh['n']} · "
+                                     + ("" if sw is None else f"sig W {sw['count']}/{sw['n']} · ") +
                                      f"p {_fmt_p(ac['p'])}" + ("" if po is None else
                                                                f" · pooled {'lower' if po['z'] < 0 else 'higher'}, "
                                                                f"p {_fmt_p(po['p'])}"))
@@ -273,15 +288,17 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 
 
 def _per_seed_lines(pts, conds, alpha: float, label) -> list[str]:
-    """Per grid point, robust scheme and baseline: every seed's improvement and its run's own
-    paired Wilcoxon p, bold where the robust scheme's mean is lower and p < ``alpha``."""
+    """Per grid point, robust scheme and baseline: every seed's improvement, its run's own paired
+    t-test p of the mean difference and its paired Wilcoxon p, bold where the robust scheme's
+    mean is lower and the t-test's p < ``alpha`` (the Wilcoxon p where a run has no t-test)."""
     from robustgame.results.figures import condition_label
 
     if not any(p.get("robust_schemes") for p in pts):
         return []
     lines = ["", "### Per seed", "",
-             f"Each cell: the run's improvement of the mean and its paired Wilcoxon p over test examples; bold: "
-             f"lower mean and p < {alpha}."]
+             f"Each cell: the run's improvement of the mean, then its p-values over test examples: t = the paired "
+             f"t-test of the mean difference (the verdict's test), W = paired Wilcoxon; bold: lower mean and t p < "
+             f"{alpha}."]
     for p in pts:
         for r, q in (p.get("robust_schemes") or {}).items():
             for b, by_cond in q.get("wilcoxon_p_per_seed", {}).items():
@@ -292,8 +309,11 @@ def _per_seed_lines(pts, conds, alpha: float, label) -> list[str]:
                     cells = []
                     for c in conds:
                         imp, pv = q["improvement_pct_per_seed"][b][c][k], by_cond[c][k]
-                        text = f"{_fmt(imp)} % ({_fmt_p(pv)})"
-                        win = imp is not None and imp > 0 and pv is not None and pv < alpha
+                        tv = ((q.get("t_p_per_seed") or {}).get(b, {}).get(c) or [None] * len(p["seeds"]))[k]
+                        text = (f"{_fmt(imp)} % (W {_fmt_p(pv)})" if tv is None else
+                                f"{_fmt(imp)} % (t {_fmt_p(tv)}, W {_fmt_p(pv)})")
+                        decisive = pv if tv is None else tv
+                        win = imp is not None and imp > 0 and decisive is not None and decisive < alpha
                         cells.append(f"**{text}**" if win else text)
                     lines.append(f"| {seed} | " + " | ".join(cells) + " |")
     return lines
@@ -365,7 +385,7 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
     fig.suptitle(f"{summary.get('name') or ''}: Robust vs {scheme_styles([baseline])[baseline][0]} on "
                  f"{condition_label(condition)}, improvement of the mean over {n_seeds} seeds\n"
                  f"(blue: Robust better; lower = seeds where Robust's mean is lower; sig = of those, "
-                 f"Wilcoxon p < {summary['alpha']})",
+                 f"paired t-test p < {summary['alpha']})",
                  fontsize=9)
     fig.colorbar(im, ax=list(axes[0]), label="improvement %", shrink=0.9)
     _save(fig, path)

@@ -157,8 +157,16 @@ def _check_summary(summary, plan, alpha):
                 assert p["improvement_pct"][b][c] == pytest.approx(100 * (bm.mean() - rm.mean()) / abs(bm.mean()))
                 assert p["wilcoxon_p_per_seed"][b][c] == [runs[k]["wilcoxon_p"][b][c] for k in seeds]
                 assert p["improvement_pct_per_seed"][b][c] == pytest.approx((100 * (bm - rm) / np.abs(bm)).tolist())
+                # the per-seed verdict uses the test of means: scipy's paired t-test on the run's per-sample costs
+                t_p = [st.ttest_rel(runs[k]["schemes"]["robust"][c]["per_sample"],
+                                    runs[k]["schemes"][b][c]["per_sample"]).pvalue for k in seeds]
+                assert p["t_p_per_seed"][b][c] == pytest.approx(t_p, rel=1e-9)
+                wins = sum(bool(rm[i] < bm[i] and t_p[i] < alpha) for i, k in enumerate(seeds))
+                share = p["significant_share"][b][c]
+                assert {k: share[k] for k in ("share", "count", "n")} == {"share": wins / 2, "count": wins, "n": 2}
+                assert "t-test" in share["test"]
                 wins = sum(bool(rm[i] < bm[i] and runs[k]["wilcoxon_p"][b][c] < alpha) for i, k in enumerate(seeds))
-                assert p["significant_share"][b][c] == {"share": wins / 2, "count": wins, "n": 2}
+                assert p["significant_share_wilcoxon"][b][c] == {"share": wins / 2, "count": wins, "n": 2}
                 ac = p["across_seeds"][b][c]
                 assert ac["p"] == pytest.approx(st.wilcoxon(rm, bm).pvalue)
                 # the pooled test: the runs' own per-sample costs, one stratum per seed
@@ -184,8 +192,11 @@ def test_the_summary_matches_the_runs_results(swept):
     block = md.split(f"Robust vs Random, {_label(point['values'])}:")[1].split("\n\n")[1]
     row = next(line for line in block.splitlines() if line.startswith("| 1 |"))
     cell = row.split(" | ")[1 + list(point["schemes"]["robust"]).index("ood")].strip(" |")
-    assert cell.strip("*") == f"{_fmt(imp)} % ({_fmt_p(pv)})"
-    assert cell.startswith("**") == (imp > 0 and pv < 0.05)
+    tp = res["comparisons"]["robust"]["random"]["ood"]["t_p"]
+    assert tp == pytest.approx(st.ttest_rel(res["schemes"]["robust"]["ood"]["per_sample"],
+                                            res["schemes"]["random"]["ood"]["per_sample"]).pvalue, rel=1e-9)
+    assert cell.strip("*") == f"{_fmt(imp)} % (t {_fmt_p(tp)}, W {_fmt_p(pv)})"
+    assert cell.startswith("**") == (imp > 0 and tp < 0.05)  # the verdict uses the test of means
 
 
 @pytest.mark.parametrize("alpha", [0.5, 1.0])
