@@ -44,9 +44,10 @@ class ExperimentView(Protocol):
         """A per-sample PGD maximiser of 𝒥 in the threat model's box (or in ``bound``·σ_H)."""
 
     def per_sample_adversary(self, name: str, *, bound: float | list[float] | None = None,
-                             **args: Any) -> torch.nn.Module:
-        """The registered per-sample adversary ``name`` (``"random_search"``, ...) with its own
-        ``args``, in the threat model's box (or in ``bound``·σ_H)."""
+                             history_len: int | None = None, **args: Any) -> torch.nn.Module:
+        """The registered per-sample adversary ``name`` (``"random_search"``, ``"pgd"``, ...) with
+        its own ``args``, in the threat model's box (or in ``bound``·σ_H); ``history_len``: the
+        length of what it perturbs where that is not one history (default: H)."""
 
     def solver(self, forecaster: torch.nn.Module, adversary: torch.nn.Module) -> Any:
         """The configured game solver over the two players' parameters."""

@@ -68,9 +68,9 @@ class Exp:
                     steps=steps, restarts=restarts, norm=norm, step_size=step_size, seed=seed,
                     random_start=self.random_start).double()
 
-    def per_sample_adversary(self, name, *, bound=None, **args):
-        return make("adversary", name, history_len=self.H, in_channels=1, bound=B if bound is None else bound,
-                    **args).double()
+    def per_sample_adversary(self, name, *, bound=None, history_len=None, **args):
+        return make("adversary", name, history_len=history_len or self.H, in_channels=1,
+                    bound=B if bound is None else bound, **args).double()
 
     def cost_kwargs(self):
         return dict(lambda_f=self.lf, lambda_a=self.la, history_scale=None, future_scale=None,
@@ -334,3 +334,75 @@ def test_random_search_is_seeded_and_stays_in_the_box():
     moved = d.abs().flatten(1).amax(1) > 0  # a vertex of the box (or δ = 0, where nothing beat it)
     torch.testing.assert_close(d[moved].abs(), torch.tensor([0.2, 0.4], dtype=torch.float32).double().expand_as(d[moved]))
     assert (cost(a) >= cost(x)).all()  # δ = 0 is a candidate
+
+
+# -- (d) the closed-loop attack ---------------------------------------------------------------------------
+def _episodes_by_hand(W, series, x0, K, delta=0.0, windows=None):
+    """Episode costs of the linear forecaster + unconstrained scalar MPC (x' = x − u, Q = Q_F = R = 1)
+    in NumPy, receding horizon: step k forecasts from ``windows[i, k]`` if given, else from the true
+    window shifted by the constant ``delta``."""
+    Hh, F_ = W.shape
+    S = np.tril(np.ones((F_, F_)))
+    Hm = S.T @ S + np.eye(F_)
+    out = []
+    for i, (s, x) in enumerate(zip(series, x0)):
+        cost = 0.0
+        for k in range(K):
+            w = s[k:k + Hh] + delta if windows is None else windows[i, k]
+            fc = w @ W + 0.3
+            u = np.linalg.solve(Hm, S.T @ (x * np.ones(F_) - fc))[0]
+            x = x - u
+            cost += (x - s[Hh + k]) ** 2 + u ** 2
+        out.append(cost)
+    return np.array(out)
+
+
+def _closed_loop_case(seed=11, K=4, n=5):
+    ctrl, W, f = _lq_problem()
+    g = torch.Generator().manual_seed(seed)
+    series = torch.randn(n, H + F + K, 1, generator=g, dtype=torch.float64).cumsum(1) * 0.3
+    x0 = torch.randn(n, 1, generator=g, dtype=torch.float64)
+    exp = Exp(ctrl, H, lambda_f=1.0, lambda_a=5.0, random_start=True)
+    exp.cfg.evaluation.closed_loop_steps = K
+    shared = TensorDict({"series": series, "x0": x0, "floor": torch.zeros(n, dtype=torch.float64)}, batch_size=[n])
+    return ctrl, W.numpy(), f, exp, shared, series[..., 0].numpy(), x0[:, 0].numpy()
+
+
+def test_the_closed_loop_attack_raises_the_episode_cost_more_than_the_best_constant_vertex():
+    """A small known episode: the online attack (every window perturbed, the K perturbations
+    chosen together for the episode's cost) costs every episode at least as much as the worse of
+    the two constant box vertices ±b added to every observed window, computed by hand, and more
+    on some; its reported cost is the hand computation's with the windows it chose."""
+    from robustgame.conditions.closed_loop import ClosedLoopAttack, ClosedLoopAttackConfig
+
+    K = 4
+    ctrl, W, f, exp, shared, s_np, x_np = _closed_loop_case(K=K)
+    cond = build_configured(ClosedLoopAttack, "closed_loop_attack", ClosedLoopAttackConfig(steps=20, restarts=2))
+    ctx = SimpleNamespace(exp=exp, cfg=exp.cfg)
+    clean = _episodes_by_hand(W, s_np, x_np, K)
+    attacked = cond.score(ctx, f, cond.inputs(ctx, "a", f, shared)).numpy()
+    vertex = np.maximum(_episodes_by_hand(W, s_np, x_np, K, B), _episodes_by_hand(W, s_np, x_np, K, -B))
+    assert (vertex > clean).all()
+    assert (attacked >= vertex - 1e-9).all() and (attacked > vertex + 1e-6).any(), (attacked, vertex)
+    windows = cond.windows(ctx, f, shared.exclude("floor"), "a")  # deterministic: the same seed
+    true = np.stack([[s[k:k + H] for k in range(K)] for s in s_np])
+    assert np.abs(windows[..., 0].numpy() - true).max() <= B * (1 + 1e-6)  # inside the box, window by window
+    np.testing.assert_allclose(attacked, _episodes_by_hand(W, s_np, x_np, K, windows=windows[..., 0].numpy()),
+                               rtol=1e-9)
+    # the library's clean episode is the hand computation's (the comparison's footing)
+    from robustgame.envs import closed_loop_costs
+
+    np.testing.assert_allclose(closed_loop_costs(f, ctrl, shared.exclude("floor"), K).numpy(), clean, rtol=1e-9)
+
+
+def test_the_greedy_closed_loop_attack_raises_every_episode_cost():
+    """objective: step (PGD on each step's plan cost): every episode costs more than clean."""
+    from robustgame.conditions.closed_loop import ClosedLoopAttack, ClosedLoopAttackConfig
+
+    K = 4
+    ctrl, W, f, exp, shared, s_np, x_np = _closed_loop_case(K=K)
+    cond = build_configured(ClosedLoopAttack, "closed_loop_attack",
+                            ClosedLoopAttackConfig(objective="step", steps=20, restarts=2))
+    ctx = SimpleNamespace(exp=exp, cfg=exp.cfg)
+    attacked = cond.score(ctx, f, cond.inputs(ctx, "a", f, shared)).numpy()
+    assert (attacked > _episodes_by_hand(W, s_np, x_np, K) + 1e-6).all()

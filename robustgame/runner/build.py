@@ -248,13 +248,19 @@ def build_inner_max(cfg: ExperimentConfig, data: ExperimentData, *, steps: int, 
 
 
 def build_per_sample_adversary(cfg: ExperimentConfig, data: ExperimentData, name: str,
-                               bound: float | list[float] | None = None, **args: Any):
+                               bound: float | list[float] | None = None, history_len: int | None = None,
+                               **args: Any):
     """The registered per-sample adversary ``name`` (e.g. a gradient-free search) on the
     adversary's channels, in the run's threat model (its box ``adversary.bound``) unless
-    ``bound`` names another box; ``args`` are its own (``queries``, ``seed``, ...)."""
+    ``bound`` names another box; ``args`` are its own (``queries``, ``seed``, ...).
+    ``history_len``: the length of what it perturbs, where that is not one history (e.g. the K
+    windows of a closed-loop episode, stacked)."""
     if bound is None:
         bound = cfg.adversary.args.get("bound")
-    a = make("adversary", name, **_adversary_args(cfg, data, {"bound": bound, **args}))
+    built = _adversary_args(cfg, data, {"bound": bound, **args})
+    if history_len is not None:
+        built["history_len"] = int(history_len)
+    a = make("adversary", name, **built)
     if getattr(a, "per_sample", False) is not True:
         raise ConfigError(f"adversary {name!r} is not a per-sample adversary (it has no per_sample = True)")
     return a.to(device=cfg.device, dtype=resolve_dtype(cfg.dtype))
@@ -335,9 +341,10 @@ class Experiment:
         return build_inner_max(self.cfg, self.data, steps=steps, restarts=restarts, norm=norm,
                                step_size=step_size, seed=seed, bound=bound)
 
-    def per_sample_adversary(self, name: str, *, bound: float | list[float] | None = None, **args: Any):
+    def per_sample_adversary(self, name: str, *, bound: float | list[float] | None = None,
+                             history_len: int | None = None, **args: Any):
         """The registered per-sample adversary ``name`` under the run's threat model (or in ``bound``)."""
-        return build_per_sample_adversary(self.cfg, self.data, name, bound, **args)
+        return build_per_sample_adversary(self.cfg, self.data, name, bound, history_len, **args)
 
     def game_cost(self, forecaster, adversary=None) -> GameCost:
         """𝒥 for ``forecaster`` against ``adversary`` (``None``: clean histories)."""
