@@ -406,3 +406,30 @@ def test_the_greedy_closed_loop_attack_raises_every_episode_cost():
     ctx = SimpleNamespace(exp=exp, cfg=exp.cfg)
     attacked = cond.score(ctx, f, cond.inputs(ctx, "a", f, shared)).numpy()
     assert (attacked > _episodes_by_hand(W, s_np, x_np, K) + 1e-6).all()
+
+
+def test_a_run_says_what_the_attack_maximised_and_which_member_won(tmp_path):
+    """results.json's condition_reports and table.md: the objective, and per scheme the samples
+    each member won (summing to the test set's size); the reported cost is the penalty-free one
+    at the stored histories."""
+    import json
+
+    from robustgame.analysis import load_run
+    from robustgame.testing.runs import _config, _run
+
+    cfg = _config(["original", "robust_pgd"], ["original", "attack"], ("attack.queries=8",))
+    res = _run(cfg, tmp_path / "run")
+    rep = res["condition_reports"]["attack"]
+    assert rep["objective"] == "reported" and rep["members"] == list(ATTACK_MEMBERS)
+    n = len(res["schemes"]["original"]["attack"]["per_sample"])
+    for s in ("original", "robust_pgd"):
+        assert set(rep["wins"][s]) == set(ATTACK_MEMBERS) and sum(rep["wins"][s].values()) == n
+        # the worst case over the members is at least each member's (their means, from the same costs)
+        assert res["schemes"][s]["attack"]["mean"] >= max(rep["member_mean"][s].values()) - 1e-6
+    table = (tmp_path / "run" / "table.md").read_text()
+    assert "maximised the reported per-sample cost" in table and "| random_search |" in table
+    assert json.loads((tmp_path / "run" / "results.json").read_text())["condition_reports"] == json.loads(
+        json.dumps(res["condition_reports"]))
+    run = load_run(tmp_path / "run")
+    h = run.histories("attack", "robust_pgd")
+    assert h is not None
