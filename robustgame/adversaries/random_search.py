@@ -3,8 +3,8 @@
 The member of the ``attack`` ensemble that does not trust gradients (design §7.1): a forecaster
 whose cost is flat in δ where PGD starts (quantised outputs, saturations, obfuscated gradients)
 gives PGD nothing to follow, while a search that only compares values still climbs. In the style
-of the Square attack for ℓ∞ boxes (Andriushchenko et al., ECCV 2020): it moves between vertices
-of the box and accepts a move only where it raises the sample's cost.
+of the Square attack for ℓ∞ boxes: it moves between vertices of the box and accepts a move only
+where it raises the sample's cost.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ TINY_RUN: tuple[str, ...] = (
     "closed_loop_attack.steps=2",
     "selection.data={split: extra, dataset: {seed: 99, n_extra: 12}}", "selection.every=2", "selection.attack_steps=2",
     "oracle.data={split: ood, dataset: {seed: 77, n_ood: 32}}", "equilibrium.n_samples=8",
-    "evaluation.closed_loop_steps=3", "checkpoint.every_s=0.0",
+    "evaluation.closed_loop_steps=3",
 )
 
 
