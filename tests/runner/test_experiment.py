@@ -44,7 +44,17 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == results
     assert set(on_disk) == {"config", "schemes", "roles", "improvement_pct", "wilcoxon_p", "comparisons", "headroom",
-                            "diagnostics", "labels", "selection", "environment", "timing_s"}
+                            "diagnostics", "labels", "selection", "environment", "timing_s", "condition_reports"}
+    # what the attack maximised and, per scheme, which member of its ensemble won each sample
+    assert set(on_disk["condition_reports"]) == {"attack"}
+    attack = on_disk["condition_reports"]["attack"]
+    assert attack["objective"] == "reported" and set(attack["wins"]) == SCHEMES
+    assert all(sum(w.values()) == 24 for w in attack["wins"].values())
+    # every comparison has the test of means beside Wilcoxon
+    comp = on_disk["comparisons"]["robust"]["original"]["ood"]
+    assert {"mean_diff", "mean_diff_ci95", "t_p", "test"} <= set(comp)
+    r, o = (np.asarray(on_disk["schemes"][s]["ood"]["per_sample"]) for s in ("robust", "original"))
+    assert comp["mean_diff"] == pytest.approx(float(np.mean(r - o)))
     assert on_disk["roles"] == {"original": "baseline", "data_added": "baseline", "random": "baseline",
                                 "robust": "robust", "robust_pgd": "robust", "oracle": "reference"}
     assert on_disk["comparisons"]["robust"]["original"]["ood"]["wilcoxon_p"] == on_disk["wilcoxon_p"]["original"]["ood"]
@@ -197,9 +207,12 @@ def test_pgd_bound_is_the_box_robust_pgd_trains_in_and_nothing_else(tmp_path, ti
     # pgd.bound = the threat model's bound is the same run as pgd.bound = null, bit for bit; a box
     # three times as wide is searched to its edge in training (beyond the threat model's box),
     # changes robust_pgd's forecaster and nothing else: the baselines and the attack condition
-    # (the threat model, 0.05 sigma_H) are untouched
+    # (the threat model, 0.05 sigma_H) are untouched. The attack's transfer member re-scores on each
+    # scheme what was found against the others, so it is left out here: with it, Original's attacked
+    # cost may move where robust_pgd's worst case transfers (by design, design §7.1)
     base = ["schemes.run=[original, robust_pgd]", "equilibrium.enabled=false",
-            "evaluation.conditions=[original, attack]", "evaluation.extra={}"]
+            "evaluation.conditions=[original, attack]", "evaluation.extra={}",
+            "attack.members=[sign, l2, random_search]"]
     bound = tiny().adversary.args["bound"]
     seen = _trained_boxes(monkeypatch)
     default = run_experiment(tiny(*base), tmp_path / "default", progress=False)

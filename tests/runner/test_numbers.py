@@ -83,9 +83,14 @@ def recomputed(rc):
         for cond in conds:
             if cond == "adversarial":
                 out[scheme, cond] = rc.terms(cond, f, adv)
-            elif cond not in ("attack", "closed_loop", "closed_loop_ood") and rc.split(cond) is not None:
+            elif cond not in ("attack", *CLOSED_LOOP) and rc.split(cond) is not None:
                 out[scheme, cond] = rc.terms(cond, f)
     return out
+
+
+#: the closed-loop conditions: checked against robustgame.envs in test_load.py, and the attacked
+#: ones against the clean episodes below
+CLOSED_LOOP = ("closed_loop", "closed_loop_ood", "closed_loop_attack", "closed_loop_attack_ood")
 
 
 def _reported(rc, scheme, cond) -> np.ndarray:
@@ -96,9 +101,9 @@ def test_every_reported_per_sample_cost_matches_an_independent_recomputation(rc,
     schemes = rc.results["schemes"]
     conds = set(next(iter(schemes.values())))
     # the conditions this test must cover (others: "attack" below, the closed-loop episodes in
-    # test_load.py against robustgame.envs)
+    # test_load.py against robustgame.envs, the attacked episodes below)
     assert {"original", "ood", "adversarial", "real"} <= conds
-    assert {c for (_, c) in recomputed} >= conds - {"attack", "closed_loop", "closed_loop_ood"}, \
+    assert {c for (_, c) in recomputed} >= conds - {"attack", *CLOSED_LOOP}, \
         "a condition was not recomputed"
     bad = []
     for (scheme, cond), terms in recomputed.items():
@@ -198,6 +203,20 @@ def test_the_attack_condition_is_an_attack(rc):
         terms = rc.terms("attack", rc.run.forecaster(scheme), h)
         rep = _reported(rc, scheme, "attack")
         assert (np.abs(rep - terms["cost"]) <= tolerance(rep)).all(), scheme
+
+
+def test_the_closed_loop_attack_never_lowers_an_episodes_cost(rc):
+    """``closed_loop_attack(_ood)``: the same episodes as ``closed_loop(_ood)`` (the same floor), with
+    δ = 0 among the attack's candidates, so no episode costs less than clean and the mean rises."""
+    schemes = rc.results["schemes"]
+    for attacked, clean in (("closed_loop_attack", "closed_loop"), ("closed_loop_attack_ood", "closed_loop_ood")):
+        if attacked not in next(iter(schemes.values())):
+            pytest.skip(f"the tiny run has no {attacked!r}")
+        for scheme in schemes:
+            a, c = _reported(rc, scheme, attacked), _reported(rc, scheme, clean)
+            assert a.shape == c.shape
+            assert (a >= c - 1e-6 * (1 + np.abs(c))).all(), (scheme, attacked)
+            assert a.mean() > c.mean(), (scheme, attacked)
 
 
 def test_every_scheme_and_condition_of_the_runner_is_covered(rc):
