@@ -11,7 +11,7 @@ where ŝ_F,i is the forecast from the clean history (conditions ``original``, ``
 the final adversary θa* of the ``robust`` game perturbed, the same for every scheme) and
 ``attack`` (a fresh per-sample attack on *this* scheme's frozen forecaster, design §6). The
 −λa ‖s_H − s_H^adv‖² term is left out unless ``evaluation.include_perturbation_penalty`` is
-set (see :class:`~robustgame.configuration.loader.EvaluationConfig`). The norms use the same scales as
+set (or, for ``attack`` alone, ``attack.objective: penalised``, design §7.1) (see :class:`~robustgame.configuration.loader.EvaluationConfig`). The norms use the same scales as
 the game (the training data's stds, by default).
 """
 
@@ -93,21 +93,19 @@ def per_sample_costs(
     return res
 
 
-def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int = 4096, *,
-                     compare: GameCost | None = None) -> torch.Tensor:
+def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int = 4096) -> torch.Tensor:
     """The worst case per sample over an ensemble of per-sample attacks.
 
     Args:
         game_costs: one 𝒥 per attack, each with a per-sample maximiser as its adversary and
             the same frozen forecaster (e.g. sign and ℓ2 steps).
         td: the clean condition ``[N]``, prepared by :func:`prepare_condition`.
-        compare: the cost the attacks' histories are judged by (its total, e.g. a game with
-            λa = 0 for the reported, penalty-free cost); default: each attack's own game's
-            total (the max player's payoff of the game it maximised).
 
     Returns:
-        ``history_adv [N, H, p]``: for each sample, the attack's history with the largest
-        value of that cost, detached.
+        ``history_adv [N, H, p]``: for each sample, the attack's history with the largest 𝒥 of
+        its own game (the max player's payoff, penalty included; a game with λa = 0, as the
+        ``attack`` condition's reported objective builds, compares the reported cost),
+        detached. :func:`worst_case` judges given histories by another cost.
     """
     best_h, best_total = None, None
     for game in game_costs:
@@ -118,8 +116,6 @@ def attack_histories(game_costs: list[GameCost], td: TensorDict, batch_size: int
             hs.append(out.get(keys.HISTORY_ADV).detach())
             totals.append(out.get(keys.GAME_COST).detach())
         h, total = torch.cat(hs), torch.cat(totals)
-        if compare is not None:
-            total = candidate_values(compare, td, h, batch_size)
         if best_h is None:
             best_h, best_total = h, total
         else:
