@@ -158,7 +158,7 @@ class Attack(ConditionBase):
         return prepared_split(ctx, cache, "test")
 
     # -- the members ------------------------------------------------------------------------
-    def _white_box(self, ctx: "RunView", scheme: str, forecaster: torch.nn.Module, shared: Any
+    def _own_members(self, ctx: "RunView", scheme: str, forecaster: torch.nn.Module, shared: Any
                    ) -> dict[str, torch.Tensor]:
         """Each member other than transfer, run on this scheme: member -> ``history_adv``."""
         exp, ac = ctx.exp, self.options
@@ -182,7 +182,7 @@ class Attack(ConditionBase):
         if "transfer" not in self.options.members or len(forecasters) < 2:
             return
         for scheme, f in forecasters.items():
-            found = self._white_box(ctx, scheme, f, shared)
+            found = self._own_members(ctx, scheme, f, shared)
             self._found[scheme] = found
             self._worst[scheme] = worst_case(self.objective_game(ctx, f), shared, found,
                                              ctx.exp.cfg.evaluation.batch_size)[0]
@@ -193,7 +193,7 @@ class Attack(ConditionBase):
         game = self.objective_game(ctx, forecaster)
         found = self._found.pop(scheme, None)
         if found is None:
-            found = self._white_box(ctx, scheme, forecaster, shared)
+            found = self._own_members(ctx, scheme, forecaster, shared)
         candidates = {m: found[m] for m in self.options.members if m in found}
         others = {t: h for t, h in self._worst.items() if t != scheme}
         if "transfer" in self.options.members and others:
