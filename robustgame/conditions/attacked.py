@@ -177,7 +177,7 @@ class Attack(ConditionBase):
         return out
 
     def prepare_schemes(self, ctx: "RunView", forecasters: dict[str, torch.nn.Module], shared: Any) -> None:
-        """Attack every scheme with the white-box and gradient-free members (what the transfer
+        """Attack every scheme with the gradient-based and gradient-free members (what the transfer
         member of each needs: the worst cases found against the others)."""
         if "transfer" not in self.options.members or len(forecasters) < 2:
             return
