@@ -103,13 +103,13 @@ def main(argv: list[str] | None = None) -> int:
         + (f" --set {' '.join(shlex.quote(o) for o in args.set)}" if args.set else "") + (" --no-equilibrium" if args.no_equilibrium else "") + "`",
         "",
         "| forecaster | solver | Robust OoD | Robust Synthetic Adversarial | Random OoD | Robust vs Random on OoD | "
-        "p < 0.05 (seeds) | wall time (s) |",
+        "t-test p < 0.05 (seeds) | wall time (s) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     ranked = sorted(rows, key=lambda r: float(np.mean(col(r[2], "robust", "ood"))))
     for f, s, runs in ranked:
         imp = [r["improvement_pct"].get("random", {}).get("ood", math.nan) for r in runs]
-        sig = sum(1 for r in runs if r["wilcoxon_p"].get("random", {}).get("ood", 1.0) < 0.05 and
+        sig = sum(1 for r in runs if _mean_test_p(r) < 0.05 and
                   r["improvement_pct"].get("random", {}).get("ood", 0.0) > 0)
         wall = [r["timing_s"]["total"] for r in runs]
         random_ood = _stat(col(runs, "random", "ood")) if "random" in runs[0]["schemes"] else "n/a"
@@ -120,6 +120,13 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(args.results, text)
     print(text)
     return 0
+
+
+def _mean_test_p(r) -> float:
+    """A run's paired t-test p of Robust vs Random on OoD (the test of means, design §7.5); its
+    Wilcoxon p for a results.json that predates it."""
+    comp = (r.get("comparisons") or {}).get("robust", {}).get("random", {}).get("ood", {})
+    return comp.get("t_p", r["wilcoxon_p"].get("random", {}).get("ood", 1.0))
 
 
 if __name__ == "__main__":
