@@ -25,49 +25,59 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from robustgame.controllers._native_factor import RowFactors
 from robustgame.controllers._native_qp import ActiveSet, NativeQP
 
 __all__ = ["correction"]
 
 
 def correction(
-    qp: NativeQP, x0: Tensor, ref: Tensor, aset: ActiveSet, factor: tuple[Tensor, Tensor, Tensor] | None,
-    bounds: tuple[Tensor, Tensor, Tensor, Tensor] | None = None,
+    qp: NativeQP, x0: Tensor, ref: Tensor, aset: ActiveSet, factor: RowFactors,
+    bounds: tuple[Tensor, Tensor, Tensor, Tensor] | None = None, y: Tensor | None = None,
 ) -> Tensor:
     """``dz`` ``[M, nz]`` of rows x0 ``[M, n]``, ref ``[M, F·q]`` on their active sets (see the module
     docstring), differentiable in x0 and ref, to any order. ``bounds``: these rows'
-    ``qp.bounds(x0, ref, source=True)`` if already computed."""
-    return _Correction.apply(x0, ref, qp, aset, factor, bounds)
+    ``qp.bounds(x0, ref, source=True)`` if already computed; ``y`` ``[M, p]``: the multipliers of
+    these very active sets and inputs if the search already solved for them (its final solve is
+    this one: the forward then costs one product instead of a second solve)."""
+    return _Correction.apply(x0, ref, qp, aset, factor, bounds, y)
 
 
-def _vjp(qp: NativeQP, order: Tensor, L: Tensor, src: Tensor, grad: Tensor) -> tuple[Tensor, Tensor]:
-    """``(∂/∂x0 [M, n], ∂/∂ref [M, F·q])`` of ``⟨grad, dz⟩`` for upstream ``grad`` ``[M, nz]``."""
+def _vjp(qp: NativeQP, factor: tuple[Tensor, Tensor, Tensor, Tensor], src: Tensor, grad: Tensor) -> tuple[Tensor, Tensor]:
+    """``(∂/∂x0 [M, n], ∂/∂ref [M, F·q])`` of ``⟨grad, dz⟩`` for upstream ``grad`` ``[M, nz]``;
+    ``factor``: ``(order, L, comp, active)`` of the rows' :class:`RowFactors`."""
     M = grad.shape[0]
-    pad = grad.new_zeros(M, 1)
-    t = torch.cat([grad @ qp.AHinv.T, pad], 1).gather(1, order)  # A_𝒜 H⁻¹ ḡ (padding reads the 0)
-    s_act = torch.cholesky_solve(t.unsqueeze(-1), L).squeeze(-1)  # zero on the padding (S symmetric)
-    s = torch.cat([grad.new_zeros(M, qp.p), pad], 1).scatter(1, order, s_act)[:, : qp.p]
+    s = qp.dual_solve(grad @ qp.AHinv.T, *factor)  # S⁻¹ A_𝒜 H⁻¹ ḡ (S symmetric), zero off 𝒜
     # each active row's bound is its raw row's: raw_bound − raw_ox x0 − raw_or Rf
-    s_raw = grad.new_zeros(M, qp.raw_ox.shape[0]).scatter_add(1, src, s)
-    d = s @ qp.W_in - s_raw @ qp.raw_in  # [M, n + F·q]
+    d = s @ qp.W_in  # [M, n + F·q]
+    if not qp.fixed_bounds:
+        d = d - grad.new_zeros(M, qp.raw_ox.shape[0]).scatter_add(1, src, s) @ qp.raw_in
     return d[:, : qp.n], d[:, qp.n:]
 
 
 class _Correction(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, x0: Tensor, ref: Tensor, qp: NativeQP, aset: ActiveSet,
-                factor: tuple[Tensor, Tensor, Tensor] | None, bounds: tuple[Tensor, ...] | None) -> Tensor:
+    def forward(ctx: Any, x0: Tensor, ref: Tensor, qp: NativeQP, aset: ActiveSet, factor: RowFactors,
+                bounds: tuple[Tensor, ...] | None, y: Tensor | None) -> Tensor:
         lo, hi, src_lo, src_hi = qp.bounds(x0, ref, source=True) if bounds is None else bounds
-        dz, (order, _, L) = qp.correction(x0, ref, lo, hi, aset, factor)
-        ctx.qp, ctx.order, ctx.L = qp, order, L
+        if y is None:
+            dz, _ = qp.correction(x0, ref, lo, hi, aset, factor)
+        else:
+            dz = -(y @ qp.AHinv)
+        # the factor is read again by the backward: registering keeps a later call from writing over it
+        # while this node may still run (see _native_factor); saving it also lets autograd's version
+        # check catch a write anyway
+        ctx.qp = qp
+        factor.hold(ctx)
         # inactive rows get s = 0, so their source does not matter
-        ctx.src = torch.where(aset.upper, src_hi, src_lo)
+        ctx.save_for_backward(factor.order, factor.L, factor.comp, factor.active, torch.where(aset.upper, src_hi, src_lo))
         return dz
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
-        if ctx.order.shape[1] == 0:  # no active row anywhere: dz is constant
+        order, L, comp, active, src = ctx.saved_tensors
+        if order.shape[1] == 0:  # no active row anywhere: dz is constant
             gx, gr = None, None
         else:
-            gx, gr = _vjp(ctx.qp, ctx.order, ctx.L, ctx.src, grad)
-        return gx, gr, None, None, None, None
+            gx, gr = _vjp(ctx.qp, (order, L, comp, active), src, grad)
+        return gx, gr, None, None, None, None, None

@@ -16,7 +16,8 @@ from torch import Tensor
 
 from robustgame.controllers._native_grad import correction
 from robustgame.controllers._native_qp import ActiveSet, NativeQP, SolveStats
-from robustgame.controllers._native_search import admm, final_factor, pdas, pdas_guess, store_factor
+from robustgame.controllers._native_factor import RowFactors
+from robustgame.controllers._native_search import admm, pdas, pdas_guess
 from robustgame.controllers.base import ControllerBase, SolverFallbackWarning
 from robustgame.controllers.problem import MPCProblem, _rows
 from robustgame.controllers.qp import DEFAULT_STATE_PENALTY
@@ -31,17 +32,19 @@ _DTYPES = {"float64": torch.float64, "float32": torch.float32, "input": None}
 @dataclass
 class _Found:
     """What the search found for the batch rows ``rows`` ``[M]`` that needed one: their decision
-    vectors ``z`` ``[M, nz]`` (no grad), active sets (``None``: no bound any control can move) and
-    factor (``None``: factor again); ``straight`` ``[M]`` marks rows whose value came from the PIQP
+    vectors ``z`` ``[M, nz]`` (no grad), active sets (``None``: no bound any control can move),
+    factors and multipliers ``y`` ``[M, p]`` of those sets (``None``: some row came from the
+    fallback; factor again); ``straight`` ``[M]`` marks rows whose value came from the PIQP
     fallback, ``qp_rows`` the batch rows whose gradient must come from ``mpc_qp``."""
 
     z: Tensor
     rows: Tensor
     aset: ActiveSet | None
-    factor: tuple[Tensor, Tensor, Tensor] | None
+    factor: RowFactors | None
     stats: SolveStats
     straight: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.bool))
     qp_rows: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.long))
+    y: Tensor | None = None
 
 
 @register("controller", "mpc_native")
@@ -64,8 +67,10 @@ class NativeMPC(ControllerBase):
     one solve and its KKT check), else a short ADMM run — and made exact by primal-dual
     active-set iterations, each of which solves the equality-constrained KKT system of the
     current active set exactly (a Cholesky factor per row of a gathered block of the shared
-    dual Hessian). Rows that do not converge get a long ADMM run and more active-set
-    iterations; rows that still miss ``kkt_tol`` are re-solved by PIQP (``mpc_qp``) with a
+    dual Hessian, or, with input bounds only and more active than free controls, of the
+    Hessian on the free controls; the factors are kept between calls and a warm call factors
+    only the rows whose active set changed, see :mod:`robustgame.controllers._native_factor`).
+    Rows that do not converge get a long ADMM run and more active-set iterations; rows that still miss ``kkt_tol`` are re-solved by PIQP (``mpc_qp``) with a
     :class:`~robustgame.controllers.base.SolverFallbackWarning` that counts them (also
     ``stats_dict()["fallback_rows"]``); only a failure of that fallback too raises. There is no
     Python loop over instances.
@@ -100,9 +105,12 @@ class NativeMPC(ControllerBase):
     reads a few scalars back to the host (batch-wide maxima and "all converged?" flags). Per
     batch, the work is a handful of small matrix products per ADMM iteration, and per
     active-set iteration one gather, one batched Cholesky factorisation of blocks of size
-    ``k`` (the largest number of active bounds in the batch) and one solve, on the rows that
-    have not converged yet; no batched LU is ever used. The controller keeps scratch buffers
-    and the last active set: use one instance per thread.
+    ``k`` (the largest number of active bounds in the batch, or of free controls where that is
+    smaller) and one solve, on the rows that have not converged yet; no batched LU is ever
+    used. A warm call whose active sets hold costs one batched solve forward and one backward
+    with the kept factors (at n = 12, m = 6, F = 50, N = 256 about 5× ``lq_tracking``, see
+    ``benchmarks/results/scale.md``). The controller keeps scratch buffers, the last active
+    sets and their factors: use one instance per thread.
 
     Args:
         problem, A, B, Q, R, horizon, u_min, u_max, x_min, x_max, Qf, C, E: the MPC problem, as for
@@ -135,6 +143,8 @@ class NativeMPC(ControllerBase):
     (the runner's ``threads``) unless the cores are yours alone.
 
     Raises:
+        InvalidInputError: (when built) a problem whose dense condensed matrices would take more
+            than :attr:`MAX_DENSE_BYTES` (e.g. an absurd horizon), before anything is allocated.
         InfeasibleProblemError: rows with no feasible plan (named), e.g. state bounds that the
             control bounds cannot meet (found early, or by the PIQP fallback).
         SolverFailedError: rows that neither this solver nor its PIQP fallback could solve (named).
@@ -167,6 +177,7 @@ class NativeMPC(ControllerBase):
             raise InvalidInputError(f"kkt_tol must be positive, got {kkt_tol!r}")
         if not (isinstance(state_penalty, (int, float)) and 0 < state_penalty < float("inf")):
             raise InvalidInputError(f"state_penalty must be a positive finite number, got {state_penalty!r}")
+        self._check_size()
         self.soft_state_bounds = bool(soft_state_bounds)
         self.state_penalty = float(state_penalty)
         self.compute_dtype = _DTYPES[compute_dtype]
@@ -177,14 +188,41 @@ class NativeMPC(ControllerBase):
         self.kkt_tol = kkt_tol
         self._qps: dict[tuple[torch.dtype, torch.device], NativeQP] = {}
         self._warm: ActiveSet | None = None
-        # (batch size, searched rows [M], order [M, K], L [M, K, K]): the factors of self._warm's sets
-        self._factors: tuple[int, Tensor, Tensor, Tensor] | None = None
+        # the factors of self._warm's sets (their rows and batch size), patched in place by the next call
+        self._factors: RowFactors | None = None
         # the warm starts of other batch sizes, most recent last: a game alternates sizes (the
         # inner maximisation's attacked rows, then the whole batch; a validation set), and each
         # size's next call is then warm as well
         self._other_sizes: OrderedDict[int, tuple[ActiveSet, tuple | None]] = OrderedDict()
         self._fallback_qp: Any = None
         self.last_stats = SolveStats()
+
+    #: the most memory (bytes) the dense condensed matrices of one compute dtype may take
+    MAX_DENSE_BYTES = 8 * 2**30
+
+    def dense_bytes(self) -> int:
+        """An estimate of the memory of the condensed problem's dense matrices in float64: the
+        predictions Φ, Γ, Ψ and their gains (``[F·n, F·m + F·q]`` each), H and its inverse
+        (``[F·m, F·m]``), the constraint rows and the dual Hessian (``p ≤ F·(m + n)`` rows)."""
+        p = self.problem
+        F, n, m, q = p.horizon, p.n, p.m, p.q
+        nz = F * m
+        bounded = (torch.isfinite(p.u_min) | torch.isfinite(p.u_max)).sum() + (torch.isfinite(p.x_min) | torch.isfinite(p.x_max)).sum()
+        rows = F * int(bounded)  # one two-sided row per bounded channel and step
+        entries = (3 * F * n * (nz + F * q) + 4 * nz * nz + 4 * nz * F * q + 3 * rows * nz + 2 * rows * rows
+                   + 2 * rows * F * q + (F * q) ** 2)
+        return 8 * entries
+
+    def _check_size(self) -> None:
+        """Refuse, before allocating anything, a problem whose dense condensed form cannot fit."""
+        need = self.dense_bytes()
+        if need > self.MAX_DENSE_BYTES:
+            p = self.problem
+            raise InvalidInputError(
+                f"mpc_native condenses the problem into dense matrices of about {need / 2**30:.1f} GiB for "
+                f"horizon F = {p.horizon}, n = {p.n}, m = {p.m} (they grow like F²·(n + m)²), more than "
+                f"NativeMPC.MAX_DENSE_BYTES = {self.MAX_DENSE_BYTES / 2**30:.1f} GiB; shorten the horizon, or "
+                f"raise the limit if the memory is there")
 
     # -- cached shared data ---------------------------------------------------------------------
     def qp(self, dtype: torch.dtype, device: torch.device) -> NativeQP:
@@ -246,7 +284,8 @@ class NativeMPC(ControllerBase):
             if self.warm_start:  # every row's active set is empty: the next call starts from that
                 empty = torch.zeros(N, qp.p, dtype=torch.bool, device=x0.device)
                 self._warm = ActiveSet(empty, empty.clone())
-                self._factors = (N, todo, todo.new_zeros(0, 0), ref.new_zeros(0, 0, 0))
+                self._factors = RowFactors.empty_sets(0, 0, qp.p, qp.nz, ref)
+                self._factors.rows, self._factors.N = todo, N
             return self._output(x0c, U, X, out_dtype)
         x0t, reft = x0c.index_select(0, todo), ref.index_select(0, todo)  # backward: index_add
         with torch.no_grad():
@@ -261,7 +300,10 @@ class NativeMPC(ControllerBase):
             return self._output(x0c, U.index_copy(0, todo, Ut), X.index_copy(0, todo, Xt), out_dtype)
         # the active set's KKT solve again, with the search's factor, now on the autograd tape: what it
         # adds to the unconstrained plan of these rows
-        dz = correction(qp, x0t, reft, found.aset, found.factor, (lo, hi, src_lo, src_hi))
+        factor = found.factor
+        if factor is None:  # rows from the fallback: factor their active sets
+            factor, _ = qp.factor(found.aset.active)
+        dz = correction(qp, x0t, reft, found.aset, factor, (lo, hi, src_lo, src_hi), found.y)
         if bool(found.straight.any()) or found.qp_rows.numel():
             z0 = -(qp.linear_term(x0t, reft) @ qp.Hinv)  # these rows' unconstrained solution, taped
             if bool(found.straight.any()):  # PIQP's value, this active set's (exact) gradient
@@ -304,12 +346,10 @@ class NativeMPC(ControllerBase):
             zs, ys, it = admm(qp, gt, lt, ht, self.admm_iters)
             stats.admm_iterations += it
             aset0 = pdas_guess(qp, zs, ys, lt, ht, qp.rho_base)
-        zt, _, aset, conv, res, it, Lbuf = pdas(qp, gt, lt, ht, aset0, self.max_active_set_iters, tol, factor0)
+        zt, yt, aset, conv, res, it, factors = pdas(qp, gt, lt, ht, aset0, self.max_active_set_iters, tol, factor0)
         stats.pdas_iterations += it
 
         bad = (~conv).nonzero().flatten()  # positions in todo
-        # every row kept its warm active set: the warm factor is the final one
-        unchanged = factor0 is not None and it == 1 and not bad.numel()
         straight = torch.zeros(todo.numel(), dtype=torch.bool, device=x0.device)
         qp_rows = none
         if bad.numel():
@@ -324,10 +364,10 @@ class NativeMPC(ControllerBase):
                 zs, ys, it = admm(qp, gb, lb, hb, iters, zs, ys)
                 stats.admm_iterations += it
                 guess = pdas_guess(qp, zs, ys, lb, hb, qp.rho_base)
-                zb, _, ab, cb, rb, it, Lb = pdas(qp, gb, lb, hb, guess, self.max_active_set_iters, tol)
+                zb, yb, ab, cb, rb, it, fb = pdas(qp, gb, lb, hb, guess, self.max_active_set_iters, tol)
                 stats.pdas_iterations += it
-                Lbuf = store_factor(qp, Lbuf, bad[cb], Lb[cb])
-                zt[bad], res[bad] = zb, rb
+                factors.patch(bad[cb], fb, cb)
+                zt[bad], yt[bad], res[bad] = zb, yb, rb
                 aset.set_rows(bad, ab)
                 zs, ys = zs[~cb], ys[~cb]
                 bad = bad[~cb]
@@ -342,37 +382,26 @@ class NativeMPC(ControllerBase):
         stats.active_constraints = float(act.sum()) / N
         stats.max_kkt_residual = float(res.max())
         exact = not bool(straight.any()) and not qp_rows.numel()
-        factor = (factor0 if unchanged else final_factor(qp, aset, Lbuf)) if exact else None
+        factor = factors if exact else None
+        if factor is not None:
+            factor.rows, factor.N = todo, N
+            factor.compact()
         if self.warm_start:
             self._warm = aset.expand_to(N, todo)
             # the factor of every searched row's final active set, which is its next warm start
-            self._factors = None if factor is None else (N, todo, factor[0], factor[2])
-        return _Found(zt, todo, aset, factor, stats, straight, qp_rows)
+            self._factors = factor
+        return _Found(zt, todo, aset, factor, stats, straight, qp_rows, y=yt if exact else None)
 
-    def _warm_factor(self, qp: NativeQP, todo: Tensor) -> tuple[Tensor, Tensor, Tensor] | None:
-        """The factor ``(order, valid, L)`` of the warm active sets of the rows ``todo``: the previous
-        call's factor where that call searched the row, an empty set (identity) elsewhere; ``None``
-        where the previous call kept no factor."""
-        if self._factors is None or self._factors[0] != self._warm.upper.shape[0]:
+    def _warm_factor(self, qp: NativeQP, todo: Tensor) -> RowFactors | None:
+        """The factors of the warm active sets of the rows ``todo``: the previous call's where that call
+        searched the row, an empty set (identity) elsewhere; ``None`` where the previous call kept
+        none. The previous call's own buffer when the rows are the same (patched in place then)."""
+        f = self._factors
+        if f is None or f.N != self._warm.upper.shape[0]:
             return None
-        N, rows, order, L = self._factors
-        if L.dtype != qp.dtype or L.device != todo.device:  # another compute dtype or device
+        if f.L.dtype != qp.dtype or f.L.device != todo.device:  # another compute dtype or device
             return None
-        if rows.numel() == todo.numel() and bool((rows == todo).all()):  # the same rows: no copy
-            return order, order < qp.p, L
-        if rows.numel() == 0:  # the previous call searched no row: every set is empty
-            K = order.shape[1]
-            return (todo.new_full((todo.numel(), K), qp.p), todo.new_zeros(todo.numel(), K, dtype=torch.bool),
-                    torch.eye(K, dtype=L.dtype, device=L.device).expand(todo.numel(), K, K).clone())
-        where = torch.full((N,), -1, dtype=torch.long, device=todo.device)
-        where[rows] = torch.arange(rows.numel(), device=todo.device)
-        pos = where[todo]
-        new = pos < 0  # rows the previous call did not search: empty set, identity factor
-        order, L = order.index_select(0, pos.clamp_min(0)), L.index_select(0, pos.clamp_min(0))
-        if bool(new.any()):
-            order[new] = qp.p
-            L[new] = torch.eye(L.shape[1], dtype=L.dtype, device=L.device)
-        return order, order < qp.p, L
+        return f.for_rows(todo)
 
     def _fallback(self) -> Any:
         """The PIQP controller (``mpc_qp``) on the same problem, built on first use."""
