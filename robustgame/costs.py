@@ -19,6 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor
+from torchrl.objectives import LossModule
 
 from robustgame import keys
 from robustgame._validation import read_input
@@ -71,8 +72,9 @@ def _with(tensordict: TensorDictBase, key: NestedKey, value: Tensor) -> TensorDi
     return out
 
 
-class GameCost(TensorDictModuleBase):
-    """The game cost 𝒥 as a TensorDict loss module; each term is written under its own key.
+class GameCost(LossModule):
+    """The game cost 𝒥 as a torchrl :class:`~torchrl.objectives.LossModule`; each term is written
+    under its own key.
 
     Args:
         forecaster: a TensorDict module that writes the forecast under ``out_keys[0]``. It is
@@ -107,10 +109,14 @@ class GameCost(TensorDictModuleBase):
     scalar) holding ``history_adv`` and ``forecast`` and (``[N]`` unless noted): ``("game", "control_forecast_plan")`` J^C(û),
     ``("game", "control_true_plan")`` J^C(u), ``("game", "regret")`` their difference,
     ``("game", "forecast_penalty")`` λf‖s_F − ŝ_F‖², ``("game", "perturbation_penalty")``
-    −λa‖s_H − s_H^adv‖² (signed as in 𝒥), ``("game", "total")``, and the batch mean [] twice:
-    ``("loss", "game")`` and ``"loss_game"`` (the top-level ``loss_*`` entry that torchrl-style
-    code sums). If the input already holds ``("game", "control_true_plan")`` it is reused: the
-    truth's plan does not depend on either player, so a training loop may compute it once.
+    −λa‖s_H − s_H^adv‖² (signed as in 𝒥), ``("game", "total")``, and the batch mean []
+    ``"loss_game"``: the only ``loss_*`` entry, at the top level, so torchrl's habit
+    ``sum(v for k, v in out.items() if k.startswith("loss"))`` is 𝒥 itself (the terms stay
+    under ``"game"``). If the input already holds ``("game", "control_true_plan")`` it is reused:
+    the truth's plan does not depend on either player, so a training loop may compute it once.
+
+    As torchrl's losses do, it declares its keys in :class:`_AcceptedKeys` (renamed with
+    :meth:`set_keys`, read back from :attr:`tensor_keys`) and lists ``in_keys`` and ``out_keys``.
 
     Example::
 
@@ -141,7 +147,7 @@ class GameCost(TensorDictModuleBase):
             forecast: the forecaster's output.
             forecast_plan_cost, true_plan_cost, regret, forecast_penalty,
             perturbation_penalty, total: per-sample terms.
-            loss: the scalar 𝒥; loss_flat: the same at the top level (``"loss_game"``).
+            loss: the scalar 𝒥 (``"loss_game"``, a top-level ``loss_*`` entry).
         """
 
         history: NestedKey = keys.HISTORY
@@ -157,7 +163,6 @@ class GameCost(TensorDictModuleBase):
         perturbation_penalty: NestedKey = keys.PERTURBATION_PENALTY
         total: NestedKey = keys.GAME_COST
         loss: NestedKey = keys.LOSS_GAME
-        loss_flat: NestedKey = keys.LOSS_GAME_FLAT
 
     def __init__(
         self,
@@ -185,8 +190,12 @@ class GameCost(TensorDictModuleBase):
         self.lambda_a = float(lambda_a)
         self.history_scale = None if history_scale is None else torch.as_tensor(history_scale, dtype=torch.float64)
         self.future_scale = None if future_scale is None else torch.as_tensor(future_scale, dtype=torch.float64)
-        self._keys = self._AcceptedKeys()
-        self._refresh_keys()
+        self._set_in_keys()
+
+    def named_parameters(self, prefix: str = "", recurse: bool = True, remove_duplicate: bool = True):
+        """torch's own (LossModule's drops ``remove_duplicate``, which ``torch.func.functional_call``
+        passes; a GameCost has no target parameters for it to hide)."""
+        return torch.nn.Module.named_parameters(self, prefix=prefix, recurse=recurse, remove_duplicate=remove_duplicate)
 
     # -- the adversary's kind ------------------------------------------------------------
     @property
@@ -201,8 +210,8 @@ class GameCost(TensorDictModuleBase):
 
     # -- keys -------------------------------------------------------------------------
     @property
-    def tensor_keys(self) -> "_AcceptedKeys":
-        return self._keys
+    def _keys(self) -> "_AcceptedKeys":
+        return self._tensor_keys
 
     def set_keys(self, **renames: NestedKey | None) -> None:
         """Rename keys (``None`` restores a default); unknown names raise with the valid ones."""
@@ -210,10 +219,15 @@ class GameCost(TensorDictModuleBase):
         from robustgame.registry import check_config_keys
 
         check_config_keys(renames, fields, "GameCost.set_keys")
+        loss = renames.get("loss")
+        if loss is not None and not isinstance(unravel_key(loss), str):
+            raise InvalidInputError(f"GameCost.set_keys(loss={loss!r}): the scalar 𝒥 sits at the top level (a nested "
+                                    f"key would put a TensorDict among the loss entries that torchrl sums); name it "
+                                    f"e.g. 'loss_game'")
         defaults = self._AcceptedKeys()
         for name, value in renames.items():
-            setattr(self._keys, name, getattr(defaults, name) if value is None else value)
-        self._refresh_keys()
+            setattr(self._tensor_keys, name, getattr(defaults, name) if value is None else value)
+        self._set_in_keys()
 
     def forecaster_history_key(self) -> NestedKey:
         """The key of the forecaster's input that is fed s_H^adv (see the class doc)."""
@@ -230,7 +244,7 @@ class GameCost(TensorDictModuleBase):
             f"GameCost cannot tell which of the forecaster's in_keys {list(self.forecaster.in_keys)} is its history: "
             f"none is {[unravel_key(c) for c in candidates]}; rename with GameCost.set_keys(history=...)")
 
-    def _refresh_keys(self) -> None:
+    def _set_in_keys(self) -> None:
         k = self._keys
         fed = self.forecaster_history_key()
         ins = [k.history, k.future, k.x0]
@@ -245,7 +259,7 @@ class GameCost(TensorDictModuleBase):
                 unique.append(key)
         self.in_keys = unique
         self.out_keys = [k.history_adv, k.forecast, k.forecast_plan_cost, k.true_plan_cost, k.regret,
-                         k.forecast_penalty, k.perturbation_penalty, k.total, k.loss, k.loss_flat]
+                         k.forecast_penalty, k.perturbation_penalty, k.total, k.loss]
 
     # -- the cost ---------------------------------------------------------------------
     def terms(self, tensordict: TensorDictBase, history_adv: Tensor, cost_true: Tensor | None = None
@@ -366,7 +380,5 @@ class GameCost(TensorDictModuleBase):
         out = TensorDict(batch_size=[], device=tensordict.device)
         for name, value in terms.items():
             out.set(getattr(k, name), value)
-        loss = terms["total"].mean()
-        out.set(k.loss, loss)
-        out.set(k.loss_flat, loss)
+        out.set(k.loss, terms["total"].mean())
         return out

@@ -21,9 +21,10 @@ key                        shape            meaning (written by)
 ``("plan", "x")``          [N, F+1, n]      planned states, ``x[:, 0] = x0`` (controller)
 ``("plan", "u")``          [N, F, m]        planned controls u_0..u_{F-1} (controller)
 ``("game", <term>)``       [N]              per-sample terms of the game cost (GameCost)
-``("loss", "game")``       []               the scalar game cost 𝒥, batch mean (GameCost)
-``loss_game``              []               the same scalar at the top level, where torchrl-style
-                                            code that sums the ``loss_*`` entries finds it
+``loss_game``              []               the scalar game cost 𝒥, batch mean (GameCost): the
+                                            only ``loss_*`` entry, at the top level, so code
+                                            that sums the ``loss_*`` entries (torchrl's habit)
+                                            gets 𝒥
 ``adv_mask``               [N] bool         optional: rows the adversary may perturb (the others
                                             stay clean, δ = 0 exactly); absent: every row
 =========================  ===============  ==================================================
@@ -58,10 +59,11 @@ PERTURBATION_PENALTY = (GAME, "perturbation_penalty")
 #: the per-sample game cost, the sum of the three terms above
 GAME_COST = (GAME, "total")
 
-LOSS = "loss"
-LOSS_GAME = (LOSS, "game")
-#: the scalar 𝒥 again, at the top level (torchrl sums the entries named ``loss_*``)
-LOSS_GAME_FLAT = "loss_game"
+#: the scalar 𝒥 at the top level (torchrl sums the entries named ``loss_*``; the per-sample
+#: terms stay under ``"game"``, so that sum is 𝒥)
+LOSS_GAME = "loss_game"
+#: the former name of :data:`LOSS_GAME` (the same key; there is no nested ``("loss", "game")``)
+LOSS_GAME_FLAT = LOSS_GAME
 #: optional per-row flag ``[N]`` (bool): True where the adversary may perturb the history
 ADV_MASK = "adv_mask"
 
@@ -81,7 +83,6 @@ __all__ = [
     "FORECAST_PENALTY",
     "PERTURBATION_PENALTY",
     "GAME_COST",
-    "LOSS",
     "LOSS_GAME",
     "LOSS_GAME_FLAT",
     "ADV_MASK",

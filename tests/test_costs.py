@@ -7,11 +7,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
+from torchrl.objectives import LossModule
 
 from robustgame import GameCost, control_cost, keys
 from robustgame.controllers.base import ControllerBase
 from robustgame.controllers.problem import MPCProblem
-from robustgame.errors import ConfigError
+from robustgame.errors import ConfigError, InvalidInputError
 
 
 
@@ -349,15 +350,40 @@ def test_a_forecaster_reading_history_adv_composes_in_a_sequence_and_in_the_game
                                chained[keys.FORECAST], rtol=0, atol=0)
 
 
-def test_the_scalar_loss_is_also_a_top_level_loss_entry() -> None:
+def test_the_torchrl_sum_of_loss_entries_is_the_game_cost_and_its_gradient() -> None:
     fore, adv = _models()
-    out = GameCost(fore, adv, _controller(), 1.0, 1.0)(_batch())
-    assert keys.LOSS_GAME_FLAT == "loss_game"
-    torch.testing.assert_close(out["loss_game"], out[keys.LOSS_GAME], rtol=0, atol=0)
-    torch.testing.assert_close(out["loss_game"], out[keys.GAME_COST].mean(), rtol=0, atol=0)
-    # what torchrl-style code does: sum the top-level loss_* entries
-    total = sum(v for k, v in out.items() if isinstance(k, str) and k.startswith("loss_"))
-    torch.testing.assert_close(total, out[keys.LOSS_GAME])
+    game = GameCost(fore, adv, _controller(), 1.0, 1.0)
+    assert isinstance(game, LossModule)
+    out = game(_batch())
+    # the torchrl habit, with no filter on the key's type: every loss* entry is a top-level scalar
+    total = sum(v for k, v in out.items() if k.startswith("loss"))
+    assert isinstance(total, torch.Tensor) and total.shape == ()
+    assert [k for k in out.keys() if k.startswith("loss")] == [keys.LOSS_GAME] == ["loss_game"]
+    assert "loss" not in out.keys()  # no nested ("loss", "game") TensorDict beside it
+    torch.testing.assert_close(total, out[keys.GAME_COST].mean(), rtol=0, atol=0)
+    # the terms stay under ("game", term), and the sum's gradient is 𝒥's
+    terms = out[keys.REGRET] + out[keys.FORECAST_PENALTY] + out[keys.PERTURBATION_PENALTY]
+    params = list(fore.parameters())
+    g_sum = torch.autograd.grad(total, params, retain_graph=True)
+    g_terms = torch.autograd.grad(terms.mean(), params)
+    for a, b in zip(g_sum, g_terms):
+        torch.testing.assert_close(a, b)
+    assert any(a.abs().sum() > 0 for a in g_sum)
+
+
+def test_game_cost_keys_follow_torchrl_conventions() -> None:
+    fore, adv = _models()
+    game = GameCost(fore, adv, _controller(), 1.0, 1.0)
+    assert game.tensor_keys.loss == keys.LOSS_GAME
+    assert keys.LOSS_GAME in game.out_keys
+    game.set_keys(loss="loss_j", regret=("game", "r"))
+    out = game(_batch())
+    assert game.tensor_keys.loss == "loss_j" and "loss_j" in game.out_keys and ("game", "r") in game.out_keys
+    assert "loss_j" in out.keys() and ("game", "r") in out.keys(include_nested=True)
+    game.set_keys(loss=None)
+    assert game.tensor_keys.loss == keys.LOSS_GAME
+    with pytest.raises(InvalidInputError, match="sits at the top level"):
+        game.set_keys(loss=("loss", "game"))
 
 
 def test_precomputed_mode_reads_history_adv_and_names_its_absence() -> None:

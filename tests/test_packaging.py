@@ -50,8 +50,20 @@ def test_the_wheel_holds_every_shipped_config(wheel):
         meta = z.read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
         scripts = z.read(next(n for n in names if n.endswith(".dist-info/entry_points.txt"))).decode()
     assert "robustgame = robustgame.cli:main" in scripts
-    for extra in ("lanechange", "highd", "cvxpylayers"):
+    for extra in ("lanechange", "highd", "cvxpylayers", "tensorboard", "wandb", "mlflow"):
         assert f"Provides-Extra: {extra}" in meta
+    assert "robustgame/py.typed" in names  # type checkers read the package's annotations
+    assert "robustgame/__main__.py" in names
+
+
+def test_python_dash_m_robustgame_runs_the_cli():
+    out = subprocess.run([sys.executable, "-m", "robustgame", "list", "forecaster"], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "PYTHONPATH": str(PACKAGE.parent)})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("forecaster: ") and "mlp" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "robustgame", "show", str(ROOT / "no_such_run")], capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(PACKAGE.parent)})
+    assert bad.returncode == 2 and "error:" in bad.stderr  # the CLI's exit status, not a traceback
 
 
 def test_the_unpacked_wheel_finds_its_configs_outside_a_checkout(wheel, tmp_path):

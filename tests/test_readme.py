@@ -29,3 +29,16 @@ def test_the_ten_line_example_runs_and_its_terms_add_up(capsys) -> None:
     # the controller's plan on the truth is optimal, so planning on any forecast costs ≥ 0 more
     assert (out[keys.REGRET] >= -1e-5).all()
     assert out[keys.GAME_COST].shape == (256,)
+
+
+def test_the_ten_line_example_bounds_its_adversary_and_normalises_its_forecaster(capsys) -> None:
+    scope: dict = {}
+    exec(compile(_ten_line_block(), str(README), "exec"), scope)
+    norm = scope["data"].normalizer
+    adversary, forecaster = scope["adversary"], scope["forecaster"]
+    assert adversary.bound is not None  # an unbounded adversary has no best response
+    # the forecaster and the adversary normalise with the training split's statistics, as the runner's do
+    torch.testing.assert_close(forecaster.history_norm.mean, norm.history_mean.to(forecaster.history_norm.mean))
+    torch.testing.assert_close(forecaster.future_norm.std, norm.future_std.to(forecaster.future_norm.std))
+    torch.testing.assert_close(adversary.history_norm.std, norm.history_std.to(adversary.history_norm.std))
+    assert not forecaster.history_norm.is_identity

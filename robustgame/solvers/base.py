@@ -8,7 +8,7 @@ and never touches ``.grad``::
     solver = make("solver", "alternating_adam", min_params=TensorDict.from_module(forecaster),
                   max_params=TensorDict.from_module(adversary), lr_min=1e-3, lr_max=1e-3)
     for batch in loader:
-        log = solver.step(lambda: game(batch)["loss", "game"])
+        log = solver.step(lambda: game(batch)["loss_game"])
 
 Parameters may be given as a list of tensors, a TensorDict of them (for example
 ``TensorDict.from_module(module)``; entries that do not require grad, such as buffers, are

@@ -31,7 +31,7 @@ def _setup(hidden: int = 8, dtype: torch.dtype = torch.float32):
 def test_each_player_moves_the_game_cost_its_way(name: str) -> None:
     for frozen in ("max", "min"):
         game, td, fore, adv = _setup()
-        closure = lambda: game(td)["loss", "game"]  # noqa: E731
+        closure = lambda: game(td)["loss_game"]  # noqa: E731
         J0 = closure().item()
         lrs = {"lr_min": 1e-3, "lr_max": 0.0} if frozen == "max" else {"lr_min": 0.0, "lr_max": 1e-3}
         solver = make("solver", name, min_params=TensorDict.from_module(fore),
@@ -48,7 +48,7 @@ def test_each_player_moves_the_game_cost_its_way(name: str) -> None:
 
 def test_alternating_adam_step_lowers_then_raises() -> None:
     game, td, fore, adv = _setup()
-    closure = lambda: game(td)["loss", "game"]  # noqa: E731
+    closure = lambda: game(td)["loss_game"]  # noqa: E731
     solver = make("solver", "alternating_adam", min_params=fore, max_params=adv, lr_min=1e-3, lr_max=1e-3)
     log = solver.step(closure)
     assert log["game_cost_after_min"] < log["game_cost"]
@@ -65,8 +65,8 @@ def test_check_on_the_game_cost_matches_the_dense_hessian() -> None:
     game, td, fore, adv = _setup(hidden=4, dtype=torch.float64)
     for _ in range(20):  # move off the zero-adversary start, so every block is non-trivial
         make("solver", "simultaneous_gda", min_params=fore, max_params=adv, lr_min=0.01,
-             lr_max=0.01).step(lambda: game(td)["loss", "game"])
-    r = check_equilibrium(lambda: game(td)["loss", "game"], fore, adv, dense_max_dim=0, lanczos_tol=1e-10)
+             lr_max=0.01).step(lambda: game(td)["loss_game"])
+    r = check_equilibrium(lambda: game(td)["loss_game"], fore, adv, dense_max_dim=0, lanczos_tol=1e-10)
     assert r.method == "double_backward"
 
     names = ([f"forecaster.{n}" for n, _ in fore.named_parameters()]
@@ -78,7 +78,7 @@ def test_check_on_the_game_cost_matches_the_dense_hessian() -> None:
 
     def flat_cost(th: torch.Tensor) -> torch.Tensor:
         views = [p.view(s) for p, s in zip(torch.split(th, sizes), shapes)]
-        return functional_call(game, {**buffers, **dict(zip(names, views))}, (td.clone(recurse=False),))["loss", "game"]
+        return functional_call(game, {**buffers, **dict(zip(names, views))}, (td.clone(recurse=False),))["loss_game"]
 
     Hs = torch.autograd.functional.hessian(flat_cost, theta)
     nf = sum(p.numel() for p in fore.parameters())
@@ -112,7 +112,7 @@ def test_check_in_float32_keeps_double_backward_and_agrees_with_float64() -> Non
     td = TensorDict(history=series[:, :h], future=series[:, h:], x0=torch.ones(n, 1), batch_size=[n])
     solver = make("solver", "alternating_adam", min_params=fore, max_params=adv, lr_min=1e-3, lr_max=1e-3)
     for _ in range(100):  # play the game for a while: every Hessian block becomes non-trivial
-        solver.step(lambda: game(td)["loss", "game"])
+        solver.step(lambda: game(td)["loss_game"])
     reports = {}
     for dtype in (torch.float32, torch.float64):
         f, a = copy.deepcopy(fore).to(dtype), copy.deepcopy(adv).to(dtype)
@@ -120,7 +120,7 @@ def test_check_in_float32_keeps_double_backward_and_agrees_with_float64() -> Non
         td = TensorDict(history=series[:, :h].to(dtype), future=series[:, h:].to(dtype),
                         x0=torch.ones(n, 1, dtype=dtype), batch_size=[n])
         t0 = time.perf_counter()
-        reports[dtype] = check_equilibrium(lambda: game(td)["loss", "game"], f, a)
+        reports[dtype] = check_equilibrium(lambda: game(td)["loss_game"], f, a)
         seconds = time.perf_counter() - t0
     r32, r64 = reports[torch.float32], reports[torch.float64]
     assert r32.num_min_params + r32.num_max_params > 6000
