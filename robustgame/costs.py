@@ -274,8 +274,10 @@ class GameCost(LossModule):
         if history_adv.shape != history.shape:
             raise ShapeError(f"the perturbed history must have the history's shape {list(history.shape)}, "
                              f"got {list(history_adv.shape)}")
-        forecast = self.forecaster(_with(tensordict, self.forecaster_history_key(), history_adv)).get(
-            self.forecaster.out_keys[0])
+        fed = self.forecaster_history_key()
+        if fed != unravel_key(k.history_adv) and k.history_adv in tensordict.keys(include_nested=True):
+            tensordict = tensordict.exclude(k.history_adv)  # what the forecaster is fed is s_H^adv already
+        forecast = self.forecaster(_with(tensordict, fed, history_adv)).get(self.forecaster.out_keys[0])
         if forecast.shape != future.shape:
             raise ShapeError(
                 f"the forecaster must return the future's shape {list(future.shape)} [N, F, q], "

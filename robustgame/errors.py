@@ -64,3 +64,10 @@ class CorruptFileError(RobustGameError, ValueError):
 
 class TooFewSamplesWarning(UserWarning):
     """Confidence intervals or p-values were computed from too few samples to mean much."""
+
+
+class CompositionWarning(UserWarning):
+    """Modules composed by hand (a ``TensorDictSequential``) do not pass each other what they
+    write: e.g. an adversary writes ``history_adv`` and the forecaster after it reads the clean
+    ``history``, so the attack has no effect. The message names the keys and the fix; turn it into
+    an error with ``warnings.simplefilter("error", CompositionWarning)``."""

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, dispatch
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor
 
 from robustgame import keys
 from robustgame._validation import check_history, read_input
-from robustgame.errors import ShapeError
+from robustgame.errors import CompositionWarning, ShapeError
 from robustgame.nn.mlp import _check_positive
 from robustgame.nn.normalize import ChannelNormalizer
 
@@ -34,7 +36,11 @@ class ForecasterBase(TensorDictModuleBase):
         history_mean, history_std: ``[p]`` (or a scalar); default 0 and 1.
         future_mean, future_std: ``[q]`` (or a scalar); default 0 and 1.
         in_keys: ``[history key]``, default ``["history"]`` (the game feeds the perturbed
-            history under this key).
+            history under this key). After an adversary in a ``TensorDictSequential``, make it
+            with ``in_keys=[keys.HISTORY_ADV]`` so that it reads what the adversary wrote: run on
+            an input that holds a ``history_adv`` different from its ``history``, a forecaster
+            reading ``history`` warns (:class:`~robustgame.errors.CompositionWarning`), since
+            its forecast is then the clean one.
         out_keys: ``[forecast key]``, default ``["forecast"]``.
 
     Call it on a TensorDict (``forecaster(td)`` writes the forecast into ``td``), with keyword
@@ -91,8 +97,27 @@ class ForecasterBase(TensorDictModuleBase):
     @dispatch(auto_batch_size=False)  # also callable as module(history=tensor) -> tensor
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         history = read_input(tensordict, self.in_keys[0], self)
+        self._check_not_bypassed(tensordict, history)
         tensordict.set(self.out_keys[0], self.predict(history))
         return tensordict
+
+    def _check_not_bypassed(self, tensordict: TensorDictBase, history: Tensor) -> None:
+        """Warn where an adversary's output sits unread beside the clean history this reads."""
+        if unravel_key(self.in_keys[0]) != keys.HISTORY:
+            return
+        adv = tensordict.get(keys.HISTORY_ADV, None)
+        if not isinstance(adv, Tensor) or adv is history or adv.shape != history.shape:
+            return
+        with torch.no_grad():
+            if torch.equal(adv, history):
+                return
+        warnings.warn(
+            f"{type(self).__name__} reads {keys.HISTORY!r}, but its input also holds {keys.HISTORY_ADV!r} (an "
+            f"adversary's output) that differs from it: the forecast is the clean one and the adversary has no "
+            f"effect. Make the forecaster with in_keys=[{keys.HISTORY_ADV!r}] (rg.make('forecaster', ..., "
+            f"in_keys=['history_adv'])) to forecast from the perturbed history, or score the pair with "
+            f"rg.GameCost(forecaster, adversary, controller, ...), which feeds the forecaster the perturbed history",
+            CompositionWarning, stacklevel=3)
 
     def _check_history(self, history: Tensor) -> None:
         check_history(history, self.history_len, self.in_channels, self.history_norm.mean.dtype, self, "forecaster")
