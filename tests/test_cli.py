@@ -228,3 +228,44 @@ def test_the_lazy_package_still_exports_its_names():
     assert callable(robustgame.control_cost)
     for name in robustgame.__all__:  # every public name resolves, loaded lazily or not
         assert getattr(robustgame, name) is not None, name
+
+
+def _results_json(tmp_path):
+    """A run folder with a results.json the way report.build_results writes it (six schemes, nine conditions)."""
+    import json
+
+    import numpy as np
+
+    from robustgame.results.report import build_results
+    from robustgame.results.stats import summarize
+
+    rng = np.random.default_rng(0)
+    names = ["original", "data_added", "random", "robust", "robust_pgd", "oracle"]
+    conds = ["original", "ood", "real", "adversarial", "attack", "closed_loop", "closed_loop_ood", "noisier",
+             "heavier_ma"]
+    roles = {"original": "baseline", "data_added": "baseline", "random": "baseline", "robust": "robust",
+             "robust_pgd": "robust", "oracle": "reference"}
+    schemes = {s: {c: summarize(rng.lognormal(i * 0.1, 1.0, 30), "t") for c in conds} for i, s in enumerate(names)}
+    results = build_results({"name": "wide"}, schemes, {}, {"total": 1.0}, "two-sided", roles, ("original", "oracle"))
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    return results
+
+
+def test_show_prints_one_condition_and_a_compact_table(tmp_path, capsys):
+    from robustgame.analysis.tables import COMPACT_WIDTH
+
+    _results_json(tmp_path)
+    assert main(["show", str(tmp_path)]) == 0
+    wide = capsys.readouterr().out
+    assert max(len(line) for line in wide.splitlines()) > COMPACT_WIDTH  # what --compact is for
+    assert main(["show", str(tmp_path), "--condition", "attack"]) == 0
+    one = capsys.readouterr().out
+    assert "Fresh attack" in one and "OoD" not in one and "Closed loop" not in one
+    header = next(line for line in one.splitlines() if line.startswith("| scheme |"))
+    assert header.count("|") == 3  # the scheme column and the one condition
+    assert main(["show", str(tmp_path), "--compact"]) == 0
+    compact = capsys.readouterr().out
+    assert max(len(line) for line in compact.splitlines()) <= COMPACT_WIDTH
+    assert compact.count("| Fresh attack |") == 6 + 2 * 3  # a row per scheme, and per robust-baseline pair
+    assert main(["show", str(tmp_path), "--condition", "atack"]) == 2
+    assert "did you mean 'attack'?" in capsys.readouterr().err

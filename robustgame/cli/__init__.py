@@ -8,7 +8,7 @@
     robustgame run --out DIR --resume game.iterations=300     resume with a changed game length
     robustgame config CONFIG [key.sub=value ...]              every key: its value and its default
     robustgame list [KIND]                                    registered components and shipped configs
-    robustgame show DIR                                       print a finished run's table
+    robustgame show DIR [--condition NAME] [--compact]        print a finished run's table (one condition, narrow)
     robustgame demo                                           arima_quick -> runs/arima_quick
     robustgame sweep CONFIG --seeds 0-4 --grid K=V1,V2 --out DIR  seeds x grid as Ray tasks (resumable)
     robustgame sweep CONFIG1 CONFIG2 --seeds 0-4 --out DIR       one sweep per file in DIR/<name>, one pool
@@ -37,7 +37,7 @@ __all__ = ["main", "shipped_configs", "resolve_config"]
 #: the configurations shipped inside the package (top-level ``configs/`` links here in a checkout)
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEMO_CONFIG = "arima_quick"
-_OTHER_OUTPUTS = "table.md, costs.png, trajectories.png, training.png, run.log"  # beside results.json
+_OTHER_OUTPUTS = "table.md, costs.png, differences.png, trajectories.png, training.png, run.log"  # beside results.json
 
 
 class _UsageError(Exception):
@@ -136,9 +136,13 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _cmd_show(args: argparse.Namespace) -> int:
     from robustgame.analysis import load_results
+    from robustgame.analysis.tables import format_compact, select_conditions
     from robustgame.results.report import format_table
 
-    print(format_table(load_results(args.dir)), end="")
+    results = load_results(args.dir)
+    if args.condition:
+        results = select_conditions(results, args.condition)
+    print((format_compact if args.compact else format_table)(results), end="")
     return 0
 
 
@@ -239,6 +243,10 @@ def _parser() -> argparse.ArgumentParser:
 
     sh = sub.add_parser("show", help="print the table of a finished run")
     sh.add_argument("dir", help="the --out directory of a run")
+    sh.add_argument("--condition", action="append", default=[], metavar="NAME",
+                    help="only this condition (repeat for several; names as in results.json, e.g. ood)")
+    sh.add_argument("--compact", action="store_true",
+                    help="a narrow table: one row per condition and scheme (rows of at most 120 characters)")
     sh.set_defaults(func=_cmd_show)
 
     d = sub.add_parser("demo", help=f"run the shipped {DEMO_CONFIG} configuration into runs/{DEMO_CONFIG}")

@@ -316,6 +316,7 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
         check_ranges(section, getattr(cfg, section), positive=("epochs",), non_negative=("lr", "weight_decay"),
                      positive_or_none=("batch_size",))
     check_ranges("evaluation", cfg.evaluation, positive=("batch_size", "bootstrap_samples"))
+    _check_figure_conditions(cfg)
     check_ranges("schemes", cfg.schemes, positive_or_none=("n_added",))
     check_ranges("equilibrium", cfg.equilibrium, positive_or_none=("n_samples",))
     check_ranges("checkpoint", cfg.checkpoint, non_negative=("every_s",))
@@ -341,6 +342,23 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
                 f"{'is' if len(set_derived) == 1 else 'are'} set by the runner (from the dataset, the models or the "
                 f"top-level dtype); remove {'it' if len(set_derived) == 1 else 'them'} from the configuration"
             )
+
+
+def _check_figure_conditions(cfg: ExperimentConfig) -> None:
+    shown = cfg.evaluation.figure_conditions
+    if shown is None:
+        return
+    known = list(cfg.evaluation.conditions) + list(cfg.evaluation.extra)
+    if not shown:
+        raise ConfigError("evaluation.figure_conditions is empty: list the conditions to draw, or leave it out (null) "
+                          "for all of them")
+    if len(set(shown)) != len(shown):
+        raise ConfigError(f"evaluation.figure_conditions names {sorted({c for c in shown if shown.count(c) > 1})} "
+                          f"more than once; list each once")
+    for name in shown:
+        if name not in known:
+            check_config_keys({name: None}, known, "evaluation.figure_conditions (the run's conditions and extra "
+                                                   "test sets)")
 
 
 #: Seeds are in [0, MAX_SEED): the generators the run seeds take 32-bit (NumPy) to 64-bit seeds.

@@ -86,6 +86,8 @@ class EvaluationConfig:
             Robust's costs are lower).
         batch_size: rows per evaluation chunk (memory only; results do not depend on it).
         n_trajectories: OoD examples drawn in ``trajectories.png``.
+        figure_conditions: the conditions (and extra test sets) drawn in ``costs.png`` and
+            ``differences.png``, in this order (``None``: all of them; the table always has all).
         closed_loop_steps: K, receding-horizon steps of the ``closed_loop`` and
             ``closed_loop_ood`` episodes (``None``: the horizon F). Their per-sample cost is the
             episode's tracking cost of the *true* series minus that of a perfect forecaster
@@ -102,6 +104,7 @@ class EvaluationConfig:
     alternative: Literal["two-sided", "less", "greater"] = "two-sided"
     batch_size: int = 4096
     n_trajectories: int = 3
+    figure_conditions: list[str] | None = None
     closed_loop_steps: int | None = None
 
 

@@ -1,10 +1,17 @@
-"""The run's figures (matplotlib, Agg backend; every file written atomically).
+"""The run's figures (every file written atomically).
+
+Drawn with matplotlib's object API (a :class:`~matplotlib.figure.Figure` on its own Agg
+canvas): robustgame never changes the global backend nor opens a pyplot figure, so importing
+it in a notebook leaves the notebook's plotting as it was.
 
 * ``costs.png`` — box plots of the per-sample costs of each scheme on each test condition
   (the paper's Fig. 3), the mean as a diamond, on a log scale where the costs are skewed;
-  ``kind="violin"`` draws violins and ``kind="bar"`` the means with their 95 % intervals;
+  ``kind="violin"`` draws violins and ``kind="bar"`` the means with their 95 % intervals; at most
+  :data:`PANELS_PER_ROW` panels a row;
+* ``differences.png`` — per example, each robust scheme's cost minus each baseline's on the same
+  example (below zero: the robust scheme is better there), one panel per condition;
 * ``trajectories.png`` — forecasts of each scheme against the truth on OoD examples, with
-  each forecast's control cost J^C(û) in the legend (the paper's Fig. 4);
+  each forecast's reported cost (the table's quantity) in the legend (the paper's Fig. 4);
 * ``training.png`` — every trained scheme's curve: 𝒥 of each game scheme, its validation
   score, and the MSE losses of pre-training and fine-tuning.
 """
@@ -14,16 +21,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.ticker import NullLocator  # noqa: E402
+from robustgame.atomic_io import atomic_path
 
-from robustgame.atomic_io import atomic_path  # noqa: E402
+__all__ = ["condition_label", "scheme_styles", "cost_scale", "plot_costs", "plot_differences", "plot_trajectories",
+           "plot_training", "PANELS_PER_ROW"]
 
-__all__ = ["condition_label", "scheme_styles", "cost_scale", "plot_costs", "plot_trajectories", "plot_training"]
+#: at most this many condition panels in a row of ``costs.png`` and ``differences.png``
+PANELS_PER_ROW = 4
 
 #: colours for schemes that declare none (or are not registered here), in order of appearance
 _SPARE_COLOURS = ("tab:brown", "tab:olive", "tab:cyan", "tab:gray", "gold", "navy", "lime")
@@ -64,10 +73,28 @@ def scheme_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:
             for n, (label, colour) in styles.items()}
 
 
+def _subplots(nrows: int, ncols: int, figsize: tuple[float, float]):
+    """A figure on its own Agg canvas and its axes ``[nrows, ncols]`` (no pyplot, no global backend)."""
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, squeeze=False)
+
+
+def _panel_grid(n: int, width: float, height: float):
+    """``n`` panels of ``width`` x ``height`` inches, at most :data:`PANELS_PER_ROW` a row; the
+    unused axes of the last row are removed. Returns the figure and the ``n`` axes in order."""
+    cols = max(1, min(n, PANELS_PER_ROW))
+    rows = max(1, -(-n // cols))
+    fig, grid = _subplots(rows, cols, (width * cols + 1.0, height * rows))
+    axes = list(grid.ravel())
+    for ax in axes[n:]:
+        ax.remove()
+    return fig, axes[:n], grid
+
+
 def _save(fig, path: str | Path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=130, bbox_inches="tight", format="png")
-    plt.close(fig)
 
 
 def cost_scale(values: Sequence[np.ndarray], skew_ratio: float = 10.0) -> str:
@@ -84,14 +111,26 @@ def cost_scale(values: Sequence[np.ndarray], skew_ratio: float = 10.0) -> str:
     return "log" if (v > 0).all() else "symlog"
 
 
+def _shown_conditions(schemes: Mapping[str, Mapping[str, Any]], conditions: Sequence[str] | None) -> list[str]:
+    have = list(next(iter(schemes.values())))
+    if conditions is None:
+        return have
+    missing = [c for c in conditions if c not in have]
+    if missing:
+        raise ValueError(f"conditions {missing} are not in the results (they have {have})")
+    return list(conditions)
+
+
 def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str | Path, title: str = "",
-               kind: str = "box") -> dict[str, dict[str, Any]]:
-    """Per-sample costs, one panel per condition, one box (or violin, or bar) per scheme.
+               kind: str = "box", conditions: Sequence[str] | None = None) -> dict[str, dict[str, Any]]:
+    """Per-sample costs, one panel per condition (at most :data:`PANELS_PER_ROW` a row), one
+    box (or violin, or bar) per scheme.
 
     Args:
         schemes: ``results.json``'s ``schemes``: scheme -> condition -> ``{"mean", "ci95", "per_sample"}``.
         kind: ``"box"`` (default: median, quartiles, 1.5 IQR whiskers, outliers, the mean as a
             diamond), ``"violin"`` or ``"bar"`` (means with 95 % intervals).
+        conditions: the conditions drawn, in this order (default: all, in the results' order).
 
     Returns:
         condition -> ``{"scale": "log" | "symlog" | "linear", "medians": {scheme: float}}``,
@@ -101,11 +140,10 @@ def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str
         raise ValueError(f"kind must be 'box', 'violin' or 'bar', got {kind!r}")
     names = list(schemes)
     styles = scheme_styles(names)
-    conditions = list(next(iter(schemes.values())))
-    fig, axes = plt.subplots(1, len(conditions), figsize=(0.55 * len(names) * len(conditions) + 2.4, 3.6),
-                             squeeze=False)
+    conditions = _shown_conditions(schemes, conditions)
+    fig, axes, grid = _panel_grid(len(conditions), 0.55 * len(names) + 0.8, 3.6)
     drawn: dict[str, dict[str, Any]] = {}
-    for ax, cond in zip(axes[0], conditions):
+    for ax, cond in zip(axes, conditions):
         data = [np.asarray(schemes[s][cond].get("per_sample", [schemes[s][cond]["mean"]]), dtype=float) for s in names]
         data = [d[np.isfinite(d)] for d in data]
         colours = [styles[s][1] for s in names]
@@ -147,7 +185,74 @@ def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str
                                                     for s, d in zip(names, data)}}
     what = {"box": "per-sample cost (box: quartiles; diamond: mean)", "violin": "per-sample cost",
             "bar": "mean cost, 95 % CI"}[kind]
-    axes[0][0].set_ylabel(r"overall cost $\mathcal{J}$" + f"\n{what}")
+    for row in grid:
+        row[0].set_ylabel(r"overall cost $\mathcal{J}$" + f"\n{what}")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)
+    return drawn
+
+
+def plot_differences(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], roles: Mapping[str, str],
+                     path: str | Path, title: str = "", conditions: Sequence[str] | None = None
+                     ) -> dict[str, dict[str, dict[str, float]]]:
+    """Paired differences: per example, each robust scheme's cost minus each baseline's on the
+    same example, one box per pair, one panel per condition; the dashed line is 0 (below it
+    the robust scheme is better on that example). The pairing is what the Wilcoxon test of the
+    table uses; a box plot of each scheme alone (``costs.png``) hides it.
+
+    Args:
+        schemes: ``results.json``'s ``schemes`` (with ``per_sample``).
+        roles: scheme -> ``"baseline"``, ``"robust"`` or ``"reference"`` (results.json's ``roles``).
+        conditions: the conditions drawn (default: all).
+
+    Returns:
+        condition -> ``"robust − baseline"`` -> ``{"median": ..., "share_below_zero": ...}``
+        (empty, and no file written, where no robust scheme and baseline both ran).
+    """
+    names = list(schemes)
+    robust = [s for s in names if roles.get(s) == "robust"]
+    baselines = [s for s in names if roles.get(s) == "baseline"]
+    pairs = [(r, b) for r in robust for b in baselines]
+    if not pairs:
+        return {}
+    conditions = _shown_conditions(schemes, conditions)
+    styles = scheme_styles(names)
+    fig, axes, grid = _panel_grid(len(conditions), 0.6 * len(pairs) + 0.9, 3.8)
+    drawn: dict[str, dict[str, dict[str, float]]] = {}
+    for ax, cond in zip(axes, conditions):
+        data, labels, colours = [], [], []
+        for r, b in pairs:
+            a = np.asarray(schemes[r][cond].get("per_sample", []), dtype=float)
+            c = np.asarray(schemes[b][cond].get("per_sample", []), dtype=float)
+            d = a - c if a.shape == c.shape else np.zeros(0)  # not paired: nothing to draw
+            data.append(d[np.isfinite(d)])
+            labels.append(f"{styles[r][0]} − {styles[b][0]}")
+            colours.append(styles[b][1])
+        pos = np.arange(len(pairs))
+        bp = ax.boxplot([d if d.size else [np.nan] for d in data], positions=pos, widths=0.6, patch_artist=True,
+                        showmeans=True, medianprops={"color": "black"},
+                        meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black",
+                                   "markersize": 4},
+                        flierprops={"marker": ".", "markersize": 2, "alpha": 0.4})
+        for box, c in zip(bp["boxes"], colours):
+            box.set_facecolor(c)
+            box.set_alpha(0.6)
+        ax.axhline(0.0, color="0.2", lw=1, ls="--")
+        if cost_scale(data) != "linear":
+            finite = np.concatenate([np.abs(d) for d in data if d.size]) if any(d.size for d in data) else np.ones(1)
+            finite = finite[finite > 0]
+            ax.set_yscale("symlog", linthresh=float(np.quantile(finite, 0.25)) if finite.size else 1.0)
+            ax.yaxis.set_minor_locator(NullLocator())
+        ax.set_title(condition_label(cond))
+        ax.set_xticks(pos, labels, rotation=35, ha="right", fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+        drawn[cond] = {lab: {"median": float(np.median(d)) if d.size else float("nan"),
+                             "share_below_zero": float((d < 0).mean()) if d.size else float("nan")}
+                       for lab, d in zip(labels, data)}
+    for row in grid:
+        row[0].set_ylabel("per-example cost difference\n(robust − baseline; < 0: robust better)")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -156,14 +261,16 @@ def plot_costs(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], path: str
 
 
 def plot_trajectories(
-    history: np.ndarray, future: np.ndarray, forecasts: Mapping[str, np.ndarray], control_costs: Mapping[str, np.ndarray],
-    path: str | Path, channel_names: Sequence[str] | None = None, title: str = "",
+    history: np.ndarray, future: np.ndarray, forecasts: Mapping[str, np.ndarray], costs: Mapping[str, np.ndarray],
+    path: str | Path, channel_names: Sequence[str] | None = None, title: str = "", cost_label: str = "cost",
 ) -> None:
-    """Forecasts of each scheme against the truth.
+    """Forecasts of each scheme against the truth, the legend below each panel (off the data).
 
     Args:
         history: ``[K, H, p]`` histories of K examples; future ``[K, F, q]`` their truth.
-        forecasts: scheme -> ``[K, F, q]``; control_costs: scheme -> ``[K]`` J^C(û) on the truth.
+        forecasts: scheme -> ``[K, F, q]``; costs: scheme -> ``[K]``, each example's cost as the
+            table reports it (the runner passes the reported per-sample cost), shown in the legend
+            as ``<cost_label>=...``.
         channel_names: the history's channel names. With ``<car>px``/``<car>py`` channels (the
             lane change) each panel is the road plane: every car's history, and the ego's future
             (the future's channels 0 and 1); otherwise each panel is channel 0 over time.
@@ -174,7 +281,7 @@ def plot_trajectories(
     # planar data (the lane change): channels named <car>px / <car>py, the first car is the ego
     cars = [n[:-2] for n in names if n.endswith("px") and n[:-2] + "py" in names]
     planar = bool(cars)
-    fig, axes = plt.subplots(1, K, figsize=(4.2 * K, 3.4), squeeze=False)
+    fig, axes = _subplots(1, K, (4.2 * K, 3.4))
     H = history.shape[1]
     for k, ax in enumerate(axes[0]):
         if planar:
@@ -188,7 +295,7 @@ def plot_trajectories(
             for s, f in forecasts.items():
                 label, colour = styles[s]
                 ax.plot(f[k, :, 0], f[k, :, 1], color=colour, lw=1.3,
-                        label=f"{label}: $J^C$={control_costs[s][k]:.3g}")
+                        label=f"{label}: {cost_label}={costs[s][k]:.3g}")
             ax.set_xlabel("px [m]")
             ax.set_ylabel("py [m]")
         else:
@@ -198,11 +305,12 @@ def plot_trajectories(
             ax.plot(t_fut, future[k, :, 0], "k--", lw=1.5, label="truth")
             for s, f in forecasts.items():
                 label, colour = styles[s]
-                ax.plot(t_fut, f[k, :, 0], color=colour, lw=1.3, label=f"{label}: $J^C$={control_costs[s][k]:.3g}")
+                ax.plot(t_fut, f[k, :, 0], color=colour, lw=1.3, label=f"{label}: {cost_label}={costs[s][k]:.3g}")
             ax.set_xlabel("time step")
             ax.set_ylabel(names[0] if names else "s")
         ax.set_title(f"OoD example {k + 1}")
-        ax.legend(fontsize=7, frameon=False)
+        # below the panel, outside the data: a legend inside hid the forecasts it names
+        ax.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1)
         ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
@@ -220,7 +328,8 @@ def plot_training(curves: Mapping[str, Mapping[str, Sequence[float]]], pretrain:
             (``game_cost``, ``validation_step`` and ``validation``, or ``loss``).
         pretrain: the pre-training MSE loss per epoch.
     """
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    fig, grid = _subplots(1, 3, (13, 3.4))
+    axes = grid[0]
     styles = scheme_styles(curves)
     for name, curve in curves.items():
         label, colour = styles[name]

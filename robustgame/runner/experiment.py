@@ -120,7 +120,7 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
 RESUMABLE: dict[str, str | None] = {
     "equilibrium.enabled": "diagnostics", "equilibrium.n_samples": "diagnostics",
     "equilibrium.options": "diagnostics", "checkpoint.every_s": None, "threads": None, "evaluation.batch_size": None,
-    "evaluation.n_trajectories": None,
+    "evaluation.n_trajectories": None, "evaluation.figure_conditions": None,
 }
 
 

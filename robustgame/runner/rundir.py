@@ -11,7 +11,7 @@
 
 Layout (names relative to the folder; :data:`RunDir.OUTPUT_FILES` lists them)::
 
-    config.yaml  results.json  table.md  run.log  metrics.csv  costs.png  trajectories.png
+    config.yaml  results.json  table.md  run.log  metrics.csv  costs.png  differences.png  trajectories.png
     training.png  checkpoints/latest.pt  models/<name>.pt  run.lock
 
 The lock is an ``fcntl.flock`` on ``run.lock``, which holds the holder's pid and host. The
@@ -83,7 +83,7 @@ class RunDir:
     #: stopped before its first checkpoint (killed, or a failed start), which a new run reclaims
     STARTED = ".robustgame-run"
     ERROR = "error.txt"  # what a failed sweep run leaves
-    FIGURES = ("costs.png", "trajectories.png", "training.png")
+    FIGURES = ("costs.png", "differences.png", "trajectories.png", "training.png")
     #: every name the runner writes; a folder holding one of them that is not a run of ours
     #: is the user's, and is never written into
     OUTPUT_FILES = (CONFIG, RESULTS, TABLE, LOG, METRICS, *FIGURES, CHECKPOINT, MODELS)

@@ -39,7 +39,7 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
     for name in OUTPUT_FILES:
         assert (out / name).exists(), name
     assert sorted(p.name for p in (out / "models").iterdir()) == sorted(f"{s}.pt" for s in SCHEMES)
-    for png in ("costs.png", "trajectories.png", "training.png"):
+    for png in ("costs.png", "differences.png", "trajectories.png", "training.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == results

@@ -11,6 +11,7 @@ from robustgame import keys
 from robustgame.atomic_io import atomic_path
 from robustgame.conditions.base import ORIGINAL_SPLIT, first_shifted
 from robustgame.results import figures as plots, report, stats
+from robustgame.scoring import per_sample_costs, prepare_condition
 from robustgame.runner.build import Experiment, forecaster_spec
 from robustgame.seeding import seed_for
 from robustgame.runner.environment import environment_info
@@ -64,7 +65,9 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
         _save_model(rd, s, forecaster_file(exp, state["models"][s], s))
     rd.write_json(rd.RESULTS, results)
     rd.write_text(rd.TABLE, report.format_table(results))
-    plots.plot_costs(schemes, rd / "costs.png", title=cfg.name)
+    shown = cfg.evaluation.figure_conditions  # None: every condition
+    plots.plot_costs(schemes, rd / "costs.png", title=cfg.name, conditions=shown)
+    plots.plot_differences(schemes, roles, rd / "differences.png", title=cfg.name, conditions=shown)
     _plot_trajectories(rd, exp, state, [s for s, b in built.items() if b.role != REFERENCE])
     curves = {s: c for s, b in built.items() if (c := b.training_curve(state["logs"])) is not None}
     plots.plot_training(curves, state["logs"].get("pretrain", {}).get("loss", []), rd / "training.png")
@@ -91,15 +94,18 @@ def _plot_trajectories(rd: RunDir, exp: Experiment, state: dict, shown: list[str
     g = torch.Generator().manual_seed(seed_for(cfg.seed, "trajectory-examples"))
     idx = torch.randperm(base.batch_size[0], generator=g)[:K].to(base.device)
     td = base[idx]
-    x0, future = td.get(keys.X0), td.get(keys.FUTURE)
+    future = td.get(keys.FUTURE)
+    prepared = prepare_condition(td, exp.controller, batch_size=cfg.evaluation.batch_size)
     fc, costs = {}, {}
     with torch.no_grad():
         for s in shown:
             f = exp.forecaster(state["models"][s], eval_mode=True)
             pred = f(td.select(*f.in_keys).clone(recurse=False)).get(f.out_keys[0])
-            _, u = exp.controller.solve(x0, pred)
             fc[s] = pred.detach().cpu().double().numpy()
-            costs[s] = exp.controller.control_cost(u, x0, future).detach().cpu().double().numpy()
+            # the table's quantity on these clean examples (regret + λf‖s_F − ŝ_F‖², the run's scales), not J^C(û)
+            costs[s] = per_sample_costs(f, exp.controller, prepared, **exp.cost_kwargs())["cost"].numpy()
     names = list(getattr(data.info, "channel_names", []) or [])
+    where = plots.condition_label(shifted[0]) if which != ORIGINAL_SPLIT else which
     plots.plot_trajectories(td.get(keys.HISTORY).cpu().double().numpy(), future.cpu().double().numpy(), fc, costs,
-                            rd / "trajectories.png", names, title=f"{cfg.name}: {plots.condition_label(shifted[0]) if which != ORIGINAL_SPLIT else which} examples")
+                            rd / "trajectories.png", names, title=f"{cfg.name}: {where} examples",
+                            cost_label="overall cost")
