@@ -32,6 +32,7 @@ from typing import Any, Literal, Mapping, Sequence
 import yaml
 
 from robustgame.errors import ConfigError
+from robustgame.configuration.logger import check_logger_section
 from robustgame.registry import REGISTRY, check_config_keys
 from robustgame.configuration.derived import DERIVED_ARGS
 from robustgame.configuration.schema import (  # noqa: F401 - the schema, re-exported
@@ -329,6 +330,7 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
         raise ConfigError(f"checkpoint.every_s must be positive (seconds between checkpoints inside a phase; they "
                           f"are also written at every phase's end and on Ctrl-C), got {cfg.checkpoint.every_s}")
     _check_file_name("name", cfg.name)
+    check_logger_section(cfg.logger)
     if "name" in cfg.logger:
         _check_file_name("logger.name", cfg.logger.get("name"))
     for section in COMPONENT_SECTIONS:

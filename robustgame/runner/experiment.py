@@ -36,6 +36,7 @@ import yaml
 from robustgame.errors import ConfigError
 from robustgame.runner.build import Experiment, check_data_refs
 from robustgame.configuration.loader import ExperimentConfig, config_from_dict, load_config
+from robustgame.configuration.logger import check_logger_backend
 from robustgame.runner.metrics import MetricsWriter, make_logger, rows_from_logs
 from robustgame.runner.context import RunContext, RunInterrupted, StopFlag, log
 from robustgame.runner.phases.diagnostics import Diagnostics
@@ -237,6 +238,8 @@ def run_experiment(
             raise ConfigError("overrides apply to a configuration file (or, with resume, to the saved one); apply "
                               "them to the ExperimentConfig instead")
         resume_overrides = list(overrides)
+    if config is not None:  # before the folder is claimed: a missing logger package leaves no folder behind
+        check_logger_backend(config.logger)
     with rd.claim():
         changes: list[str] = []
         state: dict[str, Any] | None = None
@@ -268,6 +271,7 @@ def run_experiment(
                 raise ConfigError("a configuration is needed to start a run (only --resume can do without one)")
             rd.check_new(force=force)
             rd.mark_started()
+        check_logger_backend(config.logger)  # a resumed run's saved configuration
         check_data_refs(config)
         preflight(config)  # every component built on stand-in data: a bad argument fails in well under a second
         with contextlib.nullcontext() if progress else no_progress():  # the datasets' bars too
@@ -305,6 +309,7 @@ def _run(rd: RunDir, config: ExperimentConfig, state: dict[str, Any] | None, cha
             logs[cur["phase"]] = cur["trainer"].get("log", {})
             logged.append(cur["phase"])
         metrics.reset(rows_from_logs(logs, logged))
+        metrics.log_config(config.to_dict())
         flag = StopFlag()
         ctx = RunContext(exp, state, out, lambda: rd.save_checkpoint(state), metrics, progress, stop_after, flag)
         with flag.installed():
@@ -317,5 +322,6 @@ def _run(rd: RunDir, config: ExperimentConfig, state: dict[str, Any] | None, cha
                 log.info("interrupted at once; the last checkpoint in %s is kept", rd.checkpoint_path)
                 raise
         results = write_report(rd, exp, state)
+        metrics.log_results(results)
         log.info("finished: results in %s", rd.results_path)
     return results

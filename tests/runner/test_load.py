@@ -128,17 +128,33 @@ def test_the_closed_loop_conditions_are_the_envs_episode_costs_above_a_perfect_f
         assert results["schemes"]["original"][cond]["per_sample"] != results["schemes"]["random"][cond]["per_sample"]
 
 
-def test_a_configured_torchrl_logger_gets_every_step(tmp_path, tiny):
+def test_a_configured_torchrl_logger_gets_every_step_the_hyperparameters_and_the_means(tmp_path, tiny):
     out = tmp_path / "run"
     cfg = tiny("logger={type: csv}", "schemes.run=[original, robust]", "evaluation.conditions=[original]",
                "evaluation.extra={}", "equilibrium.enabled=false")
-    run_experiment(cfg, out, progress=False)
-    files = {p.stem: p for p in (out / "logs").rglob("*.csv")}
-    assert "robust/game_cost" in {f"{p.parent.name}/{p.stem}" for p in files.values()} or "game_cost" in files, files
-    path = next(p for p in (out / "logs").rglob("game_cost.csv"))
-    rows = [line.split(",") for line in path.read_text().split()]
-    log = rg.load_run(out)._state["logs"]["robust"]["game_cost"]
-    np.testing.assert_allclose([float(r[-1]) for r in rows], log, rtol=1e-6)
+    results = run_experiment(cfg, out, progress=False)
+    scalars = next((out / "logs").rglob("scalars"))
+
+    def read(name: str) -> list[tuple[int, float]]:
+        rows = [line.split(",") for line in (scalars / f"{name}.csv").read_text().split()]
+        return [(int(r[0]), float(r[1])) for r in rows]
+
+    log = rg.load_run(out)._state["logs"]
+    game = read("robust/game_cost")
+    np.testing.assert_allclose([v for _, v in game], log["robust"]["game_cost"], rtol=1e-6)
+    # each phase on its own step axis, 1, 2, ... as in metrics.csv (not one counter across phases)
+    assert [k for k, _ in game] == list(range(1, len(log["robust"]["game_cost"]) + 1))
+    pre = read("pretrain/loss")
+    assert [k for k, _ in pre] == list(range(1, cfg.pretrain.epochs + 1))
+    # the final table's means
+    for scheme in ("original", "robust"):
+        ((step, mean),) = read(f"results/{scheme}/original")
+        assert step == 0 and mean == pytest.approx(results["schemes"][scheme]["original"]["mean"], rel=1e-9)
+    # the resolved configuration as hyperparameters, flattened
+    (hparams,) = list((out / "logs").rglob("hparams*.txt"))
+    text = hparams.read_text()
+    assert f"game.lambda_f: {cfg.game.lambda_f}" in text and "dataset.n_train: 48" in text
+    assert "schemes.run: ['original', 'robust']" in text
 
 
 def test_a_growing_perturbation_is_told_from_a_settled_one():
