@@ -152,8 +152,11 @@ class ExperimentConfig:
         dataset, forecaster, adversary, controller, solver: registered components.
         real: optional separate dataset for the ``real`` test condition (its ``"test"`` split,
             else its first); without it, ``real`` is the main dataset's ``"real"`` split.
-        logger: optional torchrl logger for per-step metrics besides ``metrics.csv``:
-            ``{type: tensorboard}`` (or ``wandb``, ``mlflow``, ``csv``; other keys go to it).
+        logger: optional torchrl logger besides ``metrics.csv``: ``{type: tensorboard}`` (or
+            ``wandb``, ``mlflow``, ``csv``), with optional ``name`` and ``wandb_kwargs`` /
+            ``mlflow_kwargs``; it gets every step (each phase on its own step axis), the resolved
+            configuration and the final means (:mod:`robustgame.configuration.logger`). The
+            backends are extras: ``pip install 'robustgame[tensorboard]'``.
     """
 
     dataset: Component
