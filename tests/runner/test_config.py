@@ -140,3 +140,15 @@ def test_the_moved_keys_read_from_their_new_sections():
     again = config_from_dict(cfg.to_dict())  # the owned sections sit at the top level of the saved file
     assert again.to_dict() == cfg.to_dict() and again.to_dict()["random"]["noise_std"] == 0.5
     assert "sections" not in cfg.to_dict()
+
+
+def test_figure_conditions_name_the_runs_conditions():
+    cfg = load_config(CONFIGS / "arima_quick.yaml", ["evaluation.figure_conditions=[ood, attack, noisier]"])
+    assert cfg.evaluation.figure_conditions == ["ood", "attack", "noisier"]  # a condition and an extra set
+    assert load_config(CONFIGS / "arima_quick.yaml").evaluation.figure_conditions is None  # default: all
+    with pytest.raises(ConfigError, match=r"'atack' \(did you mean 'attack'\?\) in evaluation.figure_conditions"):
+        load_config(CONFIGS / "arima_quick.yaml", ["evaluation.figure_conditions=[atack]"])
+    with pytest.raises(ConfigError, match="more than once"):
+        load_config(CONFIGS / "arima_quick.yaml", ["evaluation.figure_conditions=[ood, ood]"])
+    with pytest.raises(ConfigError, match="is empty"):
+        load_config(CONFIGS / "arima_quick.yaml", ["evaluation.figure_conditions=[]"])

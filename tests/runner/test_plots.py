@@ -164,3 +164,25 @@ def test_robustgame_leaves_the_matplotlib_backend_alone(tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["svg", "False"]  # the user's backend, and no pyplot state of ours
     assert all((tmp_path / f).stat().st_size > 1000 for f in ("c.png", "d.png", "t.png", "tr.png"))
+
+
+def test_a_run_draws_the_configured_conditions_and_the_reported_cost(tmp_path, tiny, monkeypatch):
+    from robustgame.runner import run_experiment
+
+    calls: dict = {}
+    for name in ("plot_costs", "plot_differences", "plot_trajectories"):
+        real = getattr(plots, name)
+        monkeypatch.setattr(plots, name, lambda *a, _real=real, _name=name, **k: calls.setdefault(_name, (a, k))
+                            and _real(*a, **k))
+    cfg = tiny("schemes.run=[original, robust]", "evaluation.conditions=[original, ood]", "evaluation.extra={}",
+               "equilibrium.enabled=false", "evaluation.figure_conditions=[ood]")
+    results = run_experiment(cfg, tmp_path / "run", progress=False)
+    assert calls["plot_costs"][1]["conditions"] == ["ood"] and calls["plot_differences"][1]["conditions"] == ["ood"]
+    assert (tmp_path / "run" / "differences.png").is_file()
+    args, kwargs = calls["plot_trajectories"]
+    costs = args[3]
+    assert kwargs["cost_label"] == "overall cost"
+    for scheme, per_example in costs.items():  # each drawn example's cost is one of the table's OoD costs
+        table = np.asarray(results["schemes"][scheme]["ood"]["per_sample"])
+        for c in per_example:
+            assert np.isclose(table, c, rtol=1e-5, atol=1e-8).any(), (scheme, c)
