@@ -194,16 +194,6 @@ class Normalizer:
             m, s = shift.double().numpy(), scale.double().numpy()
         return x * s + m if inverse else (x - m) / s
 
-    def stats(self, *parts: str) -> dict[str, torch.Tensor]:
-        """The statistics as keyword arguments of a forecaster (``history_mean``, ``history_std``,
-        ``future_mean``, ``future_std``) or, with ``stats("history")``, of an adversary: what the
-        runner passes them, so a model made by hand normalises as the runner's do."""
-        parts = parts or ("history", "future")
-        bad = [p for p in parts if p not in ("history", "future")]
-        if bad:
-            raise InvalidInputError(f"Normalizer.stats takes 'history' and/or 'future', got {bad}")
-        return {f"{p}_{s}": getattr(self, f"{p}_{s}").clone() for p in parts for s in ("mean", "std")}
-
     def normalize_history(self, x):
         """``[..., p]`` physical -> normalised."""
         return self._affine(x, self.history_mean, self.history_std, False, "history")
