@@ -19,7 +19,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor
-from torchrl.objectives import LossModule
 
 from robustgame import keys
 from robustgame._validation import read_input
@@ -72,8 +71,8 @@ def _with(tensordict: TensorDictBase, key: NestedKey, value: Tensor) -> TensorDi
     return out
 
 
-class GameCost(LossModule):
-    """The game cost 𝒥 as a torchrl :class:`~torchrl.objectives.LossModule`; each term is written
+class GameCost(TensorDictModuleBase):
+    """The game cost 𝒥 as a TensorDict loss module in torchrl's conventions; each term is written
     under its own key.
 
     Args:
@@ -117,6 +116,11 @@ class GameCost(LossModule):
 
     As torchrl's losses do, it declares its keys in :class:`_AcceptedKeys` (renamed with
     :meth:`set_keys`, read back from :attr:`tensor_keys`) and lists ``in_keys`` and ``out_keys``.
+    It is not a subclass of :class:`torchrl.objectives.LossModule`: importing
+    ``torchrl.objectives`` imports Ray where it is installed (every ``import robustgame`` would
+    then pay for it, and only a sweep needs Ray), and ``LossModule.named_parameters`` drops the
+    ``remove_duplicate`` argument that ``torch.func.functional_call`` passes; it has no target
+    networks or value estimator, the parts of LossModule a game cost would use.
 
     Example::
 
@@ -190,12 +194,8 @@ class GameCost(LossModule):
         self.lambda_a = float(lambda_a)
         self.history_scale = None if history_scale is None else torch.as_tensor(history_scale, dtype=torch.float64)
         self.future_scale = None if future_scale is None else torch.as_tensor(future_scale, dtype=torch.float64)
+        self._tensor_keys = self._AcceptedKeys()
         self._set_in_keys()
-
-    def named_parameters(self, prefix: str = "", recurse: bool = True, remove_duplicate: bool = True):
-        """torch's own (LossModule's drops ``remove_duplicate``, which ``torch.func.functional_call``
-        passes; a GameCost has no target parameters for it to hide)."""
-        return torch.nn.Module.named_parameters(self, prefix=prefix, recurse=recurse, remove_duplicate=remove_duplicate)
 
     # -- the adversary's kind ------------------------------------------------------------
     @property
@@ -209,6 +209,11 @@ class GameCost(LossModule):
         return not self.precomputed and getattr(self.adversary, "per_sample", False) is True
 
     # -- keys -------------------------------------------------------------------------
+    @property
+    def tensor_keys(self) -> "_AcceptedKeys":
+        """The keys in use (torchrl's name for them)."""
+        return self._tensor_keys
+
     @property
     def _keys(self) -> "_AcceptedKeys":
         return self._tensor_keys

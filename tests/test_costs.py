@@ -7,7 +7,6 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
-from torchrl.objectives import LossModule
 
 from robustgame import GameCost, control_cost, keys
 from robustgame.controllers.base import ControllerBase
@@ -353,7 +352,6 @@ def test_a_forecaster_reading_history_adv_composes_in_a_sequence_and_in_the_game
 def test_the_torchrl_sum_of_loss_entries_is_the_game_cost_and_its_gradient() -> None:
     fore, adv = _models()
     game = GameCost(fore, adv, _controller(), 1.0, 1.0)
-    assert isinstance(game, LossModule)
     out = game(_batch())
     # the torchrl habit, with no filter on the key's type: every loss* entry is a top-level scalar
     total = sum(v for k, v in out.items() if k.startswith("loss"))

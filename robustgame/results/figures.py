@@ -27,6 +27,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
 from robustgame.atomic_io import atomic_path
+from robustgame.schemes.base import BASELINE, ROBUST
 
 __all__ = ["condition_label", "scheme_styles", "cost_scale", "plot_costs", "plot_differences", "plot_trajectories",
            "plot_training", "PANELS_PER_ROW"]
@@ -212,8 +213,8 @@ def plot_differences(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], rol
         (empty, and no file written, where no robust scheme and baseline both ran).
     """
     names = list(schemes)
-    robust = [s for s in names if roles.get(s) == "robust"]
-    baselines = [s for s in names if roles.get(s) == "baseline"]
+    robust = [s for s in names if roles.get(s) == ROBUST]
+    baselines = [s for s in names if roles.get(s) == BASELINE]
     pairs = [(r, b) for r in robust for b in baselines]
     if not pairs:
         return {}
