@@ -31,7 +31,7 @@ def test_load_run_reproduces_each_schemes_original_test_mean_from_the_loaded_obj
     assert run.config.schemes.run == list(results["schemes"])
     for scheme, conds in results["schemes"].items():
         with torch.no_grad():
-            got = run.game_cost(scheme)(test)[keys.LOSS_GAME_FLAT]
+            got = run.game_cost(scheme)(test)[keys.LOSS_GAME]
         assert float(got) == pytest.approx(conds["original"]["mean"], rel=1e-6, abs=1e-9), scheme
     # the forecaster is in eval mode and is the scheme's own: schemes forecast differently
     f_orig, f_pgd = run.forecaster("original"), run.forecaster("robust_pgd")
