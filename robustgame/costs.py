@@ -72,7 +72,8 @@ def _with(tensordict: TensorDictBase, key: NestedKey, value: Tensor) -> TensorDi
 
 
 class GameCost(TensorDictModuleBase):
-    """The game cost 𝒥 as a TensorDict loss module; each term is written under its own key.
+    """The game cost 𝒥 as a TensorDict loss module in torchrl's conventions; each term is written
+    under its own key.
 
     Args:
         forecaster: a TensorDict module that writes the forecast under ``out_keys[0]``. It is
@@ -107,10 +108,19 @@ class GameCost(TensorDictModuleBase):
     scalar) holding ``history_adv`` and ``forecast`` and (``[N]`` unless noted): ``("game", "control_forecast_plan")`` J^C(û),
     ``("game", "control_true_plan")`` J^C(u), ``("game", "regret")`` their difference,
     ``("game", "forecast_penalty")`` λf‖s_F − ŝ_F‖², ``("game", "perturbation_penalty")``
-    −λa‖s_H − s_H^adv‖² (signed as in 𝒥), ``("game", "total")``, and the batch mean [] twice:
-    ``("loss", "game")`` and ``"loss_game"`` (the top-level ``loss_*`` entry that torchrl-style
-    code sums). If the input already holds ``("game", "control_true_plan")`` it is reused: the
-    truth's plan does not depend on either player, so a training loop may compute it once.
+    −λa‖s_H − s_H^adv‖² (signed as in 𝒥), ``("game", "total")``, and the batch mean []
+    ``"loss_game"``: the only ``loss_*`` entry, at the top level, so torchrl's habit
+    ``sum(v for k, v in out.items() if k.startswith("loss"))`` is 𝒥 itself (the terms stay
+    under ``"game"``). If the input already holds ``("game", "control_true_plan")`` it is reused:
+    the truth's plan does not depend on either player, so a training loop may compute it once.
+
+    As torchrl's losses do, it declares its keys in :class:`_AcceptedKeys` (renamed with
+    :meth:`set_keys`, read back from :attr:`tensor_keys`) and lists ``in_keys`` and ``out_keys``.
+    It is not a subclass of :class:`torchrl.objectives.LossModule`: importing
+    ``torchrl.objectives`` imports Ray where it is installed (every ``import robustgame`` would
+    then pay for it, and only a sweep needs Ray), and ``LossModule.named_parameters`` drops the
+    ``remove_duplicate`` argument that ``torch.func.functional_call`` passes; it has no target
+    networks or value estimator, the parts of LossModule a game cost would use.
 
     Example::
 
@@ -141,7 +151,7 @@ class GameCost(TensorDictModuleBase):
             forecast: the forecaster's output.
             forecast_plan_cost, true_plan_cost, regret, forecast_penalty,
             perturbation_penalty, total: per-sample terms.
-            loss: the scalar 𝒥; loss_flat: the same at the top level (``"loss_game"``).
+            loss: the scalar 𝒥 (``"loss_game"``, a top-level ``loss_*`` entry).
         """
 
         history: NestedKey = keys.HISTORY
@@ -157,7 +167,6 @@ class GameCost(TensorDictModuleBase):
         perturbation_penalty: NestedKey = keys.PERTURBATION_PENALTY
         total: NestedKey = keys.GAME_COST
         loss: NestedKey = keys.LOSS_GAME
-        loss_flat: NestedKey = keys.LOSS_GAME_FLAT
 
     def __init__(
         self,
@@ -185,8 +194,8 @@ class GameCost(TensorDictModuleBase):
         self.lambda_a = float(lambda_a)
         self.history_scale = None if history_scale is None else torch.as_tensor(history_scale, dtype=torch.float64)
         self.future_scale = None if future_scale is None else torch.as_tensor(future_scale, dtype=torch.float64)
-        self._keys = self._AcceptedKeys()
-        self._refresh_keys()
+        self._tensor_keys = self._AcceptedKeys()
+        self._set_in_keys()
 
     # -- the adversary's kind ------------------------------------------------------------
     @property
@@ -202,7 +211,12 @@ class GameCost(TensorDictModuleBase):
     # -- keys -------------------------------------------------------------------------
     @property
     def tensor_keys(self) -> "_AcceptedKeys":
-        return self._keys
+        """The keys in use (torchrl's name for them)."""
+        return self._tensor_keys
+
+    @property
+    def _keys(self) -> "_AcceptedKeys":
+        return self._tensor_keys
 
     def set_keys(self, **renames: NestedKey | None) -> None:
         """Rename keys (``None`` restores a default); unknown names raise with the valid ones."""
@@ -210,10 +224,15 @@ class GameCost(TensorDictModuleBase):
         from robustgame.registry import check_config_keys
 
         check_config_keys(renames, fields, "GameCost.set_keys")
+        loss = renames.get("loss")
+        if loss is not None and not isinstance(unravel_key(loss), str):
+            raise InvalidInputError(f"GameCost.set_keys(loss={loss!r}): the scalar 𝒥 sits at the top level (a nested "
+                                    f"key would put a TensorDict among the loss entries that torchrl sums); name it "
+                                    f"e.g. 'loss_game'")
         defaults = self._AcceptedKeys()
         for name, value in renames.items():
-            setattr(self._keys, name, getattr(defaults, name) if value is None else value)
-        self._refresh_keys()
+            setattr(self._tensor_keys, name, getattr(defaults, name) if value is None else value)
+        self._set_in_keys()
 
     def forecaster_history_key(self) -> NestedKey:
         """The key of the forecaster's input that is fed s_H^adv (see the class doc)."""
@@ -230,7 +249,7 @@ class GameCost(TensorDictModuleBase):
             f"GameCost cannot tell which of the forecaster's in_keys {list(self.forecaster.in_keys)} is its history: "
             f"none is {[unravel_key(c) for c in candidates]}; rename with GameCost.set_keys(history=...)")
 
-    def _refresh_keys(self) -> None:
+    def _set_in_keys(self) -> None:
         k = self._keys
         fed = self.forecaster_history_key()
         ins = [k.history, k.future, k.x0]
@@ -245,7 +264,7 @@ class GameCost(TensorDictModuleBase):
                 unique.append(key)
         self.in_keys = unique
         self.out_keys = [k.history_adv, k.forecast, k.forecast_plan_cost, k.true_plan_cost, k.regret,
-                         k.forecast_penalty, k.perturbation_penalty, k.total, k.loss, k.loss_flat]
+                         k.forecast_penalty, k.perturbation_penalty, k.total, k.loss]
 
     # -- the cost ---------------------------------------------------------------------
     def terms(self, tensordict: TensorDictBase, history_adv: Tensor, cost_true: Tensor | None = None
@@ -260,8 +279,10 @@ class GameCost(TensorDictModuleBase):
         if history_adv.shape != history.shape:
             raise ShapeError(f"the perturbed history must have the history's shape {list(history.shape)}, "
                              f"got {list(history_adv.shape)}")
-        forecast = self.forecaster(_with(tensordict, self.forecaster_history_key(), history_adv)).get(
-            self.forecaster.out_keys[0])
+        fed = self.forecaster_history_key()
+        if fed != unravel_key(k.history_adv) and k.history_adv in tensordict.keys(include_nested=True):
+            tensordict = tensordict.exclude(k.history_adv)  # what the forecaster is fed is s_H^adv already
+        forecast = self.forecaster(_with(tensordict, fed, history_adv)).get(self.forecaster.out_keys[0])
         if forecast.shape != future.shape:
             raise ShapeError(
                 f"the forecaster must return the future's shape {list(future.shape)} [N, F, q], "
@@ -366,7 +387,5 @@ class GameCost(TensorDictModuleBase):
         out = TensorDict(batch_size=[], device=tensordict.device)
         for name, value in terms.items():
             out.set(getattr(k, name), value)
-        loss = terms["total"].mean()
-        out.set(k.loss, loss)
-        out.set(k.loss_flat, loss)
+        out.set(k.loss, terms["total"].mean())
         return out

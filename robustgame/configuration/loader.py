@@ -32,6 +32,7 @@ from typing import Any, Literal, Mapping, Sequence
 import yaml
 
 from robustgame.errors import ConfigError
+from robustgame.configuration.logger import check_logger_section
 from robustgame.registry import REGISTRY, check_config_keys
 from robustgame.configuration.derived import DERIVED_ARGS
 from robustgame.configuration.schema import (  # noqa: F401 - the schema, re-exported
@@ -310,6 +311,7 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
         check_ranges(section, getattr(cfg, section), positive=("epochs",), non_negative=("lr", "weight_decay"),
                      positive_or_none=("batch_size",))
     check_ranges("evaluation", cfg.evaluation, positive=("batch_size", "bootstrap_samples"))
+    _check_figure_conditions(cfg)
     check_ranges("schemes", cfg.schemes, positive_or_none=("n_added",))
     check_ranges("equilibrium", cfg.equilibrium, positive_or_none=("n_samples",))
     check_ranges("checkpoint", cfg.checkpoint, non_negative=("every_s",))
@@ -322,6 +324,7 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
         raise ConfigError(f"checkpoint.every_s must be positive (seconds between checkpoints inside a phase; they "
                           f"are also written at every phase's end and on Ctrl-C), got {cfg.checkpoint.every_s}")
     _check_file_name("name", cfg.name)
+    check_logger_section(cfg.logger)
     if "name" in cfg.logger:
         _check_file_name("logger.name", cfg.logger.get("name"))
     for section in COMPONENT_SECTIONS:
@@ -335,6 +338,23 @@ def _check_semantics(cfg: ExperimentConfig) -> None:
                 f"{'is' if len(set_derived) == 1 else 'are'} set by the runner (from the dataset, the models or the "
                 f"top-level dtype); remove {'it' if len(set_derived) == 1 else 'them'} from the configuration"
             )
+
+
+def _check_figure_conditions(cfg: ExperimentConfig) -> None:
+    shown = cfg.evaluation.figure_conditions
+    if shown is None:
+        return
+    known = list(cfg.evaluation.conditions) + list(cfg.evaluation.extra)
+    if not shown:
+        raise ConfigError("evaluation.figure_conditions is empty: list the conditions to draw, or leave it out (null) "
+                          "for all of them")
+    if len(set(shown)) != len(shown):
+        raise ConfigError(f"evaluation.figure_conditions names {sorted({c for c in shown if shown.count(c) > 1})} "
+                          f"more than once; list each once")
+    for name in shown:
+        if name not in known:
+            check_config_keys({name: None}, known, "evaluation.figure_conditions (the run's conditions and extra "
+                                                   "test sets)")
 
 
 #: Seeds are in [0, MAX_SEED): the generators the run seeds take 32-bit (NumPy) to 64-bit seeds.
