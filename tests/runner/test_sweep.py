@@ -328,8 +328,10 @@ def test_several_sweeps_share_one_pool_and_each_keeps_its_own_summary(local_ray,
             assert res["config"]["game"]["lambda_f"] == lam and res["config"]["seed"] == seed
             finished[(name, seed)] = (run_dir / "results.json").stat().st_mtime_ns
             walls.append(res["timing_s"]["total"])
-        # the sweep's own run time is its runs' (each task's wall time includes a little more than the run's)
-        assert sum(walls) <= call["core_s"] <= sum(walls) + 30
+        # the sweep's own run time is its runs' (each task's wall time includes a little more than
+        # the run's), and no more than the call's: one run at a time, so tasks never overlapped.
+        # (A fixed allowance above the runs' time failed once on a loaded machine.)
+        assert sum(walls) <= call["core_s"] <= call["wall_s"]
         assert s["points"][0]["schemes"]["robust"]["ood"]["per_seed"] == pytest.approx(
             [json.loads((out / name / "runs" / "base" / f"seed{k}" / "results.json").read_text())
              ["schemes"]["robust"]["ood"]["mean"] for k in (0, 1)])
