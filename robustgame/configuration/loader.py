@@ -173,6 +173,7 @@ MOVED_KEYS: dict[str, str] = {
     "schemes.noise_std": "random.noise_std", "schemes.noise_channels": "random.noise_channels",
     "schemes.oracle": "oracle.data",
     "schemes.options": "a top-level section named after the scheme (e.g. `my_scheme: {beta: 6.0}`)",
+    "attack.norms": "attack.members (the ensemble's members: sign and l2 PGD, random_search, transfer)",
 }
 
 
@@ -390,11 +391,10 @@ def config_from_dict(data: Mapping[str, Any], *, check_components: bool = True) 
     if "sections" in data:
         raise ConfigError("'sections' is not a configuration key: put each scheme's or condition's section at the "
                           "top level (e.g. `pgd: {iterations: 300}`)")
-    schemes = data.get("schemes")
-    if isinstance(schemes, Mapping):
-        for key in schemes:
-            if f"schemes.{key}" in MOVED_KEYS:
-                raise ConfigError(f"schemes.{key} has moved: it is now {MOVED_KEYS[f'schemes.{key}']}")
+    for old, new in MOVED_KEYS.items():
+        section, key = old.split(".", 1)
+        if isinstance(data.get(section), Mapping) and key in data[section]:
+            raise ConfigError(f"{old} has moved: it is now {new}")
     fixed = _fixed_sections()
     cfg = _dataclass_from(ExperimentConfig, {k: v for k, v in data.items() if k in fixed}, "")
     _check_names(cfg)

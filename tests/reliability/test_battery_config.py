@@ -66,3 +66,9 @@ def test_an_absurd_horizon_is_a_size_error_before_anything_is_allocated(tmp_path
 def test_a_grid_value_out_of_range_is_named_before_the_sweep_starts(tmp_path, capsys):
     assert main(["sweep", CFG, "--seeds", "0", "--grid", "pgd.iterations=-1,5", "--out", str(tmp_path / "s")]) == 2
     assert "grid point pgd.iterations=-1, seed 0: pgd.iterations must be positive" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("old, new", [("attack.norms=[sign]", "attack.members"), ("schemes.noise_std=1.0", "random.noise_std")])
+def test_a_key_that_moved_says_where_it_is_now(old, new):
+    with pytest.raises(ConfigError, match=rf"{old.split('=')[0]} has moved: it is now {new}"):
+        load_config(CFG, [old])
