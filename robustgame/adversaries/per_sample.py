@@ -24,7 +24,7 @@ from torch import Tensor
 from robustgame import keys
 from robustgame._validation import read_input
 from robustgame.adversaries.base import AdversaryBase, Stats
-from robustgame.errors import InvalidInputError, ShapeError
+from robustgame.errors import InvalidInputError, ShapeError, SolverFailedError
 
 __all__ = ["PerSampleAdversary", "CostFn", "Objective"]
 
@@ -151,6 +151,20 @@ class PerSampleAdversary(AdversaryBase):
     def _maximize(self, objective: Objective, zeros: Tensor, rows: Tensor, stacked: bool = False) -> Tensor:
         raise NotImplementedError(f"{type(self).__name__} must implement _maximize(objective, zeros, rows, "
                                   f"stacked=False) -> z")
+
+    @staticmethod
+    def _best_found(who: str, best_z: Tensor, best_v: Tensor, rows: Tensor, live: Tensor) -> Tensor:
+        """The best perturbation found per row ``[N, H, p]`` (zero off the attacked rows and
+        channels), once every attacked row's best value ``best_v`` ``[N]`` is finite.
+
+        Raises:
+            SolverFailedError: naming the rows where the cost was nowhere finite.
+        """
+        bad = (~torch.isfinite(best_v) & rows).nonzero().flatten()
+        if bad.numel():
+            raise SolverFailedError(f"{who}: the cost is not finite anywhere it looked for rows "
+                                    f"{bad[:10].tolist()}; check the inputs, or lower the bound")
+        return best_z * live
 
     @staticmethod
     def value_and_grad(objective: Objective, z: Tensor) -> tuple[Tensor, Tensor]:

@@ -10,7 +10,7 @@ from torch import Tensor
 
 from robustgame.adversaries.base import Stats
 from robustgame.adversaries.per_sample import Objective, PerSampleAdversary
-from robustgame.errors import InvalidInputError, ShapeError, SolverFailedError
+from robustgame.errors import InvalidInputError, ShapeError
 from robustgame.registry import register
 
 __all__ = ["PGDAdversary"]
@@ -130,11 +130,7 @@ class PGDAdversary(PerSampleAdversary):
                 better = rv > best_v
                 best_z = torch.where(better.reshape(-1, 1, 1), rz, best_z)
                 best_v = torch.where(better, rv, best_v)
-        bad = (~torch.isfinite(best_v) & rows).nonzero().flatten()
-        if bad.numel():
-            raise SolverFailedError(f"pgd: the cost is not finite anywhere it looked for rows {bad[:10].tolist()}; "
-                                    f"check the inputs, or lower the bound")
-        return best_z * live
+        return self._best_found("pgd", best_z, best_v, rows, live)
 
     def _ascend(self, objective: Objective, z: Tensor, b: Tensor, alpha: Tensor, live: Tensor
                 ) -> tuple[Tensor, Tensor]:

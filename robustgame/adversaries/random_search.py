@@ -16,7 +16,7 @@ from torch import Tensor
 
 from robustgame.adversaries.base import Stats
 from robustgame.adversaries.per_sample import Objective, PerSampleAdversary
-from robustgame.errors import InvalidInputError, SolverFailedError
+from robustgame.errors import InvalidInputError
 from robustgame.registry import register
 
 __all__ = ["RandomSearchAdversary"]
@@ -124,11 +124,7 @@ class RandomSearchAdversary(PerSampleAdversary):
             better = cur_v > best_v
             best_z = torch.where(better.reshape(-1, 1, 1), cur_s * b, best_z)
             best_v = torch.where(better, cur_v, best_v)
-        bad = (~torch.isfinite(best_v) & rows).nonzero().flatten()
-        if bad.numel():
-            raise SolverFailedError(f"random_search: the cost is not finite anywhere it looked for rows "
-                                    f"{bad[:10].tolist()}; check the inputs, or lower the bound")
-        return best_z * live
+        return self._best_found("random_search", best_z, best_v, rows, live)
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, queries={self.queries}, p_init={self.p_init}, seed={self.seed}"
