@@ -313,33 +313,35 @@ def test_check_gradients_catches_the_unconstrained_gradient() -> None:
     assert not result.passed
 
 
+def _hvp_and_difference(ctrl, x0: torch.Tensor, truth: torch.Tensor, *, seed: int, width: int, reduce
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The Hessian-vector product in θ of ``reduce(J^C(π(x0, f_θ(h)); x0, s))`` by double backward,
+    and its central difference of gradients, for a small nonlinear forecaster
+    f_θ(h) = s + tanh(h θ) (a nonlinearity, so that the cost has curvature beyond the MPC's own)."""
+    N, F, q = truth.shape
+    g = torch.Generator().manual_seed(seed)
+    hist = torch.randn(N, width, generator=g, dtype=torch.float64)
+    W0 = 0.05 * torch.randn(width, F * q, generator=g, dtype=torch.float64)
+
+    def grad(W: torch.Tensor, create_graph: bool) -> torch.Tensor:
+        W = W if create_graph else W.detach().requires_grad_(True)
+        _, u = ctrl.solve(x0, truth + torch.tanh(hist @ W).reshape(N, F, q))
+        return torch.autograd.grad(reduce(ctrl.control_cost(u, x0, truth)), W, create_graph=create_graph)[0]
+
+    W = W0.clone().requires_grad_(True)
+    v = torch.randn(W0.shape, generator=g, dtype=torch.float64)
+    (hvp,) = torch.autograd.grad((grad(W, True) * v).sum(), W)
+    eps = 1e-6
+    return hvp, (grad(W0 + eps * v, False) - grad(W0 - eps * v, False)) / (2 * eps)
+
+
 @pytest.mark.parametrize("name", list(CASES))
 def test_hessian_vector_product_of_the_control_cost(name: str) -> None:
     """HVP of J^C(π(x0, f_θ(h)); x0, s) in θ (double backward) vs a difference of gradients."""
     kw_fn, draw = CASES[name]
     ctrl = NativeMPC(**kw_fn())
     x0, truth = draw(12, seed=10)
-    N, F, q = truth.shape
-    g = torch.Generator().manual_seed(11)
-    hist = torch.randn(N, 6, generator=g, dtype=torch.float64)
-    # a forecaster with a nonlinearity, so that the cost has curvature beyond the MPC's own
-    W0 = 0.05 * torch.randn(6, F * q, generator=g, dtype=torch.float64)
-
-    def cost(W: torch.Tensor) -> torch.Tensor:
-        forecast = truth + torch.tanh(hist @ W).reshape(N, F, q)
-        _, u = ctrl.solve(x0, forecast)
-        return ctrl.control_cost(u, x0, truth).mean()
-
-    def grad(W: torch.Tensor, create_graph: bool) -> torch.Tensor:
-        W = W.clone().requires_grad_(True) if not W.requires_grad else W
-        return torch.autograd.grad(cost(W), W, create_graph=create_graph)[0]
-
-    W = W0.clone().requires_grad_(True)
-    v = torch.randn(W0.shape, generator=g, dtype=torch.float64)
-    gW = grad(W, create_graph=True)
-    (hvp,) = torch.autograd.grad((gW * v).sum(), W)
-    eps = 1e-6
-    fd = (grad(W0 + eps * v, False) - grad(W0 - eps * v, False)) / (2 * eps)
+    hvp, fd = _hvp_and_difference(ctrl, x0, truth, seed=11, width=6, reduce=torch.mean)
     assert float(hvp.abs().max()) > 1e-3
     assert float((hvp - fd).abs().max()) <= 1e-6 * (1 + float(fd.abs().max()))
     assert ctrl.last_stats.active_share > 0.5  # the bounds are active where the HVP is taken
@@ -582,25 +584,7 @@ def test_robot_scale_hessian_vector_product() -> None:
     central difference of gradients."""
     kw, x0, truth = _robot(False, 6, seed=34)
     ctrl = NativeMPC(**kw)
-    N, F, q = truth.shape
-    g = torch.Generator().manual_seed(35)
-    hist = torch.randn(N, 5, generator=g, dtype=torch.float64)
-    W0 = 0.05 * torch.randn(5, F * q, generator=g, dtype=torch.float64)
-
-    def cost(W: torch.Tensor) -> torch.Tensor:
-        forecast = truth + torch.tanh(hist @ W).reshape(N, F, q)
-        _, u = ctrl.solve(x0, forecast)
-        return ctrl.control_cost(u, x0, truth).sum()
-
-    def grad(W: torch.Tensor, create_graph: bool) -> torch.Tensor:
-        W = W if create_graph else W.detach().requires_grad_(True)
-        return torch.autograd.grad(cost(W), W, create_graph=create_graph)[0]
-
-    W = W0.clone().requires_grad_(True)
-    V = torch.randn(W0.shape, generator=g, dtype=torch.float64)
-    (hvp,) = torch.autograd.grad((grad(W, True) * V).sum(), W)
-    h = 1e-6
-    fd = (grad(W0 + h * V, False) - grad(W0 - h * V, False)) / (2 * h)
+    hvp, fd = _hvp_and_difference(ctrl, x0, truth, seed=35, width=5, reduce=torch.sum)
     torch.testing.assert_close(hvp, fd, atol=1e-5 * float(fd.abs().max()), rtol=1e-5)
 
 
