@@ -175,9 +175,14 @@ class ArimaDataset(ForecastDataset):
             w = np.concatenate([w, sigma * rng.standard_normal((n, extra))], axis=1)
         s0 = mu / (1.0 - alpha) if self.s0 == "stationary" else float(self.s0)
         s = arma11_recursion(mu, alpha, beta, w, s0)
+        # meta_w and meta_s0 keep the generator's inputs per window (the innovations w_0..w_{T-2} of
+        # the window only, not a long split's continuation), so a process-level adversary can
+        # regenerate the window from (μ, α, β, s_0, w) (:mod:`robustgame.datasets.arima_torch`); they
+        # are side information and change no split's history, future or x0
         return {"history": s[:, : self.history_len, None], "future": s[:, self.history_len:, None],
                 "x0": np.full((n, 1), self.x0), "meta_mu": mu, "meta_alpha": alpha, "meta_beta": beta,
-                "meta_sigma": np.asarray(sigma)}
+                "meta_sigma": np.asarray(sigma), "meta_w": w[:, :steps].copy(),
+                "meta_s0": np.broadcast_to(np.asarray(s0, dtype=np.float64), (n,)).copy()}
 
     def _generate(self, split: str) -> dict[str, np.ndarray]:
         if split == "real":
@@ -203,6 +208,19 @@ class ArimaDataset(ForecastDataset):
         series = np.concatenate([d["history"], d["future"]], axis=1)
         return TensorDict({"series": torch.as_tensor(series).to(self.dtype),
                            "x0": torch.as_tensor(d["x0"]).to(self.dtype)}, batch_size=[series.shape[0]])
+
+    def arma_process(self, split: str) -> dict[str, np.ndarray]:
+        """The generator's inputs of split ``split``, per window: ``mu``, ``alpha``, ``beta``,
+        ``s0`` ``[N]``, the innovations ``w`` ``[N, H + F − 1]`` (w_0..w_{T−2}) and the
+        innovations' std ``sigma`` (a scalar), float64, from which
+        :func:`~robustgame.datasets.arima_torch.arma11_torch` regenerates the split's windows
+        (history then future) exactly. ``"real"`` has none (its windows are real series)."""
+        self._check_split(split)
+        if split == "real":
+            raise ConfigError("the 'real' split has no generator (its windows are cut from real series); use one of "
+                              f"{[s for s in self.split_names if s != 'real']}.")
+        meta = self.metadata(split)
+        return {k: np.asarray(meta[k], dtype=np.float64) for k in ("mu", "alpha", "beta", "s0", "w", "sigma")}
 
     def _real(self) -> dict[str, np.ndarray]:
         from robustgame.datasets.statsmodels_series import series_windows
