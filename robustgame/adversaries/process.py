@@ -130,7 +130,9 @@ def maximize_innovations(objective: ProcessObjective, n: int, dim: int, budget: 
         objective: the per-sample cost of z, also of R stacked copies of the batch.
         steps: ascent steps per start (≥ 1).
         restarts: random starts, besides the two constant ones (≥ 0).
-        step_size: α in units of σ per coordinate (``None``: 2.5·radius/steps).
+        step_size: α in units of σ per coordinate (``None``: 2.5·radius/steps in the box,
+            the radius in the ℓ2 ball, where a step along the sphere must be long to turn
+            towards the top direction in a few steps).
         generator: draws the random starts (its sequence continues across calls).
 
     Returns:
@@ -149,7 +151,12 @@ def maximize_innovations(objective: ProcessObjective, n: int, dim: int, budget: 
         starts = [const, -const] + [budget.random((n, dim), generator, zeros) for _ in range(restarts)]
         reps = len(starts)
         z = torch.cat(starts)
-        alpha = 2.5 * budget.radius / steps if step_size is None else float(step_size)
+        if step_size is not None:
+            alpha = float(step_size)
+        elif budget.kind == "box":
+            alpha = 2.5 * budget.radius / steps  # sign steps, as PGD's (Madry et al.)
+        else:  # a step of the ball's radius: on the sphere, close to power iteration on a quadratic
+            alpha = budget.radius
         v, g = _value_and_grad(objective, z)
         v = _finite(v)
         run_z, run_v = z, v

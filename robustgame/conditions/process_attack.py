@@ -60,7 +60,7 @@ class ProcessAttackConfig:
         radius: r, in units of the training distribution's innovation std σ.
         steps: ascent steps per start.
         restarts: random starts, besides the two constant ones (±r at every step).
-        step_size: the ascent's step in units of σ per coordinate (``None``: 2.5·radius/steps).
+        step_size: the ascent's step in units of σ per coordinate (``None``: 2.5·radius/steps in the box, the radius in the ℓ2 ball).
     """
 
     budget: str = "l2"

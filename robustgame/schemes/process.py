@@ -65,7 +65,7 @@ class ProcessInnerMaxConfig:
             ``pgd`` section (:class:`~robustgame.schemes.options.InnerMaxConfig`).
         steps: ascent steps of the inner maximisation per outer step.
         restarts: its random starts besides the two constant ones.
-        step_size: its step in units of σ (``None``: 2.5·radius/steps).
+        step_size: its step in units of σ (``None``: 2.5·radius/steps in the box, the radius in the ℓ2 ball).
         validation: ``process`` or ``standard`` (module docstring).
     """
 
