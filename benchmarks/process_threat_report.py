@@ -1,0 +1,102 @@
+"""Tables of the process-level threat model's runs (design §7.4; docs/reproduction.md, "A
+process-level threat model").
+
+It reads finished runs::
+
+    python benchmarks/process_threat_report.py dev   runs/process_dev      # budget choice, validation only
+    python benchmarks/process_threat_report.py seeds runs/arima_process    # the per-seed table
+
+``dev`` reads only each run's ``validation`` extra test set (the selection split scored as a
+test set) and the model-selection score: nothing of the test or OoD sets. ``seeds`` prints, per
+seed, robust_process against Random, Original and Robust (PGD) on OoD (paired t-test of the mean
+difference, the verdict's test, and Wilcoxon beside it), its clean cost against Original's, and
+every scheme's mean cost under ``attack`` and ``process_attack``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+NEW = "robust_process"
+
+
+def _runs(sweep: Path):
+    for path in sorted(sweep.glob("runs/*/seed*/results.json")):
+        yield path.parent.parent.name, int(path.parent.name[len("seed"):]), json.loads(path.read_text())
+
+
+def _mean(r, scheme, cond):
+    return float(np.mean(r["schemes"][scheme][cond]["per_sample"]))
+
+
+def _tests(r, cond, a, b):
+    x, y = (np.asarray(r["schemes"][s][cond]["per_sample"]) for s in (a, b))
+    return (float((y.mean() - x.mean()) / y.mean() * 100), float(stats.ttest_rel(x, y).pvalue),
+            float(stats.wilcoxon(x, y).pvalue))
+
+
+def dev(sweep: Path) -> None:
+    rows: dict[str, list] = {}
+    print("| point | seed | Original, validation clean | robust_process, validation clean | ratio | selection score (best) |")
+    print("|---|---|---|---|---|---|")
+    for point, seed, r in _runs(sweep):
+        o, p = _mean(r, "original", "validation"), _mean(r, NEW, "validation")
+        best = (r.get("selection") or {}).get(NEW, {}) or {}
+        print(f"| {point} | {seed} | {o:.5g} | {p:.5g} | {p / o:.3f} | {best.get('best_score', float('nan')):.4g} |")
+        rows.setdefault(point, []).append((o, p))
+    print()
+    print("| point | mean Original | mean robust_process | ratio of the means |")
+    print("|---|---|---|---|")
+    for point, v in rows.items():
+        o, p = np.mean([a for a, _ in v]), np.mean([b for _, b in v])
+        print(f"| {point} | {o:.5g} | {p:.5g} | {p / o:.3f} |")
+
+
+def seeds(sweep: Path) -> None:
+    def cell(r, cond, b):
+        imp, tp, wp = _tests(r, cond, NEW, b)
+        win = imp > 0 and tp < 0.05
+        return f"{'**' if win else ''}{imp:+.1f} % (t {tp:.2g}; W {wp:.2g}){'**' if win else ''}", win, imp > 0 and wp < 0.05
+
+    head = ("| seed | OoD vs Random | OoD vs Original | OoD vs Robust (PGD) | clean vs Original | attack: Original / "
+            "Random / PGD / process | process_attack: Original / Random / PGD / process |")
+    print(head)
+    print("|" + "---|" * 7)
+    counts = {b: [0, 0] for b in ("random", "original", "robust_pgd")}
+    n = 0
+    for _, seed, r in _runs(sweep):
+        n += 1
+        cells = []
+        for b in ("random", "original", "robust_pgd"):
+            text, t_win, w_win = cell(r, "ood", b)
+            counts[b][0] += t_win
+            counts[b][1] += w_win
+            cells.append(text)
+        clean, tp, _ = _tests(r, "original", NEW, "original")
+        att = " / ".join(f"{_mean(r, s, 'attack'):.4g}" for s in ("original", "random", "robust_pgd", NEW))
+        proc = " / ".join(f"{_mean(r, s, 'process_attack'):.4g}" for s in ("original", "random", "robust_pgd", NEW))
+        print(f"| {seed} | {' | '.join(cells)} | {clean:+.1f} % (t {tp:.2g}) | {att} | {proc} |")
+    print()
+    for b, (t, w) in counts.items():
+        print(f"OoD, {NEW} below {b}: {t}/{n} seeds by the paired t-test (p < 0.05), {w}/{n} by Wilcoxon")
+    means = {}
+    for _, _, r in _runs(sweep):
+        for s in r["schemes"]:
+            for c in r["schemes"][s]:
+                means.setdefault((s, c), []).append(_mean(r, s, c))
+    conds = sorted({c for _, c in means}, key=["original", "ood", "attack", "process_attack", "noisier",
+                                                "heavier_ma"].index)
+    print()
+    print("| scheme | " + " | ".join(conds) + " |")
+    print("|---|" + "---|" * len(conds))
+    for s in ("original", "random", "robust_pgd", NEW):
+        print(f"| {s} | " + " | ".join(f"{np.mean(means[(s, c)]):.4g}" for c in conds) + " |")
+
+
+if __name__ == "__main__":
+    {"dev": dev, "seeds": seeds}[sys.argv[1]](Path(sys.argv[2]))
