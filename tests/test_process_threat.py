@@ -320,3 +320,20 @@ def test_the_condition_scores_the_regenerated_windows():
         for s in ("original", "robust_process"):
             assert np.mean(res["schemes"][s]["process_attack"]["per_sample"]) > \
                 np.mean(res["schemes"][s]["original"]["per_sample"])
+
+
+def test_the_constant_points_are_candidates():
+    """Every sample costs at least what both constant points ±r (a shift of every innovation) do,
+    even with a single ascent step, on a ReLU forecaster and the bounded MPC."""
+    td, p, _, M = _tiny(n=8)
+    ctrl = make("controller", "mpc_native", A=[[1.0]], B=[[-1.0]], Q=[[1.0]], R=[[1.0]], horizon=4,
+                u_min=[-1.0], u_max=[1.0], x_min=[-2.0], x_max=[12.0]).double()
+    torch.manual_seed(1)
+    f = make("forecaster", "mlp", history_len=4, in_channels=1, horizon=4, out_channels=1, hidden_size=5).double()
+    cost = ProcessCost(GameCost(f, None, ctrl, 2.0, 2.0, history_scale=[0.5], future_scale=[0.5]), td, M, 0.01)
+    for kind in ("box", "l2"):
+        _, v = ProcessAttack(ProcessBudget(kind, 3.0), steps=1, restarts=1, seed=0).maximize(cost)
+        ones = torch.full((8, 7), 3.0, dtype=torch.float64)
+        with torch.no_grad():
+            floor = torch.maximum(cost.costs(ones), cost.costs(-ones))
+        assert (v >= floor).all(), kind
