@@ -117,7 +117,7 @@ finetune:                # MSE fine-tuning of the baselines on their own trainin
 
 robust_process:          # the forecaster against the per-sample inner max over the innovations (design §7.4)
   budget: l2             # ||dw||_2 <= radius * sigma * sqrt(H + F - 1) per window (sigma = 0.01, the training noise)
-  radius: 2.0
+  radius: 1.0            # chosen on development seeds 10-12 by validation alone (docs/reproduction.md)
   iterations: 500        # forecaster Adam steps (early stopping may end it sooner); half robust_pgd's, for time
   lr: 2.0e-3             # robust_pgd's
   steps: 5               # ascent steps per outer step, from the two constant starts (+-radius at every step)
@@ -128,7 +128,7 @@ robust_process:          # the forecaster against the per-sample inner max over 
 
 process_attack:          # the `process_attack` condition: a fresh attack on each frozen forecaster's innovations
   budget: l2
-  radius: 2.0            # the budget robust_process trains in
+  radius: 1.0            # the budget robust_process trains in
   steps: 50
   restarts: 2            # random starts besides the two constant ones
 
