@@ -9,8 +9,10 @@ It reads finished runs::
 ``dev`` reads only each run's ``validation`` extra test set (the selection split scored as a
 test set) and the model-selection score: nothing of the test or OoD sets. ``seeds`` prints, per
 seed, robust_process against Random, Original and Robust (PGD) on OoD (paired t-test of the mean
-difference, the verdict's test, and Wilcoxon beside it), its clean cost against Original's, and
-every scheme's mean cost under ``attack`` and ``process_attack``.
+difference, the verdict's test, and Wilcoxon beside it), its clean cost against Original's
+(improvement of the mean: negative where it is higher), Robust (PGD) against Random on OoD, and
+every scheme's mean cost under ``attack`` and ``process_attack``; an improvement is
+100·(baseline − scheme)/baseline, bold where it is positive with t p < 0.05.
 """
 
 from __future__ import annotations
@@ -63,10 +65,10 @@ def seeds(sweep: Path) -> None:
         win = imp > 0 and tp < 0.05
         return f"{'**' if win else ''}{imp:+.1f} % (t {tp:.2g}; W {wp:.2g}){'**' if win else ''}", win, imp > 0 and wp < 0.05
 
-    head = ("| seed | OoD vs Random | OoD vs Original | OoD vs Robust (PGD) | clean vs Original | attack: Original / "
-            "Random / PGD / process | process_attack: Original / Random / PGD / process |")
+    head = ("| seed | OoD vs Random | OoD vs Original | OoD vs Robust (PGD) | clean vs Original | Robust (PGD): OoD vs "
+            "Random | attack: Original / Random / PGD / process | process_attack: Original / Random / PGD / process |")
     print(head)
-    print("|" + "---|" * 7)
+    print("|" + "---|" * 8)
     counts = {b: [0, 0] for b in ("random", "original", "robust_pgd")}
     n = 0
     for _, seed, r in _runs(sweep):
@@ -78,12 +80,18 @@ def seeds(sweep: Path) -> None:
             counts[b][1] += w_win
             cells.append(text)
         clean, tp, _ = _tests(r, "original", NEW, "original")
+        imp, ptp, pwp = _tests(r, "ood", "robust_pgd", "random")
+        counts.setdefault("pgd_vs_random", [0, 0])
+        counts["pgd_vs_random"][0] += imp > 0 and ptp < 0.05
+        counts["pgd_vs_random"][1] += imp > 0 and pwp < 0.05
+        pgd = f"{imp:+.1f} % (t {ptp:.2g}; W {pwp:.2g})"
         att = " / ".join(f"{_mean(r, s, 'attack'):.4g}" for s in ("original", "random", "robust_pgd", NEW))
         proc = " / ".join(f"{_mean(r, s, 'process_attack'):.4g}" for s in ("original", "random", "robust_pgd", NEW))
-        print(f"| {seed} | {' | '.join(cells)} | {clean:+.1f} % (t {tp:.2g}) | {att} | {proc} |")
+        print(f"| {seed} | {' | '.join(cells)} | {clean:+.1f} % (t {tp:.2g}) | {pgd} | {att} | {proc} |")
     print()
     for b, (t, w) in counts.items():
-        print(f"OoD, {NEW} below {b}: {t}/{n} seeds by the paired t-test (p < 0.05), {w}/{n} by Wilcoxon")
+        who = "robust_pgd below random" if b == "pgd_vs_random" else f"{NEW} below {b}"
+        print(f"OoD, {who}: {t}/{n} seeds by the paired t-test (p < 0.05), {w}/{n} by Wilcoxon")
     means = {}
     for _, _, r in _runs(sweep):
         for s in r["schemes"]:
