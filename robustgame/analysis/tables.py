@@ -45,7 +45,7 @@ def select_conditions(results: Mapping[str, Any], names: Sequence[str]) -> dict[
         return {c: by_cond[c] for c in names if c in by_cond} if isinstance(by_cond, Mapping) else by_cond
 
     out["schemes"] = {s: keep(row) for s, row in out["schemes"].items()}
-    for key in ("improvement_pct", "wilcoxon_p", "headroom"):
+    for key in ("improvement_pct", "improvement_pct_ci95", "wilcoxon_p", "headroom"):
         if isinstance(out.get(key), Mapping):
             out[key] = {s: keep(row) for s, row in out[key].items()}
     if isinstance(out.get("comparisons"), Mapping):
@@ -70,8 +70,10 @@ def _cut(text: str, width: int) -> str:
 
 def format_compact(results: Mapping[str, Any]) -> str:
     """Markdown, narrow: a row per condition and scheme (mean, 95 % interval), then a row per
-    condition and robust-baseline pair (improvement of the mean, paired Wilcoxon p)."""
+    condition and robust-baseline pair (improvement of the mean with its paired interval, where
+    the results have one; paired Wilcoxon p)."""
     from robustgame.results.figures import condition_label, scheme_styles
+    from robustgame.results.report import fmt_improvement
 
     schemes = results["schemes"]
     labels = {s: lab for s, (lab, _) in scheme_styles(schemes).items()}
@@ -85,12 +87,12 @@ def format_compact(results: Mapping[str, Any]) -> str:
                          f"{_fmt(e['mean'])} | [{_fmt(e['ci95'][0])}, {_fmt(e['ci95'][1])}] |")
     comps = results.get("comparisons") or {}
     if any(comps.values()):
-        lines += ["", "| condition | robust vs baseline | improvement | Wilcoxon p |", "|---|---|---|---|"]
+        lines += ["", "| condition | robust vs baseline | improvement [95 % CI] | Wilcoxon p |", "|---|---|---|---|"]
         for c in _conditions(results):
             for r, by_base in comps.items():
                 for b, row in by_base.items():
                     if c in row:
                         pair = _cut(f"{labels.get(r, r)} vs {labels.get(b, b)}", 50)
                         lines.append(f"| {_cut(condition_label(c), 30)} | {pair} | "
-                                     f"{row[c]['improvement_pct']:+.2f} % | {_fmt_p(row[c]['wilcoxon_p'])} |")
+                                     f"{fmt_improvement(row[c])} | {_fmt_p(row[c]['wilcoxon_p'])} |")
     return "\n".join(_cut(line, COMPACT_WIDTH) for line in lines) + "\n"

@@ -80,7 +80,7 @@ class EvaluationConfig:
             Wilcoxon p-value, but it would shift every mean and so the improvement percentages;
             off by default, so every condition reports the forecaster's cost
             J^C(û) − J^C(u) + λf‖s_F − ŝ_F‖² (which equals 𝒥 on the clean conditions).
-        ci: ``"t"`` (Student-t interval of the mean) or ``"bootstrap"`` (percentile bootstrap).
+        ci: ``"t"`` (Student-t interval of the mean), ``"bootstrap"`` (percentile) or ``"bca"`` (BCa bootstrap).
         bootstrap_samples: resamples for ``ci: bootstrap``.
         alternative: the Wilcoxon test's alternative hypothesis (``two-sided``, or ``less``:
             Robust's costs are lower).
@@ -99,7 +99,7 @@ class EvaluationConfig:
     conditions: list[str] = field(default_factory=lambda: list(DEFAULT_CONDITIONS))
     extra: dict[str, DataRef] = field(default_factory=dict)
     include_perturbation_penalty: bool = False
-    ci: Literal["t", "bootstrap"] = "t"
+    ci: Literal["t", "bootstrap", "bca"] = "t"
     bootstrap_samples: int = 10000
     alternative: Literal["two-sided", "less", "greater"] = "two-sided"
     batch_size: int = 4096

@@ -6,8 +6,10 @@
      "schemes": {SCHEME: {CONDITION: {"mean": float, "ci95": [lo, hi], "per_sample": [...]}}},
      "roles": {SCHEME: "baseline" | "robust" | "reference"},
      "improvement_pct": {BASELINE: {CONDITION: float}},      # the first robust scheme vs each baseline
+     "improvement_pct_ci95": {BASELINE: {CONDITION: [lo, hi]}},  # its paired BCa bootstrap interval
      "wilcoxon_p": {BASELINE: {CONDITION: float}},
-     "comparisons": {ROBUST_SCHEME: {BASELINE: {CONDITION: {"improvement_pct": float, "wilcoxon_p": float,
+     "comparisons": {ROBUST_SCHEME: {BASELINE: {CONDITION: {"improvement_pct": float,
+                     "improvement_pct_ci95": [lo, hi], "wilcoxon_p": float,
                      "mean_diff": float, "mean_diff_ci95": [lo, hi], "t_p": float, "test": str}}}},
                                                              # mean_diff = mean(robust − baseline); verdicts use t_p
      "condition_reports": {CONDITION: {...what it says of itself, e.g. an attack's objective and members}},
@@ -32,7 +34,7 @@ from robustgame.schemes.base import BASELINE, REFERENCE, ROBUST
 from robustgame.results.figures import condition_label, scheme_styles
 
 __all__ = ["compare", "comparisons", "scheme_roles", "robust_order", "results_problem", "build_results", "format_table", "RESULT_KEYS",
-           "config_as_json"]
+           "config_as_json", "fmt_improvement", "CI_NAMES"]
 
 #: The keys every complete ``results.json`` has.
 RESULT_KEYS = ("config", "schemes", "improvement_pct", "wilcoxon_p", "diagnostics", "timing_s")
@@ -118,10 +120,12 @@ def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternat
                 ) -> dict[str, dict[str, dict[str, dict[str, Any]]]]:
     """Every robust scheme that ran against every baseline that ran (see :func:`compare`), in
     :func:`robust_order`: the first is the headline one. Each entry has the improvement of the
-    mean, the Wilcoxon p, and the test of means (:func:`~robustgame.results.stats.paired_mean_test`:
-    ``mean_diff`` = mean(robust − baseline), its paired bootstrap ``mean_diff_ci95`` with
-    ``n_resamples`` resamples seeded by ``seed``, and the paired t-test's ``t_p``), which is
-    the test a verdict about mean cost uses (``test``)."""
+    mean with its paired BCa bootstrap interval (``improvement_pct_ci95``,
+    :func:`~robustgame.results.stats.improvement_interval`), the Wilcoxon p, and the test of means
+    (:func:`~robustgame.results.stats.paired_mean_test`: ``mean_diff`` = mean(robust − baseline),
+    its paired bootstrap ``mean_diff_ci95``, and the paired t-test's ``t_p``), which is the test a
+    verdict about mean cost uses (``test``). Both bootstraps draw ``n_resamples`` resamples
+    seeded by ``seed`` (the same resamples)."""
     role = scheme_roles(schemes, roles)
     out = {}
     for r in robust_order(schemes, role):
@@ -130,9 +134,11 @@ def comparisons(schemes: Mapping[str, Mapping[str, Mapping[str, Any]]], alternat
         for b in imp:
             out[r][b] = {}
             for c in imp[b]:
-                mt = stats.paired_mean_test(schemes[r][c]["per_sample"], schemes[b][c]["per_sample"], alternative,
-                                            n_resamples=n_resamples, seed=seed)
-                out[r][b][c] = {"improvement_pct": imp[b][c], "wilcoxon_p": pv[b][c], **mt, "test": stats.MEAN_TEST}
+                rs, bs = schemes[r][c]["per_sample"], schemes[b][c]["per_sample"]
+                mt = stats.paired_mean_test(rs, bs, alternative, n_resamples=n_resamples, seed=seed)
+                ci = stats.improvement_interval(rs, bs, n_resamples=n_resamples, seed=seed)
+                out[r][b][c] = {"improvement_pct": imp[b][c], "improvement_pct_ci95": ci, "wilcoxon_p": pv[b][c], **mt,
+                                "test": stats.MEAN_TEST}
     return out
 
 
@@ -166,9 +172,10 @@ def build_results(config: dict[str, Any], schemes: dict, diagnostics: dict, timi
     comps = comparisons(schemes, alternative, roles, n_resamples=n_resamples, seed=seed)
     primary = comps[next(iter(comps))] if comps else {}  # the headline robust scheme (robust_order's first)
     imp = {b: {c: v["improvement_pct"] for c, v in row.items()} for b, row in primary.items()}
+    imp_ci = {b: {c: v["improvement_pct_ci95"] for c, v in row.items()} for b, row in primary.items()}
     pv = {b: {c: v["wilcoxon_p"] for c, v in row.items()} for b, row in primary.items()}
     out = {"config": config_as_json(config), "schemes": schemes, "roles": scheme_roles(schemes, roles),
-           "improvement_pct": imp, "wilcoxon_p": pv,
+           "improvement_pct": imp, "improvement_pct_ci95": _finite(imp_ci), "wilcoxon_p": pv,
            "comparisons": _finite(comps), "headroom": _finite(headroom(schemes, *headroom_ends)),
            "diagnostics": _finite(diagnostics), "timing_s": timing}
     out.update({k: _finite(v) for k, v in extra.items()})
@@ -177,6 +184,19 @@ def build_results(config: dict[str, Any], schemes: dict, diagnostics: dict, timi
 
 def _label(c: str) -> str:
     return condition_label(c)
+
+
+#: How table.md names each ``evaluation.ci`` method.
+CI_NAMES = {"t": "Student-t", "bootstrap": "percentile bootstrap", "bca": "BCa bootstrap"}
+
+
+def fmt_improvement(v: Mapping[str, Any]) -> str:
+    """``+12.34 % [+5.1, +19.8]``: the improvement and its paired interval (when the results have one)."""
+    text = f"{v['improvement_pct']:+.2f} %" if v.get("improvement_pct") is not None else "n/a"
+    ci = v.get("improvement_pct_ci95")
+    if isinstance(ci, (list, tuple)) and len(ci) == 2:
+        text += " [" + ", ".join("n/a" if x is None or not math.isfinite(x) else f"{x:+.3g}" for x in ci) + "]"
+    return text
 
 
 def _fmt_mean_test(v: Mapping[str, Any]) -> str:
@@ -235,9 +255,9 @@ def format_table(results: Mapping[str, Any]) -> str:
     conds = list(next(iter(schemes.values())))
     cfg = results.get("config", {})
     lines = [f"## {cfg.get('name', 'experiment')}: overall cost per scheme and test condition", ""]
+    method = cfg.get("evaluation", {}).get("ci", "t")
     lines.append("Mean per-sample overall cost (lower is better) with its 95 % confidence interval "
-                 f"({'Student-t' if cfg.get('evaluation', {}).get('ci', 't') == 't' else 'percentile bootstrap'}); "
-                 f"n = test examples per condition.")
+                 f"({CI_NAMES.get(method, method)}); n = test examples per condition.")
     lines.append("")
     first = next(iter(schemes.values()))
     header = "| scheme | " + " | ".join(f"{_label(c)} (n={len(first[c]['per_sample'])})" for c in conds) + " |"
@@ -258,15 +278,17 @@ def format_table(results: Mapping[str, Any]) -> str:
         if not by_base:
             continue
         has_mean = any("t_p" in v for row in by_base.values() for v in row.values())
-        lines += ["", f"{_scheme(r)} against each baseline: improvement of the mean, 100·(baseline − {r})/baseline, "
-                      f"and the paired Wilcoxon signed-rank p-value ({alt})"
+        has_ci = any("improvement_pct_ci95" in v for row in by_base.values() for v in row.values())
+        lines += ["", f"{_scheme(r)} against each baseline: improvement of the mean, 100·(baseline − {r})/baseline"
+                      + (" [its 95 % paired BCa bootstrap interval]" if has_ci else "")
+                      + f", and the paired Wilcoxon signed-rank p-value ({alt})"
                       + (f"; then the test of means a verdict about mean cost uses ({stats.MEAN_TEST}): Δ = mean of "
                          f"{r} − baseline over paired examples (negative: {r} lower) with its 95 % paired bootstrap "
                          f"interval, and the t-test's p ({alt})." if has_mean else "."), ""]
         lines += [f"| {_scheme(r)} vs | " + " | ".join(_label(c) for c in conds) + " |",
                   "|---" * (len(conds) + 1) + "|"]
         for b, row in by_base.items():
-            cells = [f"{row[c]['improvement_pct']:+.2f} % (Wilcoxon p = {_fmt_p(row[c]['wilcoxon_p'])}"
+            cells = [f"{fmt_improvement(row[c])} (Wilcoxon p = {_fmt_p(row[c]['wilcoxon_p'])}"
                      f"{_fmt_mean_test(row[c])})" for c in conds]
             lines.append(f"| {_scheme(b)} | " + " | ".join(cells) + " |")
     lines += _report_lines(results.get("condition_reports") or {})

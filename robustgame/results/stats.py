@@ -17,8 +17,15 @@ from scipy import stats as _st
 
 from robustgame.errors import InvalidInputError, ShapeError, TooFewSamplesWarning
 
-__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "wilcoxon_p", "stratified_wilcoxon_p", "improvement_pct",
-           "paired_mean_test", "summarize", "MIN_SAMPLES", "TooFewSamplesWarning", "MEAN_TEST"]
+__all__ = ["mean_ci", "t_interval", "bootstrap_interval", "bca_interval", "wilcoxon_p", "stratified_wilcoxon_p",
+           "improvement_pct", "improvement_interval", "paired_mean_test", "summarize", "MIN_SAMPLES",
+           "TooFewSamplesWarning", "MEAN_TEST", "CI_METHODS"]
+
+#: The interval methods of :func:`mean_ci` (the values ``evaluation.ci`` accepts).
+CI_METHODS = ("t", "bootstrap", "bca")
+
+#: Bound on the numbers in one batch of a bootstrap's resample matrix (memory, not results).
+_BATCH_NUMBERS = 2_000_000
 
 #: What a verdict about mean cost rests on (design §4.6, §7.5): the paired t-test of the mean
 #: difference, with the paired bootstrap interval of that difference beside it.
@@ -81,18 +88,44 @@ def bootstrap_interval(
     return float(lo), float(hi)
 
 
+def _mean(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(x, axis=axis)
+
+
+def bca_interval(
+    x: Sequence[float] | np.ndarray, level: float = 0.95, n_resamples: int = 10000, seed: int = 0
+) -> tuple[float, float]:
+    """Bias-corrected and accelerated (BCa) bootstrap interval of the mean:
+    ``scipy.stats.bootstrap((x,), mean, method="BCa")`` with ``n_resamples`` resamples drawn by
+    ``numpy.random.default_rng(seed)`` (so a run's seed fixes it). BCa corrects the percentile
+    interval for the skew of the mean's distribution, which right-skewed per-sample costs
+    have. One sample, or samples that are all equal, give the point itself (the resamples
+    have no spread, and BCa's correction is undefined)."""
+    a = _as_array(x, "x")
+    m = float(a.mean())
+    if a.size < 2 or float(np.ptp(a)) == 0.0:
+        return m, m
+    res = _st.bootstrap((a,), _mean, vectorized=True, n_resamples=n_resamples, confidence_level=level,
+                        method="BCa", batch=max(1, _BATCH_NUMBERS // a.size), rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
 def mean_ci(
     x: Sequence[float] | np.ndarray, method: str = "t", level: float = 0.95, **kwargs
 ) -> tuple[float, tuple[float, float]]:
-    """``(mean, (lo, hi))`` with the interval of ``method`` (``"t"`` or ``"bootstrap"``)."""
+    """``(mean, (lo, hi))`` with the interval of ``method``: ``"t"`` (:func:`t_interval`),
+    ``"bootstrap"`` (percentile, :func:`bootstrap_interval`) or ``"bca"`` (:func:`bca_interval`);
+    ``kwargs`` (``n_resamples``, ``seed``) go to the bootstraps."""
     a = _as_array(x, "x")
     _warn_few(a.size, "interval")
     if method == "t":
         ci = t_interval(a, level)
     elif method == "bootstrap":
         ci = bootstrap_interval(a, level, **kwargs)
+    elif method == "bca":
+        ci = bca_interval(a, level, **kwargs)
     else:
-        raise InvalidInputError(f"unknown interval method {method!r}; use 't' or 'bootstrap'")
+        raise InvalidInputError(f"unknown interval method {method!r}; use one of {', '.join(map(repr, CI_METHODS))}")
     return float(a.mean()), ci
 
 
@@ -209,6 +242,47 @@ def improvement_pct(robust_mean: float, baseline_mean: float) -> float:
     if baseline_mean == 0:
         return 0.0 if robust_mean == 0 else float("-inf") if robust_mean > 0 else float("inf")
     return float(100.0 * (baseline_mean - robust_mean) / abs(baseline_mean))
+
+
+def _improvement_of_means(robust: np.ndarray, baseline: np.ndarray, axis: int = -1) -> np.ndarray:
+    """100 · (mean(baseline) − mean(robust)) / |mean(baseline)| along ``axis`` (vectorised)."""
+    mb, mr = np.mean(baseline, axis=axis), np.mean(robust, axis=axis)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 100.0 * (mb - mr) / np.abs(mb)
+
+
+def improvement_interval(
+    robust: Sequence[float] | np.ndarray, baseline: Sequence[float] | np.ndarray, level: float = 0.95,
+    n_resamples: int = 10000, seed: int = 0, method: str = "BCa",
+) -> list[float | None]:
+    """The paired bootstrap interval ``[lo, hi]`` of :func:`improvement_pct` of the means,
+    100 · (mean(baseline) − mean(robust)) / |mean(baseline)|.
+
+    ``scipy.stats.bootstrap((robust, baseline), ..., paired=True, method=method)`` (``"BCa"``,
+    ``"percentile"`` or ``"basic"``): each resample draws the same test examples for both
+    schemes, so the interval accounts for their pairing. The resamples come from
+    ``numpy.random.default_rng(seed)``; with the same ``seed`` and ``n_resamples`` they are those
+    of :func:`paired_mean_test`'s interval of the mean difference. Degenerate cases: one pair
+    gives the point itself; equal costs on every example give ``[0, 0]``; a baseline whose mean
+    cost is zero (no finite improvement) gives ``[None, None]``.
+    """
+    if method not in ("BCa", "percentile", "basic"):
+        raise InvalidInputError(f"method must be 'BCa', 'percentile' or 'basic', got {method!r}")
+    r, b = _paired(robust, baseline)
+    point = improvement_pct(float(r.mean()), float(b.mean()))
+    if not math.isfinite(point):
+        return [None, None]
+    if r.size < 2 or not np.any(r != b):
+        return [point, point]
+    if float(np.ptp(r)) == 0.0 and float(np.ptp(b)) == 0.0:  # every resample gives the same means
+        return [point, point]
+    with warnings.catch_warnings():
+        # a resample whose baseline mean is 0 gives ±inf; BCa then says so with NaN (-> null)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = _st.bootstrap((r, b), _improvement_of_means, paired=True, vectorized=True, n_resamples=n_resamples,
+                            confidence_level=level, method=method, rng=np.random.default_rng(seed))
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return [lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None]
 
 
 def summarize(

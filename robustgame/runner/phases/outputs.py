@@ -45,7 +45,7 @@ def write_report(rd: RunDir, exp: Experiment, state: dict[str, Any]) -> dict[str
     cfg = exp.cfg
     ev = state["evaluation"]
     method = cfg.evaluation.ci
-    kw = {"n_resamples": cfg.evaluation.bootstrap_samples, "seed": cfg.seed} if method == "bootstrap" else {}
+    kw = {"n_resamples": cfg.evaluation.bootstrap_samples, "seed": cfg.seed} if method in ("bootstrap", "bca") else {}
     conds = condition_names(cfg)
     schemes = {s: {c: stats.summarize(ev[s][c], method, **kw) for c in conds} for s in cfg.schemes.run}
     timing = {k: float(v) for k, v in state["timing"].items()}
