@@ -8,9 +8,11 @@
     robustgame run --out DIR --resume game.iterations=300     resume with a changed game length
     robustgame config CONFIG [key.sub=value ...]              every key: its value and its default
     robustgame list [KIND]                                    registered components and shipped configs
-    robustgame show DIR [--condition NAME] [--compact]        print a finished run's table (one condition, narrow)
+    robustgame show DIR [--condition NAME] [--compact]        print a finished run's table (one condition, narrow),
+                                                              or a sweep's summary (DIR of robustgame sweep)
     robustgame demo                                           arima_quick -> runs/arima_quick
     robustgame sweep CONFIG --seeds 0-4 --grid K=V1,V2 --out DIR  seeds x grid as Ray tasks (resumable)
+    robustgame sweep CONFIG --sample K=loguniform:0.1,10 --num-samples 8 --out DIR   random search x seeds
     robustgame sweep CONFIG1 CONFIG2 --seeds 0-4 --out DIR       one sweep per file in DIR/<name>, one pool
     robustgame export RUN --scheme robust -o model.pt         one trained forecaster as a self-describing file
 
@@ -136,9 +138,13 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _cmd_show(args: argparse.Namespace) -> int:
     from robustgame.analysis import load_results
+    from robustgame.analysis.sweeps import is_sweep_dir, show_sweep
     from robustgame.analysis.tables import format_compact, select_conditions
     from robustgame.results.report import format_table
 
+    if is_sweep_dir(args.dir):
+        print(show_sweep(args.dir, conditions=args.condition, compact=args.compact), end="")
+        return 0
     results = load_results(args.dir)
     if args.condition:
         results = select_conditions(results, args.condition)
@@ -171,17 +177,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for item in args.items:  # every item without "=" is a configuration, the rest are overrides
         (overrides if "=" in item else configs).append(item)
     if not configs:
-        if args.grid or args.seeds or overrides or args.set:
-            raise _UsageError("--seeds, --grid and overrides need a configuration file; without one, the sweep "
-                              "in --out continues as it was started")
+        if args.grid or args.seeds or overrides or args.set or args.sample or args.num_samples is not None \
+                or args.search_seed is not None:
+            raise _UsageError("--seeds, --grid, --sample and overrides need a configuration file; without one, the "
+                              "sweep in --out continues as it was started")
         plans = load_plans(args.out)
     else:
         plans = plan_sweeps([resolve_config(c) for c in configs], args.seeds or "0-4", args.grid, args.out,
-                            overrides + list(args.set))
+                            overrides + list(args.set), sample=args.sample, num_samples=args.num_samples,
+                            search_seed=0 if args.search_seed is None else args.search_seed)
     try:
         summaries = run_sweeps(plans, address=args.address, num_cpus=args.num_cpus,
                                cpus_per_task=args.cpus_per_task, max_concurrent=args.max_concurrent,
-                               send_files=args.send_files, alpha=args.alpha)
+                               send_files=args.send_files, alpha=args.alpha, gpus_per_task=args.gpus_per_task)
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished runs and checkpoints are kept: continue with robustgame sweep --out {args.out}",
               file=sys.stderr)
@@ -241,8 +249,8 @@ def _parser() -> argparse.ArgumentParser:
     ls.add_argument("kind", nargs="?", help="only this kind (dataset, forecaster, adversary, controller, solver, ...)")
     ls.set_defaults(func=_cmd_list)
 
-    sh = sub.add_parser("show", help="print the table of a finished run")
-    sh.add_argument("dir", help="the --out directory of a run")
+    sh = sub.add_parser("show", help="print the table of a finished run, or the summary of a sweep")
+    sh.add_argument("dir", help="the --out directory of a run or of a sweep")
     sh.add_argument("--condition", action="append", default=[], metavar="NAME",
                     help="only this condition (repeat for several; names as in results.json, e.g. ood)")
     sh.add_argument("--compact", action="store_true",
@@ -262,13 +270,24 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--seeds", default=None, help="seeds, e.g. 0-9 or 0,3,7 (default 0-4)")
     sw.add_argument("--grid", nargs="+", action="extend", default=[], metavar="KEY=V1,V2",
                     help="swept values, e.g. game.lambda_f=1,2,5 game.lambda_a=1,2,5 (the product is run)")
+    sw.add_argument("--sample", nargs="+", action="extend", default=[], metavar="KEY=DIST:ARGS",
+                    help="random search: KEY=uniform:LOW,HIGH, KEY=loguniform:LOW,HIGH or KEY=choice:V1,V2,... "
+                         "(or DIST(ARGS), quoted); --num-samples points are drawn, each run with every seed "
+                         "(and every grid point)")
+    sw.add_argument("--num-samples", type=int, default=None, help="points drawn from --sample (default 1)")
+    sw.add_argument("--search-seed", type=int, default=None,
+                    help="seed of the draw (default 0); the points are saved in sweep.yaml, so a resumed sweep "
+                         "runs the same ones")
     sw.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
-                    help="more overrides for every run (may come after --grid)")
+                    help="more overrides for every run (may come after --grid or --sample)")
     sw.add_argument("--out", required=True, help="sweep directory: runs/<point>/seed<k>, summary.json/.md, "
-                                                 "sensitivity.png; the same DIR again resumes")
+                                                 "runs.csv, sensitivity.png; the same DIR again resumes")
     sw.add_argument("--address", default=None, help="Ray cluster address (default: start Ray on this machine)")
     sw.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
     sw.add_argument("--cpus-per-task", type=float, default=1, help="CPUs (and torch threads) per run (default 1)")
+    sw.add_argument("--gpus-per-task", type=float, default=None,
+                    help="GPUs Ray reserves per run (default: 1 when the configuration's device is cuda, else 0); "
+                         "a cuda sweep where Ray sees no GPU stops before any run")
     sw.add_argument("--max-concurrent", type=int, default=None, help="at most this many runs at once")
     sw.add_argument("--send-files", action="store_true",
                     help="workers do not share --out's file system: runs write on the worker and send files back")

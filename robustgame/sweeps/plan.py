@@ -1,6 +1,7 @@
-"""A sweep's plan: seeds × grid points, each run's folder and configuration, and its state on disk.
+"""A sweep's plan: seeds × points (grid points, sampled points), each run's folder and
+configuration, and its state on disk.
 
-:func:`plan_sweep` turns ``--seeds``/``--grid`` into a :class:`SweepPlan`, saved as
+:func:`plan_sweep` turns ``--seeds``/``--grid``/``--sample`` into a :class:`SweepPlan`, saved as
 ``DIR/sweep.yaml`` so a restarted sweep finds the same runs (:func:`load_plan`); the runs are
 executed by :mod:`robustgame.sweeps.run`.
 """
@@ -152,7 +153,7 @@ class SweepRun:
 
 @dataclass
 class SweepPlan:
-    """The runs of a sweep (grid points × seeds) and where they go.
+    """The runs of a sweep (points × seeds) and where they go.
 
     Attributes:
         out: the sweep's directory.
@@ -160,9 +161,17 @@ class SweepPlan:
         overrides: overrides applied to every run, before the grid's.
         grid: ``{key: [values]}``, in the order given (the first key is the heat map's rows).
         seeds: the seeds.
-        runs: every run, grid points in product order, seeds innermost.
+        runs: every run, grid points in product order (each with every sampled point, in the
+            order drawn), seeds innermost.
         base: the configuration data with ``overrides`` applied, before the grid and the
             seed (saved in ``sweep.yaml``, so :func:`load_plan` does not need the file again).
+        sample: the random search space, ``{key: "loguniform(0.1, 10)"}`` (empty: none; see
+            :mod:`robustgame.sweeps.space`).
+        num_samples: how many points were drawn from it (``None`` without a space).
+        search_seed: the seed of the draw.
+        sampled: the drawn points, ``[{key: value}]``, without repeats (only ``choice``
+            spaces can repeat a point); ``sweep.yaml`` keeps them, so a resumed sweep runs
+            exactly these.
     """
 
     out: Path
@@ -172,6 +181,10 @@ class SweepPlan:
     seeds: list[int]
     runs: list[SweepRun]
     base: dict[str, Any] = field(default_factory=dict, repr=False)
+    sample: dict[str, str] = field(default_factory=dict)
+    num_samples: int | None = None
+    search_seed: int = 0
+    sampled: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def points(self) -> list[tuple[str, dict[str, Any]]]:
@@ -185,9 +198,13 @@ class SweepPlan:
         return self.runs[0].config if self.runs else {}
 
     def to_dict(self) -> dict[str, Any]:
-        return {"config_path": self.config_path, "overrides": list(self.overrides), "grid": self.grid,
-                "seeds": list(self.seeds), "points": [p for p, _ in self.points],
-                "n_runs": len(self.runs), "base": self.base}
+        out = {"config_path": self.config_path, "overrides": list(self.overrides), "grid": self.grid,
+               "seeds": list(self.seeds), "points": [p for p, _ in self.points],
+               "n_runs": len(self.runs), "base": self.base}
+        if self.sample:  # a grid-only sweep's sweep.yaml stays as it was
+            out.update(sample=dict(self.sample), num_samples=self.num_samples, search_seed=self.search_seed,
+                       sampled=[dict(p) for p in self.sampled])
+        return out
 
 
 def _plain(cfg: ExperimentConfig) -> dict[str, Any]:
@@ -202,14 +219,46 @@ def _as_override(value: Any) -> str:
     return text.removesuffix("\n...\n").strip()
 
 
+def _sampled(space: Mapping[str, Any], num_samples: int | None, search_seed: int,
+             sampled: Sequence[Mapping[str, Any]] | None) -> list[dict[str, Any]]:
+    """The points of the random search: ``sampled`` as saved (checked against the space), else
+    drawn; without repeats, in the order drawn."""
+    from robustgame.sweeps.space import sample_points
+
+    if not space:
+        if num_samples not in (None, 1) or sampled:
+            raise ConfigError("--num-samples needs a search space: give --sample KEY=DIST:ARGS (e.g. "
+                              "game.lambda_f=loguniform:0.1,10)")
+        return []
+    if sampled is None:
+        points = sample_points(space, 1 if num_samples is None else num_samples, search_seed)
+    else:
+        points = [dict(p) for p in sampled]
+        if not points or any(not isinstance(p, Mapping) or list(p) != list(space) for p in points):
+            raise ConfigError(f"the saved sampled points do not match the search space {list(space)}")
+    unique: dict[str, dict[str, Any]] = {}
+    for p in points:
+        unique.setdefault(json.dumps(p, sort_keys=True), p)
+    return list(unique.values())
+
+
 def plan_sweep(
     config: str | Path | Mapping[str, Any],
     seeds: str | Iterable[int],
     grid: Sequence[str] | Mapping[str, Sequence[Any]],
     out: str | Path,
     overrides: Sequence[str] = (),
+    *,
+    sample: Sequence[str] | Mapping[str, str] = (),
+    num_samples: int | None = None,
+    search_seed: int = 0,
+    sampled: Sequence[Mapping[str, Any]] | None = None,
 ) -> SweepPlan:
-    """Every grid point × seed as a validated configuration (errors surface here, before any run).
+    """Every point × seed as a validated configuration (errors surface here, before any run).
+
+    The points are the grid's product, each combined with every point drawn from the random
+    search space ``sample`` (one point without a space): a sampled point is a point like a
+    grid point, run with every seed.
 
     Args:
         config: a YAML configuration file, or its contents as a mapping.
@@ -218,13 +267,26 @@ def plan_sweep(
         grid: see :func:`parse_grid`; the sweep runs the Cartesian product of the values.
         out: the sweep's directory.
         overrides: ``key.sub=value`` applied to every run before the grid's values.
+        sample: the random search space, ``["game.lambda_f=loguniform(0.1,10)", ...]`` (see
+            :func:`~robustgame.sweeps.space.parse_space`).
+        num_samples: how many points to draw from ``sample`` (default 1); repeated points
+            (possible with ``choice`` alone) run once.
+        search_seed: seeds the draw (:func:`~robustgame.sweeps.space.sample_points`).
+        sampled: the points drawn before (from ``sweep.yaml``): used instead of drawing.
 
     Raises:
-        ConfigError: a bad seed list, grid, override or resulting configuration (with the
-            grid point that produced it).
+        ConfigError: a bad seed list, grid, search space, override or resulting configuration
+            (with the point that produced it).
     """
+    from robustgame.sweeps.space import parse_space
+
     seed_list = parse_seeds(seeds)
     grid_d = parse_grid(grid)
+    space = parse_space(sample)
+    both = [k for k in space if k in grid_d]
+    if both:
+        raise ConfigError(f"{both[0]} is both on the grid (--grid) and sampled (--sample); keep one")
+    points = _sampled(space, num_samples, search_seed, sampled)
     overrides = list(overrides)
     for item in overrides:
         key = item.split("=", 1)[0].strip()
@@ -232,6 +294,8 @@ def plan_sweep(
             raise ConfigError("the sweep sets each run's seed from --seeds; remove the seed=... override")
         if key in grid_d:
             raise ConfigError(f"{key} is both swept (--grid) and overridden ({item}); keep one")
+        if key in space:
+            raise ConfigError(f"{key} is both sampled (--sample) and overridden ({item}); keep one")
     if isinstance(config, Mapping):
         data, config_path = dict(config), None
     else:  # the reader `robustgame run` uses (YAML 1.2 floats, no aliases, named errors)
@@ -241,8 +305,8 @@ def plan_sweep(
     keys = list(grid_d)
     runs: list[SweepRun] = []
     names: dict[str, int] = {}
-    for combo in itertools.product(*(grid_d[k] for k in keys)):
-        values = dict(zip(keys, combo))
+    for combo, drawn in itertools.product(itertools.product(*(grid_d[k] for k in keys)), points or [{}]):
+        values = {**dict(zip(keys, combo)), **drawn}
         name = _point_name(values)
         if name in names:  # two values that differ only in characters the folder name drops
             names[name] += 1
@@ -256,9 +320,11 @@ def plan_sweep(
             try:
                 cfg = config_from_dict(d)
             except ConfigError as exc:
-                raise ConfigError(f"grid point {name}, seed {seed}: {exc}") from None
+                raise ConfigError(f"{'point' if drawn else 'grid point'} {name}, seed {seed}: {exc}") from None
             runs.append(SweepRun(name, values, seed, out / "runs" / name / f"seed{seed}", _plain(cfg)))
-    return SweepPlan(out, config_path, overrides, grid_d, seed_list, runs, json.loads(json.dumps(base)))
+    return SweepPlan(out, config_path, overrides, grid_d, seed_list, runs, json.loads(json.dumps(base)),
+                     sample={k: d.text for k, d in space.items()}, num_samples=num_samples if space else None,
+                     search_seed=search_seed, sampled=points)
 
 
 def load_plan(out: str | Path) -> SweepPlan:
@@ -273,7 +339,10 @@ def load_plan(out: str | Path) -> SweepPlan:
     if not isinstance(saved.get("base"), Mapping):
         raise ConfigError(f"{path} does not hold a sweep's plan (no 'base' configuration); start it again "
                           f"with its configuration file")
-    plan = plan_sweep(saved["base"], saved["seeds"], saved["grid"], out)
+    sample = saved.get("sample") or {}
+    plan = plan_sweep(saved["base"], saved["seeds"], saved["grid"], out, sample=sample,
+                      num_samples=saved.get("num_samples") if sample else None,
+                      search_seed=int(saved.get("search_seed") or 0), sampled=saved.get("sampled") if sample else None)
     plan.config_path, plan.overrides = saved.get("config_path"), list(saved.get("overrides") or [])
     return plan
 
@@ -284,11 +353,14 @@ def plan_sweeps(
     grid: Sequence[str] | Mapping[str, Sequence[Any]],
     out: str | Path,
     overrides: Sequence[str] = (),
+    **space: Any,
 ) -> list[SweepPlan]:
     """One plan per configuration file, each in ``out/<file name without .yaml>``.
 
     One file gives the plan of :func:`plan_sweep` in ``out`` itself. With several, the seeds,
-    grid and overrides apply to each, and ``out/sweeps.yaml`` lists the folders so that
+    grid, search space (``space``: ``sample``, ``num_samples``, ``search_seed`` of
+    :func:`plan_sweep`; the same seed draws the same points for each) and overrides apply to
+    each, and ``out/sweeps.yaml`` lists the folders so that
     :func:`load_plans` finds them again. Every plan is checked before any is written.
 
     Raises:
@@ -297,7 +369,7 @@ def plan_sweeps(
     """
     configs = [Path(c) for c in configs]
     if len(configs) == 1:
-        return [plan_sweep(configs[0], seeds, grid, out, overrides)]
+        return [plan_sweep(configs[0], seeds, grid, out, overrides, **space)]
     names = [c.name.removesuffix(".yml").removesuffix(".yaml") for c in configs]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
@@ -309,7 +381,7 @@ def plan_sweeps(
     plans = []
     for path, name in zip(configs, names):
         try:
-            plans.append(plan_sweep(path, seeds, grid, out / name, overrides))
+            plans.append(plan_sweep(path, seeds, grid, out / name, overrides, **space))
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from None
     out.mkdir(parents=True, exist_ok=True)

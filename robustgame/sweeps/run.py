@@ -9,15 +9,17 @@
 Every run is :func:`~robustgame.runner.run_experiment` in its own folder
 ``DIR/runs/<point>/seed<k>``, executed as a Ray task. Ray runs on this machine when no address
 is given (a private local instance, no set-up beyond ``pip install ray``) and on a cluster when
-given one; the number of runs in flight follows the CPUs Ray sees divided by ``cpus_per_task``,
-and ``max_concurrent`` caps it.
+given one; the number of runs in flight follows the CPUs Ray sees divided by ``cpus_per_task``
+(and the GPUs divided by ``gpus_per_task`` for runs on a CUDA device), and ``max_concurrent``
+caps it.
 
 Resuming: a sweep started again with the same ``DIR`` skips the runs that have finished
 (``results.json`` present, complete, and written for the same configuration), continues the
 ones that left a checkpoint, and starts the rest (including the ones that failed before).
 A run that fails has its traceback written to ``error.txt`` in its folder and does not stop
 the others. When every run has been tried, :mod:`robustgame.sweeps.summary` writes
-``DIR/summary.json``, ``DIR/summary.md`` and ``DIR/sensitivity.png``.
+``DIR/summary.json``, ``DIR/summary.md`` and ``DIR/sensitivity.png``, and
+:mod:`robustgame.sweeps.table` every finished run's numbers to ``DIR/runs.csv``.
 
 Ray is imported only inside :func:`run_sweep`, so nothing else in the package needs it.
 """
@@ -38,11 +40,11 @@ from typing import Any, Callable, Mapping, Sequence
 
 from robustgame.atomic_io import atomic_path, atomic_write_text
 from robustgame.errors import ConfigError
-from robustgame.sweeps import summary as sweep_summary
+from robustgame.sweeps import summary as sweep_summary, table as sweep_table
 from robustgame.configuration.loader import config_from_dict, dump_config
 from robustgame.runner.rundir import RunDir
 from robustgame.sweeps.plan import (  # noqa: F401 - the plan's API, re-exported
-    PLAN_FILE as _PLAN_FILE, SweepPlan, SweepRun, _clear, is_finished, load_plan, load_plans, parse_grid,
+    GROUP_FILE, PLAN_FILE as _PLAN_FILE, SweepPlan, SweepRun, _clear, is_finished, load_plan, load_plans, parse_grid,
     parse_seeds, plan_sweep, plan_sweeps, run_state,
 )
 
@@ -60,6 +62,7 @@ __all__ = [
     "execute_run",
     "run_sweep",
     "run_sweeps",
+    "gpus_per_run",
     "ERROR_FILE",
 ]
 
@@ -139,6 +142,55 @@ def _write_files(out: Path, files: Mapping[str, bytes]) -> None:
             tmp.write_bytes(data)
 
 
+# -- GPUs --------------------------------------------------------------------------------------
+def _cuda_index(device: Any) -> int | None:
+    """``None`` for a device that is not CUDA, else its index (0 for plain ``cuda``)."""
+    text = str(device or "cpu").strip().lower()
+    if not text.startswith("cuda"):
+        return None
+    _, _, idx = text.partition(":")
+    return int(idx) if idx.isdigit() else 0
+
+
+def gpus_per_run(config: Mapping[str, Any], gpus_per_task: float | None = None) -> float:
+    """The GPUs a run's Ray task asks for: ``gpus_per_task`` if given, else 1 for a
+    configuration whose ``device`` is CUDA and 0 otherwise.
+
+    Ray shows a task only the GPUs it asked for (``CUDA_VISIBLE_DEVICES``), numbered from 0.
+
+    Raises:
+        ConfigError: a negative count; a CUDA run that would get no GPU (``gpus_per_task`` 0),
+            or a device index (``cuda:1``) beyond the GPUs the task gets.
+    """
+    if gpus_per_task is not None and (isinstance(gpus_per_task, bool) or not isinstance(gpus_per_task, (int, float))
+                                      or not gpus_per_task >= 0):
+        raise ConfigError(f"--gpus-per-task must be a number >= 0, got {gpus_per_task!r}")
+    idx = _cuda_index(config.get("device"))
+    if idx is None:
+        return float(gpus_per_task or 0)
+    gpus = 1.0 if gpus_per_task is None else float(gpus_per_task)
+    if gpus == 0:
+        raise ConfigError(f"device {config.get('device')!r} with --gpus-per-task 0: Ray hides every GPU from a task "
+                          f"that asks for none, so the run would find no CUDA device; ask for one (the default) or "
+                          f"set device=cpu")
+    if idx >= max(1, int(gpus)):
+        raise ConfigError(f"device {config.get('device')!r}: each Ray task sees only the {max(1, int(gpus))} GPU(s) "
+                          f"it asked for, numbered from 0; write device=cuda (Ray picks the GPU) or ask for more "
+                          f"with --gpus-per-task")
+    return gpus
+
+
+def _check_gpus(ray, need: float) -> None:
+    """Refuse to start when a run asks for more GPUs than Ray's cluster has (before any run)."""
+    if need <= 0:
+        return
+    have = float((ray.cluster_resources() or {}).get("GPU", 0))
+    if have < need:
+        raise ConfigError(f"the configuration's device is CUDA and each run asks for {need:g} GPU(s), but Ray sees "
+                          + (f"only {have:g}" if have else "no GPU") + " (on this machine, or in the cluster of "
+                          "--address); run where a GPU is visible, or set device=cpu (a CPU sweep asks for none)")
+
+
 # -- the sweep ---------------------------------------------------------------------------------
 def _init_ray(address: str | None, num_cpus: int | None) -> bool:
     """Start (or connect to) Ray; returns whether this call started it (and so shuts it down)."""
@@ -167,6 +219,7 @@ def run_sweep(
     send_files: bool = False,
     alpha: float = 0.05,
     echo: Callable[[str], None] | None = print,
+    gpus_per_task: float | None = None,
 ) -> dict[str, Any]:
     """Run every unfinished run of ``plan`` as a Ray task, then write the summary.
 
@@ -182,12 +235,17 @@ def run_sweep(
             (an interrupted run then restarts from scratch instead of from its checkpoint).
         alpha: significance level of the summary.
         echo: where progress lines go (``None``: nowhere).
+        gpus_per_task: GPUs Ray reserves per run (see :func:`gpus_per_run`; default: 1 for a
+            run whose ``device`` is CUDA, else 0). A CUDA sweep where Ray sees too few GPUs
+            is refused before any run starts.
 
     Returns:
-        the summary (also written to ``summary.json``, ``summary.md`` and ``sensitivity.png``).
+        the summary (also written to ``summary.json``, ``summary.md`` and ``sensitivity.png``;
+        the runs' numbers to ``runs.csv``).
     """
     return run_sweeps([plan], address=address, num_cpus=num_cpus, cpus_per_task=cpus_per_task,
-                      max_concurrent=max_concurrent, send_files=send_files, alpha=alpha, echo=echo)[0]
+                      max_concurrent=max_concurrent, send_files=send_files, alpha=alpha, echo=echo,
+                      gpus_per_task=gpus_per_task)[0]
 
 
 def run_sweeps(
@@ -200,6 +258,7 @@ def run_sweeps(
     send_files: bool = False,
     alpha: float = 0.05,
     echo: Callable[[str], None] | None = print,
+    gpus_per_task: float | None = None,
 ) -> list[dict[str, Any]]:
     """Several sweeps (for example, one per experiment) in one pool of Ray workers.
 
@@ -229,13 +288,14 @@ def run_sweeps(
     outs = [Path(p.out).absolute() for p in plans]
     if len(set(outs)) != len(outs):
         raise ConfigError(f"two sweeps write to the same directory ({sorted(map(str, outs))}); give each its own")
+    gpus = {str(r.out_dir): gpus_per_run(r.config, gpus_per_task) for p in plans for r in p.runs}  # errors first
     t_start = time.perf_counter()
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     with contextlib.ExitStack() as stack:
         for plan in plans:  # one sweep at a time in a DIR
             stack.enter_context(RunDir(plan.out).claim())
         return _run_sweeps(list(plans), address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say,
-                           t_start, started)
+                           t_start, started, gpus)
 
 
 def _todo(plan: SweepPlan, send_files: bool, say: Callable[[str], None]) -> list[tuple[SweepRun, bool]]:
@@ -253,13 +313,15 @@ def _todo(plan: SweepPlan, send_files: bool, say: Callable[[str], None]) -> list
         else:
             _clear(run.out_dir)
             todo.append((run, False))
-    say(f"sweep {plan.out}: {len(plan.runs)} runs ({len(plan.points)} grid points x {len(plan.seeds)} seeds); "
+    say(f"sweep {plan.out}: {len(plan.runs)} runs ({len(plan.points)} {'points' if plan.sample else 'grid points'} "
+        f"x {len(plan.seeds)} seeds); "
         f"{n_done} finished before, {len(todo)} to run"
         + (f" ({sum(r for _, r in todo)} from their checkpoints)" if any(r for _, r in todo) else ""))
     return todo
 
 
-def _run_sweeps(plans, address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say, t_start, started):
+def _run_sweeps(plans, address, num_cpus, cpus_per_task, max_concurrent, send_files, alpha, say, t_start, started,
+                gpus=None):
     todos = [_todo(plan, send_files, say) for plan in plans]
     todo = [item for t in todos for item in t]
     outcomes: dict[str, dict[str, Any]] = {}  # by the run's folder (labels repeat across plans)
@@ -272,7 +334,9 @@ def _run_sweeps(plans, address, num_cpus, cpus_per_task, max_concurrent, send_fi
 
         ray_started = _init_ray(address, num_cpus)  # not `started`: that is the call's start time
         try:
-            outcomes = _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say)
+            gpus = gpus or {}
+            _check_gpus(ray, max((gpus.get(str(r.out_dir), 0.0) for r, _ in todo), default=0.0))
+            outcomes = _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say, gpus)
         finally:
             if ray_started:
                 ray.shutdown()
@@ -285,6 +349,12 @@ def _run_sweeps(plans, address, num_cpus, cpus_per_task, max_concurrent, send_fi
         summaries.append(_summarize(plan, mine, wall, started, shared, alpha, say,
                                     max_concurrent=max_concurrent, cpus_per_task=cpus_per_task, address=address,
                                     num_cpus=num_cpus))
+    group = Path(plans[0].out).absolute().parent
+    if len(plans) > 1 and (group / GROUP_FILE).is_file() and all(Path(p.out).absolute().parent == group
+                                                                 for p in plans):  # plan_sweeps' group folder
+        rows = [row for p in plans for row in sweep_table.run_rows(p, {"sweep": Path(p.out).name})]
+        cols = list(dict.fromkeys(c for p in plans for c in sweep_table.header(p, ["sweep"])))
+        atomic_write_text(group / sweep_table.RUNS_CSV, sweep_table.rows_to_csv(rows, cols))
     return summaries
 
 
@@ -307,8 +377,9 @@ def _summarize(plan, outcomes, wall, started, shared, alpha, say, **call) -> dic
     summary["calls"] = calls
     summary["wall_s_total"] = float(sum(c["wall_s"] for c in calls))
     sweep_summary.write_summary(summary, plan.out)
+    sweep_table.write_runs_csv(plan)
     say(f"sweep {plan.out}: {summary['n_finished']}/{summary['n_runs']} runs finished, {summary['n_failed']} failed; "
-        f"{wall:.0f} s. Wrote summary.json, summary.md" + (", sensitivity.png" if summary.get("figure") else ""))
+        f"{wall:.0f} s. Wrote summary.json, summary.md, runs.csv" + (", sensitivity.png" if summary.get("figure") else ""))
     return summary
 
 
@@ -319,9 +390,11 @@ def _read_json(path: Path) -> Any:
         return None
 
 
-def _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say) -> dict[str, dict[str, Any]]:
-    """Submit the runs (at most ``max_concurrent`` in flight) and record each as it ends."""
+def _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say, gpus=None) -> dict[str, dict[str, Any]]:
+    """Submit the runs (at most ``max_concurrent`` in flight) and record each as it ends;
+    ``gpus``: the GPUs each run's task asks for, by its folder (none if absent)."""
     threads = max(1, int(cpus_per_task))
+    gpus = gpus or {}
     task = ray.remote(num_cpus=cpus_per_task, max_retries=1)(execute_run)
     pending = list(todo)
     in_flight: dict[Any, SweepRun] = {}
@@ -334,7 +407,9 @@ def _dispatch(ray, todo, cpus_per_task, max_concurrent, send_files, say) -> dict
                 run, resume = pending.pop(0)
                 if not send_files:
                     run.out_dir.parent.mkdir(parents=True, exist_ok=True)
-                ref = task.remote(run.config, str(run.out_dir), resume, threads, send_files)
+                g = gpus.get(str(run.out_dir), 0.0)
+                ref = (task.options(num_gpus=g) if g else task).remote(run.config, str(run.out_dir), resume, threads,
+                                                                       send_files)
                 in_flight[ref] = run
             ready, _ = ray.wait(list(in_flight), num_returns=1)
             for ref in ready:

@@ -1,6 +1,7 @@
 """Statistics across the runs of a sweep: ``summary.json``, ``summary.md``, ``sensitivity.png``.
 
-For each grid point, over the seeds whose run finished:
+For each point (a grid point, or a point drawn from the random search space: both are
+summarised alike), over the seeds whose run finished:
 
 * every scheme × condition: the mean over seeds of the runs' mean costs, with a Student-t
   95 % interval across seeds (the seed-to-seed spread: data, initialisation and training all
@@ -39,7 +40,8 @@ from robustgame.results.report import robust_order, scheme_roles
 from robustgame.schemes.base import BASELINE
 from robustgame.runner.rundir import RunDir
 
-__all__ = ["summarize", "write_summary", "format_summary", "plot_sensitivity", "min_attainable_p"]
+__all__ = ["summarize", "write_summary", "format_summary", "format_summary_compact", "plot_sensitivity", "plot_sampled",
+           "min_attainable_p"]
 
 
 def min_attainable_p(n: int, alternative: str = "two-sided") -> float:
@@ -176,11 +178,31 @@ def summarize(plan, alpha: float = 0.05) -> dict[str, Any]:
     n_fin = sum(len(v) for v in by_point.values())
     return {
         "name": base.get("name"), "config_path": plan.config_path, "overrides": list(plan.overrides),
-        "grid": plan.grid, "seeds": list(plan.seeds), "alpha": alpha, "alternative": alternative,
+        "grid": plan.grid, **_space(plan), "seeds": list(plan.seeds), "alpha": alpha, "alternative": alternative,
         "n_runs": len(plan.runs), "n_finished": n_fin, "n_failed": len(failed), "n_missing": len(missing),
         "failed": failed, "missing": missing, "run_seconds_total": run_seconds, "points": points,
         "base_config": getattr(plan, "base", None) or None,  # what ran, even if the file changes later
     }
+
+
+def _space(plan) -> dict[str, Any]:
+    """The random search of ``plan`` as the summary records it (nothing for a grid-only sweep)."""
+    sample = getattr(plan, "sample", None)
+    if not sample:
+        return {}
+    return {"sample": dict(sample), "num_samples": plan.num_samples, "search_seed": plan.search_seed,
+            "n_sampled": len(plan.sampled)}
+
+
+def _space_text(summary: Mapping[str, Any]) -> str:
+    """``; sampled: `k` ~ loguniform(0.1, 10) (8 points drawn with search seed 0)``, or ''."""
+    sample = summary.get("sample")
+    if not sample:
+        return ""
+    drawn, kept = summary.get("num_samples"), summary.get("n_sampled")
+    return ("; sampled: " + "; ".join(f"`{k}` ~ {v}" for k, v in sample.items())
+            + f" ({kept} point{'s' if kept != 1 else ''} drawn with search seed {summary.get('search_seed')}"
+            + (f", {drawn - kept} repeats dropped" if drawn and kept is not None and drawn > kept else "") + ")")
 
 
 # -- writing ---------------------------------------------------------------------------------------
@@ -212,11 +234,13 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         return scheme_styles([s])[s][0]
 
     a = summary["alpha"]
-    lines = [f"## Sweep of {summary.get('name') or 'experiment'}: {len(summary['points'])} grid points × "
+    kind = "points" if summary.get("sample") else "grid points"
+    lines = [f"## Sweep of {summary.get('name') or 'experiment'}: {len(summary['points'])} {kind} × "
              f"{len(summary['seeds'])} seeds", ""]
     lines.append(f"Configuration: `{summary.get('config_path')}`"
                  + (f" with `{' '.join(summary['overrides'])}`" if summary["overrides"] else "") + "; grid: "
-                 + "; ".join(f"`{k}` ∈ {v}" for k, v in summary["grid"].items()) + f"; seeds {summary['seeds']}.")
+                 + ("; ".join(f"`{k}` ∈ {v}" for k, v in summary["grid"].items()) or "none") + _space_text(summary)
+                 + f"; seeds {summary['seeds']}.")
     lines.append("")
     lines.append(f"**Rests on {summary['n_finished']} of {summary['n_runs']} runs** "
                  f"({summary['n_failed']} failed, {summary['n_missing']} not finished). "
@@ -288,6 +312,49 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def format_summary_compact(summary: Mapping[str, Any], width: int = 120) -> str:
+    """A narrow ``summary.md``: one row per point, robust-baseline pair and condition (the
+    improvement of the across-seed means, the significant seeds by the runs' test of means, the
+    across-seed p), then one per point, scheme and condition (the mean over seeds and its
+    interval); no row wider than ``width`` characters."""
+    from robustgame.results.figures import condition_label, scheme_styles
+
+    def label(s: str) -> str:
+        return scheme_styles([s])[s][0]
+
+    def cut(text: str) -> str:
+        return text if len(text) <= width else text[: width - 1] + "…"
+
+    kind = "points" if summary.get("sample") else "grid points"
+    lines = [f"## Sweep of {summary.get('name') or 'experiment'}: {len(summary['points'])} {kind} × "
+             f"{len(summary['seeds'])} seeds; {summary['n_finished']} of {summary['n_runs']} runs finished "
+             f"({summary['n_failed']} failed)", ""]
+    pts = [p for p in summary["points"] if p.get("n_seeds")]
+    if pts:
+        lines += [f"sig = seeds with Robust's mean lower and the run's t-test p < {summary['alpha']}; "
+                  f"p = Wilcoxon across seeds.", "",
+                  "| point | robust vs baseline | condition | improvement | sig | p |", "|---|---|---|---|---|---|"]
+        for p in pts:
+            for r, q in (p.get("robust_schemes") or {}).items():
+                for b, by_cond in q["improvement_pct"].items():
+                    for c, imp in by_cond.items():
+                        sh, ac = q["significant_share"][b][c], q["across_seeds"][b][c]
+                        lines.append(f"| {_label(p['values'])[:40]} (n={p['n_seeds']}) | {label(r)[:20]} vs "
+                                     f"{label(b)[:20]} | {condition_label(c)[:24]} | {_fmt(imp)} % | "
+                                     f"{sh['count']}/{sh['n']} | {_fmt_p(ac['p'])} |")
+        lines += ["", "| point | scheme | condition | mean over seeds [95 % CI] |", "|---|---|---|---|"]
+        for p in pts:
+            for s, row in p["schemes"].items():
+                for c, e in row.items():
+                    lines.append(f"| {_label(p['values'])[:40]} | {label(s)[:24]} | {condition_label(c)[:24]} | "
+                                 f"{_fmt(e['mean'])} [{_fmt(e['ci95'][0])}, {_fmt(e['ci95'][1])}] |")
+    if summary["failed"]:
+        lines += ["", f"Failed runs: " + ", ".join(f"{f['point']}/seed{f['seed']}" for f in summary["failed"])]
+    if summary["missing"]:
+        lines += ["", "Not finished: " + ", ".join(f"{m['point']}/seed{m['seed']}" for m in summary["missing"])]
+    return "\n".join(cut(line) for line in lines) + "\n"
+
+
 def _per_seed_lines(pts, conds, alpha: float, label) -> list[str]:
     """Per grid point, robust scheme and baseline: every seed's improvement, its run's own paired
     t-test p of the mean difference and its paired Wilcoxon p, bold where the robust scheme's
@@ -343,7 +410,10 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
     (defaults: :func:`_default_comparison`) over the first two grid keys with more than one
     value (rows: the first), each cell annotated with the share of significant seeds and of
     seeds where Robust's mean is lower; one panel per combination of any further keys. Returns
-    whether a figure was written (it needs a swept key and at least one finished run)."""
+    whether a figure was written (it needs a swept key and at least one finished run). A sweep
+    with a random search space gets :func:`plot_sampled` instead."""
+    if summary.get("sample"):
+        return plot_sampled(summary, path, baseline, condition)
     from robustgame.results.figures import _save, condition_label, scheme_styles
     import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
@@ -412,6 +482,52 @@ def plot_sensitivity(summary: Mapping[str, Any], path: str | Path, baseline: str
                  f"paired t-test p < {summary['alpha']})",
                  fontsize=9)
     fig.colorbar(im, ax=list(axes[0]), label="improvement %", shrink=0.9)
+    _save(fig, path)
+    return True
+
+
+def plot_sampled(summary: Mapping[str, Any], path: str | Path, baseline: str | None = None,
+                 condition: str | None = None) -> bool:
+    """The sensitivity figure of a random search: one panel per searched or swept key, each
+    finished point at its value (log axis for ``loguniform``) against the headline robust
+    scheme's improvement over ``baseline`` on ``condition`` (defaults as for the heat map);
+    filled where some seed is significant. Returns whether a figure was written."""
+    from matplotlib.figure import Figure
+
+    from robustgame.results.figures import _save, condition_label, scheme_styles
+
+    default_baseline, default_condition = _default_comparison(summary)
+    baseline, condition = baseline or default_baseline, condition or default_condition
+    if baseline is None or condition is None:
+        return False
+    pts = []
+    for p in summary["points"]:
+        imp = (p.get("improvement_pct") or {}).get(baseline, {}).get(condition) if p.get("n_seeds") else None
+        if imp is not None:
+            pts.append((p["values"], imp, p["significant_share"][baseline][condition]["count"] > 0))
+    keys = [k for k in list(summary.get("sample") or {}) + list(summary["grid"])
+            if all(isinstance(v.get(k), (int, float)) and not isinstance(v.get(k), bool) for v, _, _ in pts)]
+    if not pts or not keys:
+        return False
+    fig = Figure(figsize=(1.5 + 3.2 * min(len(keys), 3), 3.0 * ((len(keys) + 2) // 3)))
+    for i, k in enumerate(keys):
+        ax = fig.add_subplot((len(keys) + 2) // 3, min(len(keys), 3), i + 1)
+        x = np.array([float(v[k]) for v, _, _ in pts])
+        y = np.array([imp for _, imp, _ in pts])
+        sig = np.array([s for _, _, s in pts])
+        ax.scatter(x[sig], y[sig], color="tab:blue", label="a seed significant")
+        ax.scatter(x[~sig], y[~sig], facecolors="none", edgecolors="tab:blue", label="none significant")
+        ax.axhline(0.0, color="grey", lw=0.8)
+        if str((summary.get("sample") or {}).get(k, "")).startswith("loguniform"):
+            ax.set_xscale("log")
+        ax.set_xlabel(k)
+        ax.set_ylabel("improvement %")
+        if i == 0:
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{summary.get('name') or ''}: Robust vs {scheme_styles([baseline])[baseline][0]} on "
+                 f"{condition_label(condition)}, improvement of the mean over {len(summary['seeds'])} seeds per point\n"
+                 f"(filled: some seed's paired t-test p < {summary['alpha']} with Robust lower)", fontsize=9)
+    fig.tight_layout()
     _save(fig, path)
     return True
 

@@ -211,6 +211,33 @@ def test_the_summary_matches_the_runs_results(swept):
     assert cell.startswith("**") == (imp > 0 and tp < 0.05)  # the verdict uses the test of means
 
 
+def test_the_sweep_writes_every_runs_numbers_as_one_csv_and_show_prints_its_summary(swept, capsys):
+    import csv
+
+    from robustgame.analysis import load_sweep
+
+    plan, summary = swept
+    with open(plan.out / "runs.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0])[:3] == ["point", "game.lambda_f", "seed"]
+    by_point = _results(plan)
+    conds = ["original", "ood", "adversarial"]
+    assert len(rows) == len(plan.runs) * 4 * len(conds)  # runs x schemes x conditions
+    for row in rows:
+        res = by_point[row["point"]][int(row["seed"])]
+        e = res["schemes"][row["scheme"]][row["condition"]]
+        assert float(row["mean"]) == e["mean"] and float(row["ci_low"]) == e["ci95"][0]
+        assert int(row["n"]) == len(e["per_sample"]) and float(row["game.lambda_f"]) == res["config"]["game"]["lambda_f"]
+        if row["scheme"] in BASELINES:
+            comp = res["comparisons"]["robust"][row["scheme"]][row["condition"]]
+            assert float(row["improvement_pct"]) == comp["improvement_pct"]
+            lo, hi = comp["improvement_pct_ci95"]
+            assert (float(row["improvement_ci_low"]), float(row["improvement_ci_high"])) == (lo, hi)
+    assert len(load_sweep(plan.out)) == len(rows)
+    assert main(["show", str(plan.out)]) == 0
+    assert capsys.readouterr().out == (plan.out / "summary.md").read_text()
+
+
 @pytest.mark.parametrize("alpha", [0.5, 1.0])
 def test_the_significant_share_follows_alpha(swept, alpha):
     # at alpha = 1 every seed with a lower Robust mean counts, so both branches of the share are exercised
@@ -337,6 +364,13 @@ def test_several_sweeps_share_one_pool_and_each_keeps_its_own_summary(local_ray,
              ["schemes"]["robust"]["ood"]["mean"] for k in (0, 1)])
     assert max(finished[("first", k)] for k in (0, 1)) < min(finished[("second", k)] for k in (0, 1))
     assert "together with 1 other sweep" in (out / "first" / "summary.md").read_text()
+    # one table of both sweeps' runs in the group folder, the sweep's name first
+    from robustgame.analysis import load_sweep
+
+    group = (out / "runs.csv").read_text().splitlines()
+    assert group[0].startswith("sweep,point,seed,scheme,")
+    assert {line.split(",")[0] for line in group[1:]} == {"first", "second"}
+    assert len(group) - 1 == len(load_sweep(out)) == 2 * 2 * 4 * 3  # sweeps x seeds x schemes x conditions
     # started again from the directory alone, both plans are found and nothing runs
     assert main(["sweep", "--out", str(out)]) == 0
     again = json.loads((out / "second" / "summary.json").read_text())
