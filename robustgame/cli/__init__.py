@@ -138,7 +138,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _cmd_show(args: argparse.Namespace) -> int:
     from robustgame.analysis import load_results
-    from robustgame.analysis.sweeps import is_sweep_dir, show_sweep
+    from robustgame.analysis.sweep_results import is_sweep_dir, show_sweep
     from robustgame.analysis.tables import format_compact, select_conditions
     from robustgame.results.report import format_table
 
