@@ -43,8 +43,9 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == results
-    assert set(on_disk) == {"config", "schemes", "roles", "improvement_pct", "wilcoxon_p", "comparisons", "headroom",
-                            "diagnostics", "labels", "selection", "environment", "timing_s", "condition_reports"}
+    assert set(on_disk) == {"config", "schemes", "roles", "improvement_pct", "improvement_pct_ci95", "wilcoxon_p",
+                            "comparisons", "headroom", "diagnostics", "labels", "selection", "environment", "timing_s",
+                            "condition_reports"}
     # what the attack maximised and, per scheme, which member of its ensemble won each sample
     assert set(on_disk["condition_reports"]) == {"attack"}
     attack = on_disk["condition_reports"]["attack"]
@@ -52,7 +53,8 @@ def test_every_output_file_exists_and_results_have_the_documented_shape(finished
     assert all(sum(w.values()) == 24 for w in attack["wins"].values())
     # every comparison has the test of means beside Wilcoxon
     comp = on_disk["comparisons"]["robust"]["original"]["ood"]
-    assert {"mean_diff", "mean_diff_ci95", "t_p", "test"} <= set(comp)
+    assert {"mean_diff", "mean_diff_ci95", "t_p", "test", "improvement_pct_ci95"} <= set(comp)
+    assert on_disk["improvement_pct_ci95"]["original"]["ood"] == comp["improvement_pct_ci95"]  # the headline's, beside
     r, o = (np.asarray(on_disk["schemes"][s]["ood"]["per_sample"]) for s in ("robust", "original"))
     assert comp["mean_diff"] == pytest.approx(float(np.mean(r - o)))
     assert on_disk["roles"] == {"original": "baseline", "data_added": "baseline", "random": "baseline",
