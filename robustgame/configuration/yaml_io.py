@@ -1,92 +1,67 @@
-"""Reading and writing configuration YAML: a safe loader with YAML 1.2 floats and no aliases.
+"""Reading and writing configuration YAML: OmegaConf's loader, made stricter.
 
-Configuration files may come from someone else: they are parsed with a ``yaml.SafeLoader``
-(nothing is executed), aliases and anchors are refused (an "alias bomb" of a few KB would
-otherwise expand to gigabytes), a key given twice in one mapping is an error naming both lines
-(PyYAML would keep the last), and ``1e-3`` reads as a number, as YAML 1.2 says.
+OmegaConf's loader is a ``yaml.SafeLoader`` (nothing is executed: ``!!python/object`` and every
+other Python tag is refused) that reads ``1e-3`` as a number, as YAML 1.2 says, and dates as
+strings. Configuration files may come from someone else, so on top of it aliases are refused (an
+"alias bomb" of a few KB would otherwise expand to gigabytes), a key given twice in one mapping
+is an error naming both lines, and the ``pathlib`` tags OmegaConf accepts are refused again.
 """
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
+from omegaconf._utils import get_omega_conf_dumper, get_yaml_loader  # what OmegaConf.load and to_yaml use
 
 from robustgame.errors import ConfigError
 
 __all__ = ["safe_load", "dump_config", "read_config_file"]
 
 
-class _Loader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that also reads ``1e-3`` as a float (YAML 1.2; PyYAML's 1.1 rules
-    need a dot, ``1.0e-3``, and would silently give the string ``"1e-3"``)."""
+class _Loader(get_yaml_loader()):
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):  # configurations never need one; refuse it before it expands
+            mark = self.peek_event().start_mark
+            raise ConfigError(f"YAML aliases (*name) are not allowed in configuration files (line {mark.line + 1}, "
+                              f"column {mark.column + 1}); write the value out instead")
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):
+        # a second `game:` section would silently reset every other game key: name both lines
+        seen: dict[Any, Any] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, (str, int, float, bool)) and key in seen:
+                raise ConfigError(f"the key {key!r} appears twice in one mapping (line {seen[key].line + 1} and line "
+                                  f"{key_node.start_mark.line + 1}); keep one of them (the second would silently "
+                                  f"replace the first)")
+            seen[key] = key_node.start_mark
+        return yaml.SafeLoader.construct_mapping(self, node, deep=deep)
 
 
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-                |\.[0-9_]+(?:[eE][-+][0-9]+)?
-                |[-+]?\.(?:inf|Inf|INF)
-                |\.(?:nan|NaN|NAN))$""", re.X),
-    list("-+0123456789."),
-)
+_Loader.yaml_constructors = {tag: c for tag, c in _Loader.yaml_constructors.items() if "python/" not in str(tag)}
 
 
-def _refuse_aliases(self, parent, index):
-    # an alias (*name) can expand a few KB into GBs (the "billion laughs"); configurations
-    # never need one, so refuse it before anything is composed
-    if self.check_event(yaml.AliasEvent):
-        mark = self.peek_event().start_mark
-        raise ConfigError(f"YAML aliases (*name) are not allowed in configuration files (line {mark.line + 1}, "
-                          f"column {mark.column + 1}); write the value out instead")
-    return yaml.composer.Composer.compose_node(self, parent, index)
-
-
-_Loader.compose_node = _refuse_aliases
-
-
-def _mapping_without_duplicates(self, node, deep=False):
-    # PyYAML keeps the last of two equal keys without a word: a second `game:` section would
-    # silently reset every other game key to its default. A configuration never means that.
-    seen: dict[Any, Any] = {}
-    for key_node, _ in node.value:
-        key = self.construct_object(key_node, deep=True)
-        try:
-            first = seen.get(key)
-        except TypeError:  # an unhashable key: PyYAML's own error follows
-            break
-        if first is not None:
-            raise ConfigError(f"the key {key!r} appears twice in one mapping (line {first.line + 1} and line "
-                              f"{key_node.start_mark.line + 1}); keep one of them (the second would silently "
-                              f"replace the first)")
-        seen[key] = key_node.start_mark
-    return yaml.SafeLoader.construct_mapping(self, node, deep=deep)
-
-
-_Loader.construct_mapping = _mapping_without_duplicates
-
-
-def safe_load(text: str) -> Any:
-    """Parse YAML without executing anything (safe loader), with YAML 1.2 floats; aliases
-    (``*name``) and a key given twice in one mapping are refused with a :class:`ConfigError`."""
-    return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
-
-
-class _NoAliasDumper(yaml.SafeDumper):
+class _Dumper(get_omega_conf_dumper()):  # quotes the strings the loader would read as something else ("1e-3")
     def ignore_aliases(self, data: Any) -> bool:
         return True
 
 
+def safe_load(text: str) -> Any:
+    """Parse YAML as configuration files are parsed (module docstring); aliases and a key given
+    twice in one mapping are a :class:`ConfigError`."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+
+
 def dump_config(data: Mapping[str, Any]) -> str:
     """Plain configuration data as YAML that :func:`safe_load` reads back (no aliases)."""
-    return yaml.dump(dict(data), Dumper=_NoAliasDumper, sort_keys=False, allow_unicode=True)
+    return yaml.dump(dict(data), Dumper=_Dumper, sort_keys=False, allow_unicode=True)
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
-    """A configuration file's contents as plain data (safe loader, no aliases, UTF-8).
+    """A configuration file's contents as plain data (UTF-8, read by :func:`safe_load`).
 
     Raises:
         ConfigError: the file is missing, not UTF-8, not valid YAML, empty, or not a mapping.
@@ -95,14 +70,12 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise ConfigError(f"configuration file {str(p)!r} does not exist")
     try:
-        text = p.read_bytes().decode("utf-8")
+        data = safe_load(p.read_bytes().decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{p} is not UTF-8 text (byte {exc.start}: {exc.object[exc.start:exc.start + 1]!r}); "
                           f"save it as UTF-8") from None
     except OSError as exc:
         raise ConfigError(f"cannot read {p}: {exc.strerror or exc}") from None
-    try:
-        data = safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{p}: not valid YAML: {exc}") from None
     except ConfigError as exc:  # an alias or a key given twice: say which file
