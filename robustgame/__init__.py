@@ -6,7 +6,8 @@ The public surface is small on purpose:
 * :mod:`robustgame.keys` — the TensorDict key vocabulary and tensor layout;
 * :class:`GameCost` and :func:`control_cost` — the game cost 𝒥 and J^C;
 * :func:`check_equilibrium` — first- and second-order checks of a solution of the game;
-* :func:`load_run` and :func:`load_forecaster` — a finished run's models, ready to use.
+* :func:`load_run` and :func:`load_forecaster` — a finished run's models, ready to use;
+* :func:`load_config` — an experiment configuration (a YAML file, or a shipped name such as ``"arima_quick"``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from robustgame.registry import available, make, register
 __version__ = "0.1.0"
 
 __all__ = ["register", "make", "available", "keys", "GameCost", "control_cost", "check_equilibrium", "load_run",
-           "load_forecaster", "__version__"]
+           "load_forecaster", "load_config", "__version__"]
 
 
 def __getattr__(name: str):
@@ -35,4 +36,8 @@ def __getattr__(name: str):
         from robustgame.analysis import load
 
         return getattr(load, name)
+    if name == "load_config":
+        from robustgame.configuration.loader import load_config
+
+        return load_config
     raise AttributeError(f"module 'robustgame' has no attribute {name!r}")

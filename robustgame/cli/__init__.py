@@ -46,19 +46,18 @@ class _UsageError(Exception):
 
 def shipped_configs() -> dict[str, Path]:
     """Name (file stem) -> path of every configuration shipped inside the package."""
-    return {p.stem: p for p in sorted(CONFIG_DIR.glob("*.yaml"))}
+    from robustgame.configuration.loader import shipped_configs
+
+    return shipped_configs()
 
 
 def resolve_config(item: str) -> str:
     """``item`` if it is an existing file, else the shipped configuration of that name
-    (``arima_quick`` or ``arima_quick.yaml``); unchanged otherwise (the loader names the error)."""
-    if Path(item).is_file():
-        return item
-    shipped = shipped_configs()
-    stem = Path(item).stem if Path(item).suffix in (".yaml", ".yml") else Path(item).name
-    if stem in shipped and (Path(item).parent == Path(".") or Path(item).parent.name == "configs"):
-        return str(shipped[stem])
-    return item
+    (``arima_quick`` or ``arima_quick.yaml``); unchanged otherwise (the loader names the error).
+    :func:`robustgame.load_config` takes the same names."""
+    from robustgame.configuration.loader import resolve_config
+
+    return resolve_config(item)
 
 
 def _split_config(items: list[str]) -> tuple[str | None, list[str]]:

@@ -1,7 +1,7 @@
-"""Experiment configurations: YAML read safely, validated against a schema of dataclasses.
+"""Experiment configurations: YAML read safely, composed, interpolated and typed by OmegaConf.
 
-* :mod:`.schema` — the sections, key by key;
-* :mod:`.loader` — reading, overrides and validation (:func:`load_config`);
+* :mod:`.schema` — the sections, key by key (dataclasses, read as OmegaConf structured configs);
+* :mod:`.loader` — composition (``defaults:``), overrides, interpolation and validation (:func:`load_config`);
 * :mod:`.yaml_io` — the safe YAML reader and writer;
 * :mod:`.view` — ``robustgame config``: every key with its value and default;
 * :mod:`.derived` — the component arguments the runner derives from the data.

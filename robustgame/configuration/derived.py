@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-__all__ = ["DERIVED_ARGS", "inject"]
+__all__ = ["DERIVED_ARGS", "RUNNER_FILLED", "inject"]
 
 #: Section -> the arguments the runner derives for that section's component.
 DERIVED_ARGS: dict[str, frozenset[str]] = {
@@ -22,6 +22,11 @@ DERIVED_ARGS: dict[str, frozenset[str]] = {
     "controller": frozenset({"horizon", "in_keys", "out_keys"}),
     "solver": frozenset({"min_params", "max_params"}),
 }
+
+#: Section -> the arguments the runner fills in only where the configuration leaves them out (the
+#: run's seed; the dataset's adversary channels): the loader does not fill in their defaults.
+RUNNER_FILLED: dict[str, frozenset[str]] = {"dataset": frozenset({"seed"}), "real": frozenset({"seed"}),
+                                            "adversary": frozenset({"channel_mask"})}
 
 
 def inject(section: str, derived: Mapping[str, Any], args: Mapping[str, Any]) -> dict[str, Any]:

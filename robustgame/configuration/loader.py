@@ -1,20 +1,29 @@
-"""Experiment configurations: YAML files validated against a schema of dataclasses.
+"""Experiment configurations: YAML files composed, interpolated and typed by OmegaConf.
 
 A configuration names registered components (``dataset``, ``forecaster``, ``adversary``,
 ``controller``, ``solver``, and optionally ``real`` for the real-series test set) by *name*;
-every other key of a component section is a keyword argument of that component. The other
-sections (``pretrain``, ``finetune``, ``game``, ``schemes``, ``evaluation``, ``equilibrium``,
-``checkpoint``) are dataclasses below, so a typo anywhere is an error that suggests the right
-key, and a wrong component name suggests the registered one::
+every other key of a component section is a keyword argument of that component, checked against
+its signature (its name, and its type where annotated) when the file is read, and the arguments
+left out are filled in with the component's defaults. The other sections (``pretrain``,
+``finetune``, ``game``, ``schemes``, ``evaluation``, ``equilibrium``, ``checkpoint``, and the
+sections the schemes and conditions own, :mod:`robustgame.options`) are dataclasses read as
+OmegaConf structured configs, so a typo anywhere is an error that suggests the right key, and a
+wrong component name suggests the registered one::
 
-    cfg = load_config("configs/arima.yaml", ["game.iterations=100", "forecaster.hidden_size=32"])
+    cfg = load_config("arima_quick", ["game.iterations=100", "forecaster.hidden_size=32"])
 
-Overrides are ``key.sub=value`` with the value parsed as YAML by a safe loader (so ``1e-3``,
-``[1, 2]``, ``null`` and ``true`` mean what they do in the file; :func:`safe_load` also reads
-``1e-3`` as a number, as YAML 1.2 does). Loading never executes code.
+* a file (or a shipped name, as on the command line) may extend others: ``defaults:
+  [arima_quick]`` merges them first, in order, and the file's own keys over them (mappings key by
+  key; a component section that names another component replaces the earlier one);
+* ``${forecaster.hidden_size}`` takes another key's value (the fixed sections' defaults count),
+  resolved when the configuration is read; ``\\${`` is a literal ``${``. Resolvers
+  (``${oc.env:X}``) are refused: a file is data;
+* overrides ``key.sub=value`` apply after composition, their values read as YAML by the same
+  safe loader (so ``1e-3``, ``[1, 2]``, ``null`` and ``true`` mean what they do in the file).
 
-Some component arguments are filled in by the runner from the dataset (sizes, normalisation,
-parameters); they are listed in :data:`DERIVED_ARGS` and may not be set in a file.
+Loading never executes code and never imports a module a file names. Some component arguments
+are filled in by the runner from the dataset; they are listed in :data:`DERIVED_ARGS` and may
+not be set in a file.
 """
 
 from __future__ import annotations
@@ -22,19 +31,23 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
+import functools
 import inspect
 import math
+import re
 import types
 import typing
 from pathlib import Path
 from typing import Any, Literal, Mapping, Sequence
 
 import yaml
+from omegaconf import MISSING, OmegaConf
+from omegaconf import errors as oc
 
 from robustgame.errors import ConfigError
 from robustgame.configuration.logger import check_logger_section
 from robustgame.registry import REGISTRY, check_config_keys
-from robustgame.configuration.derived import DERIVED_ARGS
+from robustgame.configuration.derived import DERIVED_ARGS, RUNNER_FILLED
 from robustgame.configuration.schema import (  # noqa: F401 - the schema, re-exported
     COMPONENT_SECTIONS, CheckpointConfig, Component, DataRef, EquilibriumConfig, EvaluationConfig, ExperimentConfig,
     GameConfig, SchemesConfig, SelectionConfig, TrainConfig, to_plain as _to_plain,
@@ -42,121 +55,236 @@ from robustgame.configuration.schema import (  # noqa: F401 - the schema, re-exp
 from robustgame.options import check_ranges, options_class_of, section_of
 from robustgame.configuration.yaml_io import dump_config, read_config_file, safe_load  # noqa: F401 - re-exported
 
-# The schema (ExperimentConfig and its fixed sections) is documented in
-# robustgame.configuration.schema and importable from here too.
-__all__ = [
-    "load_config",
-    "config_from_dict",
-    "parse_overrides",
-    "apply_overrides",
-    "validate_components",
-    "safe_load",
-    "read_config_file",
-    "dump_config",
-]
+__all__ = ["load_config", "config_from_dict", "parse_overrides", "apply_overrides", "validate_components",
+           "merge_configs", "read_composed", "compose", "shipped_configs", "resolve_config", "safe_load", "read_config_file",
+           "dump_config"]
+
+#: the configurations shipped inside the package (top-level ``configs/`` links here in a checkout)
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
-# -- conversion ---------------------------------------------------------------------------
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+def shipped_configs() -> dict[str, Path]:
+    """Name (file stem) -> path of every configuration shipped inside the package."""
+    return {p.stem: p for p in sorted(CONFIG_DIR.glob("*.yaml"))}
 
 
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    """Check ``value`` against the annotation ``tp`` (ints are accepted for floats)."""
-    origin = typing.get_origin(tp)
+def resolve_config(item: str | Path) -> str:
+    """``item`` if it is an existing file, else the shipped configuration of that name
+    (``arima_quick`` or ``arima_quick.yaml``); unchanged otherwise (reading it names the error)."""
+    p = Path(item)
+    if p.is_file():
+        return str(item)
+    stem = p.stem if p.suffix in (".yaml", ".yml") else p.name
+    if stem in shipped_configs() and (p.parent == Path(".") or p.parent.name == "configs"):
+        return str(shipped_configs()[stem])
+    return str(item)
+
+
+# -- composition --------------------------------------------------------------------------
+def read_composed(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A configuration file (or shipped name) composed with the configurations it extends (:func:`compose`)."""
+    p = Path(resolve_config(path))
+    if p.resolve() in _chain:
+        raise ConfigError(f"defaults form a cycle: {' -> '.join(c.name for c in (*_chain, p.resolve()))}; remove one "
+                          f"of them")
+    return compose(read_config_file(p), p.parent, (*_chain, p.resolve()), str(p))
+
+
+def compose(data: Mapping[str, Any], folder: Path = Path("."), _chain: tuple[Path, ...] = (),
+            where: str = "the configuration") -> dict[str, Any]:
+    """``data`` with the configurations its ``defaults`` names (shipped names, or files relative to
+    ``folder``) merged under it, in order (:func:`merge_configs`): the later keys win."""
+    if "defaults" not in data:
+        return dict(data)
+    data = dict(data)
+    names = data.pop("defaults")
+    names = [names] if isinstance(names, str) else names
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"{where}: defaults must be a list of the configurations it extends (shipped names such "
+                          f"as arima_quick, or files relative to it), got {names!r}")
+    out: dict[str, Any] = {}
+    for name in names:
+        out = merge_configs(out, read_composed(folder / name if (folder / name).is_file() else name, _chain))
+    return merge_configs(out, data)
+
+
+def _components_as_mappings(data: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: {"name": v} if k in COMPONENT_SECTIONS and isinstance(v, str) else v for k, v in data.items()}
+
+
+def merge_configs(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """``top`` merged over ``base`` by OmegaConf: mappings key by key, anything else (lists too)
+    replaced; a component section of ``top`` naming another component replaces ``base``'s."""
+    base, top = _components_as_mappings(base), _components_as_mappings(top)
+    for s in COMPONENT_SECTIONS:
+        if isinstance(base.get(s), Mapping) and isinstance(top.get(s), Mapping) \
+                and top[s].get("name", base[s].get("name")) != base[s].get("name"):
+            del base[s]
+    return _guard("", lambda: OmegaConf.to_container(OmegaConf.merge(base, top)), {})
+
+
+# -- typing by OmegaConf --------------------------------------------------------------------
+_WORDS = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+_NODE_WORDS = {"IntegerNode": "an integer", "FloatNode": "a number", "BooleanNode": "true or false",
+               "StringNode": "a string", "ListConfig": "a list", "DictConfig": "a mapping"}
+_RESOLVER = re.compile(r"(?<!\\)\$\{\s*[A-Za-z_][\w.]*\s*:")
+
+
+def _schema(tp: Any) -> Any:
+    """The annotation OmegaConf types ``tp`` as: a dataclass's twin (:func:`_twin`); ``Literal``
+    as its values' type (the choices are checked after, by :func:`_instance`); a union other than
+    ``X | None``, a :class:`Component` and anything else OmegaConf cannot type as ``Any``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(tp)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _coerce(value, option, where)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}: {value!r} matches none of {tp}")
+        inner = [a for a in args if a is not type(None)]
+        return typing.Optional[_schema(inner[0])] if len(inner) == 1 else Any
     if origin is Literal:
-        choices = typing.get_args(tp)
-        if value not in choices:
-            close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1, cutoff=0.4)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"{where} must be one of {list(choices)}, got {value!r}{hint}")
-        return value
-    if origin is list:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where} must be a list, got {type(value).__name__} {value!r}")
-        (item,) = typing.get_args(tp) or (Any,)
-        return [_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
+        return type(args[0]) if len({type(a) for a in args}) == 1 and type(args[0]) in _WORDS else Any
+    if origin is list or tp is list:
+        return list[_schema(args[0])] if args else list
     if origin is dict or tp is dict:
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where} must be a mapping, got {type(value).__name__} {value!r}")
-        args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is not Any:  # dict[str, X]: check every value against X
-            return {k: _coerce(v, args[1], f"{where}.{k}") for k, v in value.items()}
-        return dict(value)
-    if tp is Any:
-        return value
-    if tp is Component:
-        return _component(value, where)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where} must be a mapping of {[f.name for f in dataclasses.fields(tp)]}, got {value!r}")
-        return _dataclass_from(tp, value, where)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        try:
-            value = float(value)
-        except OverflowError:  # an int beyond float's range
-            raise ConfigError(f"{where} must be a finite number, got {value!r}") from None
-        if not math.isfinite(value):  # NaN would pass every "≥ 0" check below and fail late
-            raise ConfigError(f"{where} must be a finite number, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
-        return value
-    raise ConfigError(f"{where}: cannot check a value against {_type_name(tp)}")  # pragma: no cover
+        return dict[str, _schema(args[1])] if len(args) == 2 else dict
+    if dataclasses.is_dataclass(tp) and tp is not Component:
+        return _twin(tp)
+    return tp if tp in _WORDS else Any
 
 
-def _component(value: Any, where: str) -> Component:
-    if isinstance(value, str):
-        return Component(value, {})
-    if not isinstance(value, Mapping) or "name" not in value:
-        raise ConfigError(
-            f"{where} must be a mapping with a 'name' (a registered component) and its arguments, got {value!r}"
-        )
-    name = value["name"]
-    if not isinstance(name, str):
-        raise ConfigError(f"{where}.name must be a string, got {name!r}")
-    args = {k: copy.deepcopy(v) for k, v in value.items() if k != "name"}
-    for k in args:
-        if not isinstance(k, str):
-            raise ConfigError(f"{where}: argument names must be strings, got {k!r}")
-    return Component(name, args)
+def _as_twin(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return _twin(type(value))(**{f.name: _as_twin(getattr(value, f.name)) for f in dataclasses.fields(value)
+                                     if f.init and f.name != "sections"})
+    return copy.deepcopy(value)
 
 
-def _dataclass_from(cls: type, data: Mapping[str, Any], where: str) -> Any:
-    names = [f.name for f in dataclasses.fields(cls)]
-    check_config_keys(data, names, f"section {where!r}" if where else "the configuration")
+@functools.cache
+def _twin(cls: type, skip: frozenset[str] = frozenset({"sections"})) -> type:
+    """The dataclass ``cls`` as OmegaConf can type it (each annotation through :func:`_schema`),
+    with the same defaults."""
     hints = typing.get_type_hints(cls)
-    kwargs = {}
+    fields = []
     for f in dataclasses.fields(cls):
-        if f.name in data:
-            kwargs[f.name] = _coerce(data[f.name], hints[f.name], f"{where}.{f.name}" if where else f.name)
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ConfigError(f"{where + ': ' if where else ''}missing required section or key {f.name!r}")
-    return cls(**kwargs)
+        if f.name in skip or not f.init:
+            continue
+        factory = f.default_factory if f.default_factory is not dataclasses.MISSING else (
+            None if f.default is dataclasses.MISSING else functools.partial(copy.deepcopy, f.default))
+        spec = dataclasses.field() if factory is None else dataclasses.field(
+            default_factory=lambda factory=factory: _as_twin(factory()))
+        fields.append((f.name, _schema(hints[f.name]), spec))
+    return dataclasses.make_dataclass(cls.__name__, fields, kw_only=True)
+
+
+@functools.cache
+def _root(sections: tuple[tuple[str, type], ...]) -> type:
+    """The twin of :class:`ExperimentConfig` with the owned ``sections`` a file gives."""
+    return dataclasses.make_dataclass("ExperimentConfig", [(s, _twin(o)) for s, o in sections],
+                                      bases=(_twin(ExperimentConfig),), kw_only=True)
+
+
+def _leaves(data: Any, prefix: str = "") -> list[tuple[str, Any]]:
+    if isinstance(data, Mapping):
+        return [x for k, v in data.items() for x in _leaves(v, f"{prefix}.{k}" if prefix else str(k))]
+    if isinstance(data, list):
+        return [x for i, v in enumerate(data) for x in _leaves(v, f"{prefix}[{i}]")]
+    return [(prefix, data)]
+
+
+def _at(data: Any, key: str) -> Any:
+    for part in re.findall(r"[^.\[\]]+", key):
+        try:
+            data = data[int(part)] if isinstance(data, list) else data[part]
+        except (KeyError, IndexError, TypeError, ValueError):
+            return None
+    return data
+
+
+def _guard(where: str, fn, data: Any) -> Any:
+    """``fn()``, with OmegaConf's errors as :class:`ConfigError` s that say what is wrong where
+    in the words of the rest of the configuration's errors (``data``: what was given)."""
+    try:
+        return fn()
+    except OverflowError:  # an integer beyond a float's range, for a float key
+        key = next((k for k, v in _leaves(data) if isinstance(v, int) and abs(v) > 1.8e308), "")
+        raise ConfigError(f"{'.'.join(filter(None, (where, key)))} must be a finite number, got "
+                          f"{_at(data, key)!r}") from None
+    except oc.OmegaConfBaseException as exc:
+        rel = exc.full_key or ""
+        key = ".".join(filter(None, (where, rel)))
+        given, msg = _at(data, rel), (exc.msg or str(exc)).splitlines()[0]
+        if isinstance(exc, oc.MissingMandatoryValue):
+            parent, _, name = key.rpartition(".")
+            raise ConfigError(f"{parent + ': ' if parent else ''}missing required section or key {name!r}") from None
+        if isinstance(exc, oc.ConfigKeyError) and exc.parent_node is not None:
+            parent = ".".join(filter(None, (where, rel.rpartition(".")[0])))
+            check_config_keys(_at(data, rel.rpartition(".")[0]) or {}, [str(k) for k in exc.parent_node.keys()],
+                              f"section {parent!r}" if parent else "the configuration")
+        if isinstance(exc, oc.InterpolationKeyError):
+            missing = re.findall(r"Interpolation key '(.+?)' not found", msg)[:1] or [""]
+            close = difflib.get_close_matches(missing[0], [k for k, _ in _leaves(data)], n=1)
+            raise ConfigError(f"{key}: the interpolation {given!r} names no key {missing[0]!r}"
+                              + (f" (did you mean {close[0]!r}?)" if close else "")
+                              + "; name an existing key, or write \\${ for a literal ${") from None
+        if isinstance(exc, oc.ValidationError) and type(exc.child_node).__name__ in _NODE_WORDS:
+            raise ConfigError(f"{key} must be {_NODE_WORDS[type(exc.child_node).__name__]}, got {given!r}"
+                              + (f" ({msg})" if isinstance(exc, oc.InterpolationResolutionError) else "")) from None
+        raise ConfigError(f"{key or 'the configuration'}: {msg}" + (
+            f" (in {given!r}; write \\${{ for a literal ${{)" if isinstance(given, str) and "${" in given else "")
+        ) from None
+
+
+def _typed(schema: type, data: Mapping[str, Any], where: str = "") -> dict[str, Any]:
+    """``data`` merged into the structured config ``schema`` (its defaults filled in, every value
+    converted to its key's type) with its interpolations resolved, as plain data."""
+    for key, value in _leaves(data):
+        if isinstance(value, str) and _RESOLVER.search(value):
+            raise ConfigError(f"{'.'.join(filter(None, (where, key)))}: {value!r} calls a resolver; a configuration "
+                              f"is data: only ${{key.sub}} interpolations of its own keys are allowed")
+
+    def merged() -> dict[str, Any]:
+        node = OmegaConf.merge(OmegaConf.structured(schema), data)
+        OmegaConf.set_readonly(node, True)
+        return OmegaConf.to_container(node, resolve=True, throw_on_missing=True)
+
+    return _guard(where, merged, data)
+
+
+def _fits(value: Any, tp: Any) -> bool:
+    """Whether ``value`` has the type ``tp`` of a union's member (OmegaConf 2.3 types no union of
+    containers, e.g. ``float | list[float]``)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is list:
+        return isinstance(value, list) and all(_fits(v, args[0] if args else Any) for v in value)
+    if tp in _WORDS:
+        return isinstance(value, (int, float) if tp is float else tp) and (tp is bool or not isinstance(value, bool))
+    return True
+
+
+def _instance(tp: Any, value: Any, where: str) -> Any:
+    """``value``, typed by OmegaConf against :func:`_schema` ``(tp)``, as ``tp``: dataclasses made,
+    and what OmegaConf does not check checked: ``Literal`` choices, finite numbers, unions."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if value is None or tp is Component:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        fit = next((a for a in inner if _fits(value, a)), None)
+        if fit is None:
+            raise ConfigError(f"{where}: {value!r} matches none of {tp}")
+        return _instance(fit, value, where)
+    if origin is Literal and value not in args:
+        close = difflib.get_close_matches(str(value), [str(c) for c in args], n=1, cutoff=0.4)
+        raise ConfigError(f"{where} must be one of {list(args)}, got {value!r}"
+                          + (f" (did you mean {close[0]!r}?)" if close else ""))
+    if dataclasses.is_dataclass(tp):
+        hints = typing.get_type_hints(tp)
+        return tp(**{f.name: _instance(hints[f.name], value[f.name], f"{where}.{f.name}" if where else f.name)
+                     for f in dataclasses.fields(tp) if f.init and f.name in value})
+    if origin is list and args:
+        return [_instance(args[0], v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if origin is dict and len(args) == 2:
+        return {k: _instance(args[1], v, f"{where}.{k}") for k, v in value.items()}
+    if tp is float and not math.isfinite(value):  # NaN would pass every "≥ 0" check and fail late
+        raise ConfigError(f"{where} must be a finite number, got {value!r}")
+    return value
 
 
 def _check_device(device: str) -> None:
@@ -265,30 +393,6 @@ def _check_names(cfg: ExperimentConfig) -> None:
                           f"condition; give the extra test set another name")
 
 
-def _parse_sections(cfg: ExperimentConfig, data: Mapping[str, Any]) -> None:
-    """``cfg.sections``: every owned section the file gives, and those the run's schemes and
-    conditions read (with their defaults)."""
-    owned = owned_sections()
-    given = [k for k in data if k not in _fixed_sections()]
-    registered = {n for kind in ("scheme", "condition") for n in REGISTRY.available(kind)}
-    for k in given:
-        if k in owned:
-            continue
-        if k in registered:  # a scheme or condition without options: say so, not "did you mean"
-            value = data[k] if isinstance(data[k], Mapping) else {"": data[k]}
-            check_config_keys(value, [], f"section {k!r}")  # "Accepted: (none)": it takes no options
-            continue
-        hint = next((f" ({old} moved to {new})" for old, new in MOVED_KEYS.items() if old == k), "")
-        check_config_keys({k: None}, sorted([*_fixed_sections(), *owned]), "the configuration" + hint)
-    used = [s for _, name, cls in run_classes(cfg) for s in (section_of(cls, name), *getattr(cls, "reads_sections", ()))]
-    for section in dict.fromkeys([*given, *used]):
-        if section in owned:
-            value = data.get(section) or {}
-            if not isinstance(value, Mapping):
-                raise ConfigError(f"section {section!r} must be a mapping of its options, got {value!r}")
-            cfg.sections[section] = _dataclass_from(owned[section][0], value, section)
-
-
 def _check_semantics(cfg: ExperimentConfig) -> None:
     _check_device(cfg.device)
     needs_box = [f"the {name!r} {kind}" for kind, name, cls in run_classes(cfg) if getattr(cls, "needs_bound", False)]
@@ -374,20 +478,41 @@ def _check_file_name(key: str, value: Any) -> None:
 _REQUIRED_COMPONENTS = ("dataset", "forecaster", "adversary", "controller", "solver")
 
 
-def config_from_dict(data: Mapping[str, Any], *, check_components: bool = True) -> ExperimentConfig:
-    """Validate plain data (as read from YAML) and return an :class:`ExperimentConfig`.
+def _check_top_level(data: Mapping[str, Any], owned: Mapping[str, Any]) -> None:
+    """Every top-level key a fixed section or an owned one (a mapping); a scheme or condition
+    without options says so rather than suggesting a name."""
+    fixed = _fixed_sections()
+    registered = {n for kind in ("scheme", "condition") for n in REGISTRY.available(kind)}
+    for k, v in data.items():
+        if k in fixed:
+            continue
+        if k in owned:
+            if v is not None and not isinstance(v, Mapping):
+                raise ConfigError(f"section {k!r} must be a mapping of its options, got {v!r}")
+        elif k in registered:  # "Accepted: (none)": it takes no options
+            check_config_keys(v if isinstance(v, Mapping) else {"": v}, [], f"section {k!r}")
+        else:
+            hint = next((f" ({old} moved to {new})" for old, new in MOVED_KEYS.items() if old == k), "")
+            check_config_keys({k: None}, sorted([*fixed, *owned]), "the configuration" + hint)
 
-    The driver's sections are checked against :class:`ExperimentConfig`; every other top-level
+
+def config_from_dict(data: Mapping[str, Any], *, check_components: bool = True) -> ExperimentConfig:
+    """Validate plain data (as read from YAML, interpolations included) and return an
+    :class:`ExperimentConfig`.
+
+    The driver's sections are typed against :class:`ExperimentConfig`; every other top-level
     key must be the section of a registered scheme or condition (:func:`owned_sections`).
 
     Raises:
         ConfigError: an unknown or misspelt key (with a suggestion), a value of the wrong
-            type, a missing section, or an inconsistent combination.
+            type, an interpolation that names no key, a missing section, or an inconsistent
+            combination.
         UnknownComponentError: ``check_components`` and a component name that is not
             registered (with a suggestion).
     """
     if not isinstance(data, Mapping):
         raise ConfigError(f"a configuration must be a mapping of sections, got {type(data).__name__}")
+    data = compose(data)  # `defaults:` names shipped configurations, or files relative to the working directory
     if "sections" in data:
         raise ConfigError("'sections' is not a configuration key: put each scheme's or condition's section at the "
                           "top level (e.g. `pgd: {iterations: 300}`)")
@@ -395,19 +520,88 @@ def config_from_dict(data: Mapping[str, Any], *, check_components: bool = True) 
         section, key = old.split(".", 1)
         if isinstance(data.get(section), Mapping) and key in data[section]:
             raise ConfigError(f"{old} has moved: it is now {new}")
-    fixed = _fixed_sections()
-    cfg = _dataclass_from(ExperimentConfig, {k: v for k, v in data.items() if k in fixed}, "")
+    owned = owned_sections()
+    _check_top_level(data, owned)
+    data = {k: ({} if k in owned and v is None else v) for k, v in data.items() if k in owned or k in _fixed_sections()}
+    given = tuple((k, owned[k][0]) for k in data if k in owned)
+    plain = _typed(_root(given), data)
+    cfg = _instance(ExperimentConfig, {k: v for k, v in plain.items() if k in _fixed_sections()}, "")
+    for k in COMPONENT_SECTIONS:
+        comp = plain.get(k)
+        setattr(cfg, k, None if comp is None else _component(comp, k))
     _check_names(cfg)
-    _parse_sections(cfg, data)
+    used = [s for _, name, cls in run_classes(cfg) for s in (section_of(cls, name), *getattr(cls, "reads_sections", ()))]
+    for section in dict.fromkeys([k for k, _ in given] + used):
+        if section in owned:
+            opts = owned[section][0]
+            value = plain[section] if section in plain else _typed(_twin(opts), {}, section)
+            cfg.sections[section] = _instance(opts, value, section)
     _check_semantics(cfg)
     if check_components:
         validate_components(cfg)
     return cfg
 
 
+def _component(value: Any, where: str) -> Component:
+    if isinstance(value, str):
+        return Component(value, {})
+    if not isinstance(value, Mapping) or "name" not in value:
+        raise ConfigError(f"{where} must be a mapping with a 'name' (a registered component) and its arguments, "
+                          f"got {value!r}")
+    if not isinstance(value["name"], str):
+        raise ConfigError(f"{where}.name must be a string, got {value['name']!r}")
+    return Component(value["name"], {str(k): v for k, v in value.items() if k != "name"})
+
+
+def _plain(v: Any) -> bool:
+    if isinstance(v, (list, tuple)):
+        return all(_plain(x) for x in v)
+    if isinstance(v, dict):
+        return all(isinstance(k, str) and _plain(x) for k, x in v.items())
+    return v is None or isinstance(v, (bool, int, float, str))
+
+
+@functools.cache
+def _signature_schema(factory: Any, skip: frozenset[str]) -> type | None:
+    """A dataclass of the keyword arguments of ``factory`` (not ``skip``): their annotations
+    through :func:`_schema`, their defaults where they are plain data."""
+    try:
+        params = inspect.signature(factory, eval_str=True).parameters
+    except Exception:  # noqa: BLE001 - an annotation that does not evaluate: untyped, not refused
+        try:
+            params = inspect.signature(factory).parameters
+        except (TypeError, ValueError):
+            return None
+    fields = []
+    for p in params.values():
+        if p.kind not in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) or p.name in skip or p.name == "self":
+            continue
+        tp = Any if p.annotation is p.empty or isinstance(p.annotation, str) else p.annotation
+        d = p.default if p.default is not p.empty and _plain(p.default) else MISSING
+        fields.append((p.name, _schema(tp), dataclasses.field(default_factory=functools.partial(copy.deepcopy, d))))
+    return dataclasses.make_dataclass(f"{getattr(factory, '__name__', 'component')}Arguments", fields, kw_only=True)
+
+
+def _component_args(section: str, s: Any, args: dict[str, Any]) -> dict[str, Any]:
+    """``args`` typed by the component's signature, with the defaults filled in (not those the
+    runner fills when left out: :data:`RUNNER_FILLED`)."""
+    schema = _signature_schema(s.factory, DERIVED_ARGS[section])
+    if schema is None:
+        return args
+    names = [f.name for f in dataclasses.fields(schema)]
+    given = {k: v for k, v in {**s.defaults, **args}.items() if k in names and (k in args or _plain(v))}
+    node = _guard(section, lambda: OmegaConf.merge(OmegaConf.structured(schema), given), given)
+    plain, out = _guard(section, lambda: OmegaConf.to_container(node, resolve=True), given), {}
+    for k in names:
+        if not OmegaConf.is_missing(node, k) and (k in given or k not in RUNNER_FILLED.get(section, ())):
+            out[k] = plain[k]
+    return {**out, **{k: v for k, v in args.items() if k not in names}}  # a factory's **kwargs: passed on
+
+
 def validate_components(cfg: ExperimentConfig) -> None:
     """Check every component name against the registry and its arguments against the
-    component's signature (before anything is built or trained)."""
+    component's signature (names and annotated types), filling in its defaults, before anything
+    is built or trained."""
     from robustgame.registry import spec
 
     for section, kind in COMPONENT_SECTIONS.items():
@@ -419,6 +613,7 @@ def validate_components(cfg: ExperimentConfig) -> None:
         if accepted is not None:
             allowed = [a for a in accepted if a not in DERIVED_ARGS[section]]
             check_config_keys(comp.args, allowed, f"section {section!r} ({kind} {comp.name!r})")
+        comp.args = _component_args(section, s, comp.args)
     opts = cfg.equilibrium.options
     if opts:
         from robustgame.solvers.equilibrium import check_equilibrium
@@ -450,7 +645,9 @@ def parse_overrides(items: Sequence[str]) -> list[tuple[list[str], Any]]:
 
 def apply_overrides(data: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """A copy of ``data`` with ``key.sub=value`` overrides applied (validated later, with the
-    rest of the file, so a misspelt key gets the same suggestion as in the file)."""
+    rest of the file, so a misspelt key gets the same suggestion as in the file). A value
+    replaces the key's (``logger={type: csv}`` the whole section); ``${...}`` in a value is
+    resolved with the rest."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"a configuration must be a mapping of sections, got {type(data).__name__} "
                           f"({str(data)[:60]!r})")
@@ -464,9 +661,7 @@ def apply_overrides(data: Mapping[str, Any], overrides: Sequence[str]) -> dict[s
             elif isinstance(child, str) and part in COMPONENT_SECTIONS:
                 child = node[part] = {"name": child}
             elif not isinstance(child, dict):
-                raise ConfigError(
-                    f"override {'.'.join(path)}: {'.'.join(path[:i + 1])} is {child!r}, not a section"
-                )
+                raise ConfigError(f"override {'.'.join(path)}: {'.'.join(path[:i + 1])} is {child!r}, not a section")
             node = child
         node[path[-1]] = value
     return out
@@ -479,10 +674,13 @@ def load_config(
     data: Mapping[str, Any] | None = None,
     check_components: bool = True,
 ) -> ExperimentConfig:
-    """Read a YAML configuration file (or take ``data``), apply overrides and validate it."""
+    """Read a YAML configuration file or a shipped one by name (``"arima_quick"``), or take
+    ``data``; compose its ``defaults``, apply the overrides, resolve the interpolations and
+    validate it. The result remembers where it came from (:attr:`ExperimentConfig.origin`)."""
     if (path is None) == (data is None):
         raise ValueError("give exactly one of path and data")
     if path is not None:
-        data = read_config_file(path)
-    merged = apply_overrides(data, overrides)
-    return config_from_dict(merged, check_components=check_components)
+        data = read_composed(path)
+    cfg = config_from_dict(apply_overrides(data, overrides), check_components=check_components)
+    cfg.origin = {"config": None if path is None else resolve_config(path), "overrides": list(overrides)}
+    return cfg

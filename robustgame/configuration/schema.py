@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from robustgame.data_ref import DataRef
 from robustgame.schemes.options import FinetuneConfig, GameConfig, SelectionConfig, TrainConfig
@@ -182,6 +182,9 @@ class ExperimentConfig:
     #: the sections the run's schemes and conditions own (``pgd``, ``attack``, a plugin's), by
     #: name, each an instance of its owner's options dataclass (:mod:`robustgame.options`)
     sections: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: where :func:`~robustgame.configuration.loader.load_config` read it from: ``{"config": the
+    #: file or None, "overrides": [...]}`` (what the run saves as ``overrides.yaml``)
+    origin: ClassVar[dict[str, Any]] = {}
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (what ``yaml.safe_dump`` and ``json.dump`` accept); loads back equal.
@@ -210,6 +213,9 @@ class ExperimentConfig:
 
 
 def to_plain(obj: Any) -> Any:
+    """Plain data that the loader reads back as ``obj`` (a literal ``${`` escaped as ``\\${``)."""
+    if isinstance(obj, str):
+        return obj.replace("${", "\\${")
     if isinstance(obj, Component):
         return obj.to_dict()
     if dataclasses.is_dataclass(obj):

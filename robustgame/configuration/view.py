@@ -72,25 +72,19 @@ def _component_rows(section: str, kind: str, comp) -> Iterator[tuple[str, str, s
     s = spec(kind, comp.name)
     yield f"{section}.name", _fmt(comp.name), f"{kind} (robustgame list {kind})"
     try:
-        params = inspect.signature(s.factory).parameters
+        params = [p for p in inspect.signature(s.factory).parameters.values()
+                  if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"]
     except (TypeError, ValueError):
-        params = {}
-    seen = set()
-    for name, p in params.items():
-        if p.kind not in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) or name == "self":
+        params = []
+    for p in params:
+        if p.name in DERIVED_ARGS.get(section, ()):
+            yield f"{section}.{p.name}", "", "set by the runner (from the dataset and models)"
             continue
-        seen.add(name)
-        if name in DERIVED_ARGS.get(section, ()):
-            yield f"{section}.{name}", "", "set by the runner (from the dataset and models)"
-            continue
-        default = s.defaults.get(name, _NO_DEFAULT if p.default is p.empty else p.default)
-        if name in comp.args:
-            v = comp.args[name]
-            yield f"{section}.{name}", _fmt(v), _note(v, default)
-        else:
-            yield f"{section}.{name}", _fmt(default), "default"
+        default = s.defaults.get(p.name, _NO_DEFAULT if p.default is p.empty else p.default)
+        v = comp.args.get(p.name, default)  # the loader filled in the defaults it could
+        yield f"{section}.{p.name}", _fmt(v), _note(v, default) if p.name in comp.args else "default"
     for name, v in comp.args.items():  # a factory taking **kwargs: the given keys still show
-        if name not in seen:
+        if name not in {p.name for p in params}:
             yield f"{section}.{name}", _fmt(v), "(passed through **kwargs)"
 
 
