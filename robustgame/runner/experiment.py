@@ -282,6 +282,7 @@ def run_experiment(
             config = saved
             if resume_overrides:
                 config, changes = _resume_overrides(saved, resume_overrides, state)
+                config.origin = {"resume_overrides": resume_overrides}  # for overrides.yaml
         else:
             if config is None:
                 raise ConfigError("a configuration is needed to start a run (only --resume can do without one)")
@@ -310,6 +311,7 @@ def _run(rd: RunDir, config: ExperimentConfig, state: dict[str, Any] | None, cha
                 state["config"] = yaml.safe_dump(config.to_dict())
                 rd.save_checkpoint(state)
                 rd.write_config(config.to_dict())
+                rd.write_overrides(resumed=config.origin.get("resume_overrides", []))
                 log.info("resumed with changed settings: %s", "; ".join(changes))
         else:
             state = _new_state(config)
@@ -318,7 +320,8 @@ def _run(rd: RunDir, config: ExperimentConfig, state: dict[str, Any] | None, cha
         exp = Experiment.build(config)  # every component built and every split loaded before config.yaml is written
         state["timing"]["data"] = state["timing"].get("data", 0.0) if state["done"] else time.perf_counter() - t0
         if not rd.config_path.is_file():
-            rd.write_config(config.to_dict())
+            rd.write_config(config.to_dict())  # resolved: the components' defaults are filled in by the loader
+            rd.write_overrides(config.origin)
         metrics = MetricsWriter(rd.metrics_path, make_logger(config.logger, out, config.name))
         # metrics.csv again from the checkpoint: a resumed phase repeats no logged step
         logs, logged = dict(state["logs"]), [p.name for p in phases if p.name in state["done"]]

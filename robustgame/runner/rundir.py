@@ -11,8 +11,12 @@
 
 Layout (names relative to the folder; :data:`RunDir.OUTPUT_FILES` lists them)::
 
-    config.yaml  results.json  table.md  run.log  metrics.csv  costs.png  differences.png  trajectories.png
-    training.png  checkpoints/latest.pt  models/<name>.pt  run.lock
+    config.yaml  overrides.yaml  results.json  table.md  run.log  metrics.csv  costs.png  differences.png
+    trajectories.png  training.png  checkpoints/latest.pt  models/<name>.pt  run.lock
+
+``config.yaml`` is the configuration the run read, fully resolved: composed, interpolated, and
+with every component's defaults written out; ``overrides.yaml`` is what it was read from (the
+file, the command line's overrides, and those of each resume that changed a setting).
 
 The lock is an ``fcntl.flock`` on ``run.lock``, which holds the holder's pid and host. The
 kernel drops it when the process ends, however it ends, so a lock left by a dead process is
@@ -72,6 +76,7 @@ class RunDir:
     """A run's output folder (``path``); nothing is created until something is written."""
 
     CONFIG = "config.yaml"
+    OVERRIDES = "overrides.yaml"
     RESULTS = "results.json"
     TABLE = "table.md"
     LOG = "run.log"
@@ -86,7 +91,7 @@ class RunDir:
     FIGURES = ("costs.png", "differences.png", "trajectories.png", "training.png")
     #: every name the runner writes; a folder holding one of them that is not a run of ours
     #: is the user's, and is never written into
-    OUTPUT_FILES = (CONFIG, RESULTS, TABLE, LOG, METRICS, *FIGURES, CHECKPOINT, MODELS)
+    OUTPUT_FILES = (CONFIG, OVERRIDES, RESULTS, TABLE, LOG, METRICS, *FIGURES, CHECKPOINT, MODELS)
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -426,3 +431,19 @@ class RunDir:
     def write_config(self, data: Mapping[str, Any]) -> Path:
         """``config.yaml`` from plain data (written without YAML aliases, which reading refuses)."""
         return self.write_text(self.CONFIG, dump_config(data))
+
+    def write_overrides(self, origin: Mapping[str, Any] | None = None, resumed: list[str] | None = None) -> Path:
+        """``overrides.yaml``: the file and overrides the run was read from (``origin``, see
+        :attr:`~robustgame.configuration.schema.ExperimentConfig.origin`), or, with ``resumed``,
+        what it held plus the overrides of this resume."""
+        path = self.path / self.OVERRIDES
+        data = dict(origin or {})
+        if resumed is not None:
+            try:
+                data = read_config_file(path) if path.is_file() else {}
+            except ConfigError:  # unreadable: what this resume changed is still worth keeping
+                data = {}
+            data["resumed"] = [*data.get("resumed", []), list(resumed)]
+        data.setdefault("config", None)
+        data.setdefault("overrides", [])
+        return self.write_text(self.OVERRIDES, dump_config(data))
