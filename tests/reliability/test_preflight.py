@@ -29,12 +29,9 @@ def test_the_shipped_configurations_pass_quickly_and_leave_the_generators_alone(
 
 
 @pytest.mark.parametrize("overrides, match", [
-    (["forecaster.hidden_size=abc"], r"^forecaster \('mlp'\): .*hidden_size"),
     (["adversary.hidden_size=-3"], r"^adversary \('mlp'\): .*hidden_size"),
     (["controller.u_min=[.nan]"], r"^controller \('mpc_native'\): .*u_min contains NaN"),
     (["controller.u_min=[2.0]", "controller.u_max=[1.0]"], r"^controller \('mpc_native'\): .*u_min > u_max"),
-    (["solver.lr_min=abc"], r"^solver \('alternating_adam'\): .*lr_min"),
-    (["dataset.n_train=1e12"], r"^dataset \('arima'\): n_train must be a positive integer"),
     ([f"dataset.n_train={10**12}"], r"dataset 'arima': its splits .*GiB for their arrays alone"),
     (["device=cuda:7"], r"device 'cuda:7': this machine has \d+ CUDA device"),
 ])
@@ -44,6 +41,17 @@ def test_a_component_that_cannot_be_built_is_a_config_error_naming_its_section(t
     with pytest.raises(ConfigError, match=match):
         preflight(cfg)
     assert time.perf_counter() - t0 < 2.0  # found before any MemoryError or training
+
+
+@pytest.mark.parametrize("override, match", [
+    ("forecaster.hidden_size=abc", r"^forecaster.hidden_size must be an integer, got 'abc'"),
+    ("solver.lr_min=abc", r"^solver.lr_min must be a number, got 'abc'"),
+    ("dataset.n_train=1e12", r"^dataset.n_train must be an integer, got 1000000000000.0"),
+])
+def test_an_argument_of_the_wrong_type_is_refused_when_read_before_preflight(override, match):
+    # the components' annotated types are checked by the loader, so these never reach a build
+    with pytest.raises(ConfigError, match=match):
+        load_config(CONFIGS / "arima_quick.yaml", [override])
 
 
 def test_the_memory_bound_is_the_arrays_of_every_split():
