@@ -35,6 +35,7 @@ import functools
 import inspect
 import math
 import re
+import sys
 import types
 import typing
 from pathlib import Path
@@ -203,7 +204,7 @@ def _guard(where: str, fn, data: Any) -> Any:
     try:
         return fn()
     except OverflowError:  # an integer beyond a float's range, for a float key
-        key = next((k for k, v in _leaves(data) if isinstance(v, int) and abs(v) > 1.8e308), "")
+        key = next((k for k, v in _leaves(data) if isinstance(v, int) and abs(v) > sys.float_info.max), "")
         raise ConfigError(f"{'.'.join(filter(None, (where, key)))} must be a finite number, got "
                           f"{_at(data, key)!r}") from None
     except oc.OmegaConfBaseException as exc:

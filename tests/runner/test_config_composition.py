@@ -28,7 +28,8 @@ def test_load_config_takes_the_shipped_names_as_the_command_line_does(tmp_path, 
     assert by_name.to_dict() == load_config(QUICK, ["game.iterations=7"]).to_dict()
     assert by_name.game.iterations == 7 and by_name.name == "arima_quick"
     assert robustgame.load_config("arima_quick.yaml").to_dict() == load_config(QUICK).to_dict()
-    assert by_name.origin == {"config": str(QUICK), "overrides": ["game.iterations=7"]}
+    assert Path(by_name.origin["config"]).resolve() == QUICK.resolve()  # the packaged file
+    assert by_name.origin["overrides"] == ["game.iterations=7"]
     with pytest.raises(ConfigError, match="'arima_quik' does not exist"):
         robustgame.load_config("arima_quik")
 
