@@ -486,6 +486,8 @@ def _check_top_level(data: Mapping[str, Any], owned: Mapping[str, Any]) -> None:
     registered = {n for kind in ("scheme", "condition") for n in REGISTRY.available(kind)}
     for k, v in data.items():
         if k in fixed:
+            if dataclasses.is_dataclass(fixed[k]) and fixed[k] is not Component and not isinstance(v, Mapping):
+                raise ConfigError(f"{k} must be a mapping of {[f.name for f in dataclasses.fields(fixed[k])]}, got {v!r}")
             continue
         if k in owned:
             if v is not None and not isinstance(v, Mapping):

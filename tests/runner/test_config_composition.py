@@ -130,6 +130,21 @@ def test_component_defaults_are_filled_in_except_what_the_runner_fills():
     assert config_from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
 
 
+@pytest.mark.parametrize("override, message", [
+    ("game=3", r"^game must be a mapping of \['lambda_f', .*\], got 3"),
+    ("game=null", r"^game must be a mapping of \['lambda_f', .*\], got None"),
+    ("selection.data=3", r"^selection.data must be a mapping, got 3"),
+    ("schemes.run=abc", r"^schemes.run must be a list, got 'abc'"),
+    ("equilibrium.enabled=maybe", r"^equilibrium.enabled must be true or false, got 'maybe'"),
+    ("threads=1.5", r"^threads must be an integer, got 1.5"),
+    ("pgd.bound=abc", r"^pgd.bound: 'abc' matches none of float \| list\[float\] \| None"),
+    ("evaluation.extra={x: {dataset: {}}}", r"^evaluation.extra.x: missing required section or key 'split'"),
+])
+def test_omegaconfs_type_errors_read_as_the_rest_of_the_configurations_errors(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(QUICK, [override])
+
+
 def test_python_tags_are_refused(tmp_path):
     for tag in ("!!python/object/apply:os.system [echo hi]", "!!python/object:builtins.dict {}",
                 "!!python/object/apply:pathlib.Path [x]"):
