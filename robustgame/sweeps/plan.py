@@ -21,7 +21,8 @@ import yaml
 from robustgame.atomic_io import atomic_write_text
 from robustgame.plain import json_round_trip
 from robustgame.errors import ConfigError, RobustGameError, RunLockedError
-from robustgame.configuration.loader import ExperimentConfig, apply_overrides, config_from_dict, read_config_file, safe_load
+from robustgame.configuration.loader import (ExperimentConfig, apply_overrides, config_from_dict, read_composed,
+                                             read_config_file, safe_load)
 from robustgame.runner.rundir import RunDir
 
 __all__ = ["SweepRun", "SweepPlan", "parse_seeds", "parse_grid", "plan_sweep", "plan_sweeps", "load_plan",
@@ -298,8 +299,8 @@ def plan_sweep(
             raise ConfigError(f"{key} is both sampled (--sample) and overridden ({item}); keep one")
     if isinstance(config, Mapping):
         data, config_path = dict(config), None
-    else:  # the reader `robustgame run` uses (YAML 1.2 floats, no aliases, named errors)
-        data, config_path = read_config_file(config), str(config)
+    else:  # the reader `robustgame run` uses: its `defaults:` composed relative to the file itself
+        data, config_path = read_composed(config), str(config)
     base = apply_overrides(data, overrides)
     out = Path(out).absolute()  # workers need not share this process's working directory
     keys = list(grid_d)

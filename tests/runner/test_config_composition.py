@@ -173,3 +173,22 @@ def test_the_run_folder_holds_the_resolved_config_and_the_overrides_apart(tmp_pa
     # the saved configuration reads back to the one that ran, and the run resumes from it
     assert config_from_dict(saved).to_dict() == saved
     assert run_experiment(None, out, resume=True, progress=False)["config"] == saved
+
+
+def test_a_sweep_composes_defaults_relative_to_its_file(tmp_path, monkeypatch):
+    """A sweep over a file whose ``defaults:`` names a file beside it reads that file, not one in
+    the working directory (the sweep planner used the plain reader, which left ``defaults`` to be
+    resolved against the process's working directory)."""
+    from robustgame.sweeps.plan import plan_sweep
+
+    folder = tmp_path / "configs"
+    folder.mkdir()
+    (folder / "base.yaml").write_text("defaults: [arima_quick]\nforecaster: {name: mlp, hidden_size: 24}\n")
+    (folder / "child.yaml").write_text("defaults: [base.yaml]\ngame: {iterations: 7}\n")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # no base.yaml here
+    plan = plan_sweep(folder / "child.yaml", "0-1", [], tmp_path / "out")
+    assert [r.config["forecaster"]["hidden_size"] for r in plan.runs] == [24, 24]
+    assert [r.config["game"]["iterations"] for r in plan.runs] == [7, 7]
+    assert [r.config["seed"] for r in plan.runs] == [0, 1]
