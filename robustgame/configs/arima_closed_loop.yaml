@@ -6,7 +6,9 @@
 #   robustgame run configs/arima_closed_loop.yaml --out runs/arima_closed_loop
 #   robustgame sweep configs/arima_closed_loop.yaml --seeds 0-9 --out runs/arima_closed_loop_sweep
 #
-# Exploratory: no hyperparameter here was chosen for this configuration (they are arima_quick's).
+# No hyperparameter here was chosen for this configuration (they are arima_quick's); the one choice,
+# robust_pgd_added among the schemes, was made on validation scores of development seeds (below).
+# Ten seeds: docs/sweeps/summary_arima_closed_loop.md (design §7.6 is not reached: docs/reproduction.md).
 name: arima_closed_loop
 seed: 0
 device: cpu
@@ -122,7 +124,11 @@ finetune:                # MSE fine-tuning of the baselines on their own trainin
   batch_size: 256
 
 schemes:
-  run: [original, data_added, random, robust_pgd]
+  # robust_pgd_added (the per-sample inner max on Data Added's fresh draws too) is the closed-loop
+  # robust scheme: chosen over robust_pgd alone by the rule "the lower mean validation score on
+  # development seeds 10-12" (0.2756 against 0.2777; docs/reproduction.md, "Closed loop without the
+  # confound"), before any reported seed was run with it
+  run: [original, data_added, random, robust_pgd, robust_pgd_added]
   n_added: null          # = n_train: Data Added, Random and Robust each add 4000 examples
 
 random:                  # the Random scheme's noise (its training is finetune's)
