@@ -18,12 +18,12 @@ column first.
 from __future__ import annotations
 
 import copy
-import difflib
 import json
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from robustgame.errors import ConfigError, InvalidInputError
+from robustgame.analysis.tables import check_condition_names
+from robustgame.errors import ConfigError
 
 __all__ = ["load_sweep", "load_sweep_frame", "is_sweep_dir", "sweep_summaries", "show_sweep",
            "select_summary_conditions"]
@@ -121,11 +121,7 @@ def select_summary_conditions(summary: Mapping[str, Any], names: Sequence[str]) 
         InvalidInputError: a condition the sweep's runs do not have (with the close ones).
     """
     have = _conditions(summary)
-    for name in names:
-        if name not in have:
-            close = difflib.get_close_matches(name, have, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise InvalidInputError(f"the sweep has no condition {name!r}{hint}; its conditions: {', '.join(have)}")
+    check_condition_names(names, have, "the sweep")
     every = set(have)
 
     def keep(obj: Any) -> Any:

@@ -26,6 +26,16 @@ def _conditions(results: Mapping[str, Any]) -> list[str]:
     return list(next(iter(schemes.values()))) if schemes else []
 
 
+def check_condition_names(names: Sequence[str], have: Sequence[str], what: str) -> None:
+    """Raise a named error for the first of ``names`` not among ``have`` (``what``: "the run",
+    "the sweep"), suggesting the close one and listing them all."""
+    for name in names:
+        if name not in have:
+            close = difflib.get_close_matches(name, have, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise InvalidInputError(f"{what} has no condition {name!r}{hint}; its conditions: {', '.join(have)}")
+
+
 def select_conditions(results: Mapping[str, Any], names: Sequence[str]) -> dict[str, Any]:
     """A copy of ``results`` with only the conditions ``names`` (in that order) wherever
     results are kept per condition.
@@ -33,12 +43,7 @@ def select_conditions(results: Mapping[str, Any], names: Sequence[str]) -> dict[
     Raises:
         InvalidInputError: a name the run has no results for (with the close ones and the list).
     """
-    have = _conditions(results)
-    for name in names:
-        if name not in have:
-            close = difflib.get_close_matches(name, have, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise InvalidInputError(f"the run has no condition {name!r}{hint}; its conditions: {', '.join(have)}")
+    check_condition_names(names, _conditions(results), "the run")
     out = copy.deepcopy(dict(results))
 
     def keep(by_cond: Any) -> Any:
