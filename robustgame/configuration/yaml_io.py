@@ -1,26 +1,30 @@
-"""Reading and writing configuration YAML: OmegaConf's loader, made stricter.
+"""Reading and writing configuration YAML: a safe loader with YAML 1.2 numbers and no aliases.
 
-OmegaConf's loader is a ``yaml.SafeLoader`` (nothing is executed: ``!!python/object`` and every
-other Python tag is refused) that reads ``1e-3`` as a number, as YAML 1.2 says, and dates as
-strings. Configuration files may come from someone else, so on top of it aliases are refused (an
-"alias bomb" of a few KB would otherwise expand to gigabytes), a key given twice in one mapping
-is an error naming both lines, and the ``pathlib`` tags OmegaConf accepts are refused again.
+Configuration files may come from someone else, so they are parsed with a ``yaml.SafeLoader``
+(nothing is executed: ``!!python/object`` and every other Python tag is refused). As OmegaConf's
+own loader does, it reads ``1e-3`` as a number (YAML 1.2; PyYAML's 1.1 rules need a dot) and
+dates as strings. On top of that, aliases are refused (an "alias bomb" of a few KB would
+otherwise expand to gigabytes) and a key given twice in one mapping is an error naming both lines.
+The loader is ours rather than OmegaConf's because OmegaConf keeps its loader in a private module
+whose names changed between 2.3 and 2.4.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
-from omegaconf._utils import get_omega_conf_dumper, get_yaml_loader  # what OmegaConf.load and to_yaml use
 
 from robustgame.errors import ConfigError
 
 __all__ = ["safe_load", "dump_config", "read_config_file"]
 
+_TIMESTAMP = "tag:yaml.org,2002:timestamp"
 
-class _Loader(get_yaml_loader()):
+
+class _Loader(yaml.SafeLoader):
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):  # configurations never need one; refuse it before it expands
             mark = self.peek_event().start_mark
@@ -38,15 +42,44 @@ class _Loader(get_yaml_loader()):
                                   f"{key_node.start_mark.line + 1}); keep one of them (the second would silently "
                                   f"replace the first)")
             seen[key] = key_node.start_mark
-        return yaml.SafeLoader.construct_mapping(self, node, deep=deep)
+        return super().construct_mapping(node, deep=deep)
 
 
-_Loader.yaml_constructors = {tag: c for tag, c in _Loader.yaml_constructors.items() if "python/" not in str(tag)}
+# dates stay strings (a run name such as 2026-12-24 must not become a datetime)
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != _TIMESTAMP]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_Loader.add_implicit_resolver(  # YAML 1.2 floats: 1e-3 without a dot, as OmegaConf reads them
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                |\.[0-9_]+(?:[eE][-+][0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
 
 
-class _Dumper(get_omega_conf_dumper()):  # quotes the strings the loader would read as something else ("1e-3")
+class _Dumper(yaml.SafeDumper):
     def ignore_aliases(self, data: Any) -> bool:
         return True
+
+
+def _represent_str(dumper: yaml.SafeDumper, data: str) -> yaml.ScalarNode:
+    # quote a string the loader would read as something else ("1e-3", "true", "12"), so that
+    # what is written reads back as the same string
+    node = dumper.represent_scalar("tag:yaml.org,2002:str", data)
+    try:
+        reads_back = yaml.load(data, Loader=_Loader) == data  # noqa: S506 - _Loader is a SafeLoader
+    except (yaml.YAMLError, ConfigError):
+        reads_back = False
+    if not reads_back:
+        node.style = "'"
+    return node
+
+
+_Dumper.add_representer(str, _represent_str)
 
 
 def safe_load(text: str) -> Any:
