@@ -83,11 +83,15 @@ def recomputed(rc):
         for cond in conds:
             if cond == "adversarial":
                 out[scheme, cond] = rc.terms(cond, f, adv)
-            elif cond not in ("attack", *CLOSED_LOOP) and rc.split(cond) is not None:
+            elif cond not in (*ATTACKS, *CLOSED_LOOP) and rc.split(cond) is not None:
                 out[scheme, cond] = rc.terms(cond, f)
     return out
 
 
+#: the fresh attacks, each checked against the clean costs below (``process_attack`` moves the
+#: series themselves, so there is no stored split to rescore; its generator is tested in
+#: tests/test_process_threat.py)
+ATTACKS = ("attack", "process_attack")
 #: the closed-loop conditions: checked against robustgame.envs in test_load.py, and the attacked
 #: ones against the clean episodes below
 CLOSED_LOOP = ("closed_loop", "closed_loop_ood", "closed_loop_attack", "closed_loop_attack_ood")
@@ -100,10 +104,10 @@ def _reported(rc, scheme, cond) -> np.ndarray:
 def test_every_reported_per_sample_cost_matches_an_independent_recomputation(rc, recomputed):
     schemes = rc.results["schemes"]
     conds = set(next(iter(schemes.values())))
-    # the conditions this test must cover (others: "attack" below, the closed-loop episodes in
+    # the conditions this test must cover (others: the attacks below, the closed-loop episodes in
     # test_load.py against robustgame.envs, the attacked episodes below)
     assert {"original", "ood", "adversarial", "real"} <= conds
-    assert {c for (_, c) in recomputed} >= conds - {"attack", *CLOSED_LOOP}, \
+    assert {c for (_, c) in recomputed} >= conds - {*ATTACKS, *CLOSED_LOOP}, \
         "a condition was not recomputed"
     bad = []
     for (scheme, cond), terms in recomputed.items():
@@ -203,6 +207,19 @@ def test_the_attack_condition_is_an_attack(rc):
         terms = rc.terms("attack", rc.run.forecaster(scheme), h)
         rep = _reported(rc, scheme, "attack")
         assert (np.abs(rep - terms["cost"]) <= tolerance(rep)).all(), scheme
+
+
+def test_the_process_attack_never_lowers_a_cost_and_raises_every_schemes(rc):
+    """``process_attack`` keeps the unperturbed innovations among its candidates, so no row may
+    cost less than on the clean test set, and a real attack raises every scheme's mean."""
+    schemes = rc.results["schemes"]
+    if "process_attack" not in next(iter(schemes.values())):
+        pytest.skip("the tiny run could not run process_attack: " + LEFT_OUT.get("process_attack", "?"))
+    for scheme in schemes:
+        att, clean = _reported(rc, scheme, "process_attack"), _reported(rc, scheme, "original")
+        assert (att >= clean - tolerance(clean)).all(), f"the process attack lowered {scheme}'s cost on some rows"
+        assert att.mean() > clean.mean() + 10 * tolerance(clean).mean(), \
+            f"the process attack did not raise {scheme}'s cost"
 
 
 def test_the_closed_loop_attack_never_lowers_an_episodes_cost(rc):
