@@ -56,12 +56,17 @@ def load_sweep(path: str | Path) -> list[dict[str, Any]]:
     Raises:
         ConfigError: ``path`` is not a sweep folder, or its ``sweep.yaml`` does not read.
     """
-    from robustgame.sweeps.table import run_rows
+    return _table(path)[0]
+
+
+def _table(path: str | Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """The rows and columns of the sweep folder ``path`` (one sweep, or a group of them)."""
+    from robustgame.sweeps.table import combined_table, header, run_rows
 
     plans = _plans(path)
     if len(plans) == 1 and Path(plans[0].out).absolute() == Path(path).absolute():
-        return run_rows(plans[0])
-    return [row for p in plans for row in run_rows(p, {"sweep": Path(p.out).name})]
+        return run_rows(plans[0]), header(plans[0])
+    return combined_table(plans)
 
 
 def load_sweep_frame(path: str | Path):
@@ -72,17 +77,14 @@ def load_sweep_frame(path: str | Path):
         MissingDependencyError: pandas is not installed (:func:`load_sweep` needs nothing).
     """
     from robustgame._optional import MissingDependencyError
-    from robustgame.sweeps.table import header
 
     try:
         import pandas as pd
     except ImportError as exc:
         raise MissingDependencyError("load_sweep_frame needs pandas, which is not installed: pip install pandas "
                                      "(load_sweep gives the same rows as dicts)") from exc
-    plans = _plans(path)
-    single = len(plans) == 1 and Path(plans[0].out).absolute() == Path(path).absolute()
-    cols = list(dict.fromkeys(c for p in plans for c in header(p, [] if single else ["sweep"])))
-    return pd.DataFrame(load_sweep(path), columns=cols)
+    rows, cols = _table(path)  # the plans are read (and every run's configuration checked) once
+    return pd.DataFrame(rows, columns=cols)
 
 
 def sweep_summaries(path: str | Path) -> list[dict[str, Any]]:

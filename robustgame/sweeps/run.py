@@ -343,22 +343,23 @@ def _run_sweeps(plans, address, num_cpus, cpus_per_task, max_concurrent, send_fi
 
     wall = time.perf_counter() - t_start
     shared = [str(p.out) for p in plans] if len(plans) > 1 else None
-    summaries = []
+    summaries, plan_rows = [], []
     for plan, plan_todo in zip(plans, todos):
         mine = {run.label: outcomes[str(run.out_dir)] for run, _ in plan_todo if str(run.out_dir) in outcomes}
-        summaries.append(_summarize(plan, mine, wall, started, shared, alpha, say,
+        rows = sweep_table.run_rows(plan)  # read once: this sweep's runs.csv and the group's
+        plan_rows.append(rows)
+        summaries.append(_summarize(plan, mine, wall, started, shared, alpha, say, rows,
                                     max_concurrent=max_concurrent, cpus_per_task=cpus_per_task, address=address,
                                     num_cpus=num_cpus))
     group = Path(plans[0].out).absolute().parent
     if len(plans) > 1 and (group / GROUP_FILE).is_file() and all(Path(p.out).absolute().parent == group
                                                                  for p in plans):  # plan_sweeps' group folder
-        rows = [row for p in plans for row in sweep_table.run_rows(p, {"sweep": Path(p.out).name})]
-        cols = list(dict.fromkeys(c for p in plans for c in sweep_table.header(p, ["sweep"])))
-        atomic_write_text(group / sweep_table.RUNS_CSV, sweep_table.rows_to_csv(rows, cols))
+        atomic_write_text(group / sweep_table.RUNS_CSV,
+                          sweep_table.rows_to_csv(*sweep_table.combined_table(plans, plan_rows)))
     return summaries
 
 
-def _summarize(plan, outcomes, wall, started, shared, alpha, say, **call) -> dict[str, Any]:
+def _summarize(plan, outcomes, wall, started, shared, alpha, say, rows=None, **call) -> dict[str, Any]:
     """Write the plan's summary, with this call's wall time added to those of earlier calls."""
     summary = sweep_summary.summarize(plan, alpha=alpha)
     summary["this_invocation"] = {"wall_s": wall, "ran": sorted(outcomes),
@@ -377,7 +378,7 @@ def _summarize(plan, outcomes, wall, started, shared, alpha, say, **call) -> dic
     summary["calls"] = calls
     summary["wall_s_total"] = float(sum(c["wall_s"] for c in calls))
     sweep_summary.write_summary(summary, plan.out)
-    sweep_table.write_runs_csv(plan)
+    sweep_table.write_runs_csv(plan, rows=rows)
     say(f"sweep {plan.out}: {summary['n_finished']}/{summary['n_runs']} runs finished, {summary['n_failed']} failed; "
         f"{wall:.0f} s. Wrote summary.json, summary.md, runs.csv" + (", sensitivity.png" if summary.get("figure") else ""))
     return summary

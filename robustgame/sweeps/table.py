@@ -31,7 +31,7 @@ from robustgame.results.report import robust_order, scheme_roles
 from robustgame.schemes.base import BASELINE
 from robustgame.runner.rundir import RunDir
 
-__all__ = ["RUNS_CSV", "run_rows", "rows_to_csv", "write_runs_csv", "COLUMNS"]
+__all__ = ["RUNS_CSV", "run_rows", "rows_to_csv", "write_runs_csv", "combined_table", "COLUMNS"]
 
 RUNS_CSV = "runs.csv"
 #: The columns after the point's keys (see the module docstring).
@@ -52,10 +52,9 @@ def _keys(plan) -> list[str]:
     return list(plan.grid) + [k for k in (getattr(plan, "sample", None) or {}) if k not in plan.grid]
 
 
-def run_rows(plan, extra: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+def run_rows(plan) -> list[dict[str, Any]]:
     """The rows of ``plan``'s finished runs (runs in the plan's order, then schemes and
-    conditions in the run's order); ``extra`` columns go first in every row (e.g. the sweep's
-    name when several are read together)."""
+    conditions in the run's order); :func:`combined_table` puts several sweeps' together."""
     keys = _keys(plan)
     rows: list[dict[str, Any]] = []
     for run in plan.runs:
@@ -70,8 +69,7 @@ def run_rows(plan, extra: Mapping[str, Any] | None = None) -> list[dict[str, Any
         total = (res.get("timing_s") or {}).get("total")
         for s, by_cond in schemes.items():
             for c, e in by_cond.items():
-                row: dict[str, Any] = dict(extra or {})
-                row["point"] = run.point
+                row: dict[str, Any] = {"point": run.point}
                 row.update({k: run.values.get(k) for k in keys})
                 ci = e.get("ci95") or [None, None]
                 row.update(seed=run.seed, scheme=s, role=roles.get(s), condition=c, mean=e.get("mean"),
@@ -119,8 +117,18 @@ def header(plan, extra: Iterable[str] = ()) -> list[str]:
     return [*extra, "point", *_keys(plan), *COLUMNS]
 
 
-def write_runs_csv(plan, path: str | Path | None = None) -> Path:
-    """Write ``plan``'s :func:`run_rows` to ``path`` (default ``plan.out/runs.csv``)."""
+def write_runs_csv(plan, path: str | Path | None = None, rows: list[dict[str, Any]] | None = None) -> Path:
+    """Write ``plan``'s :func:`run_rows` (``rows``, when the caller has them already) to ``path``
+    (default ``plan.out/runs.csv``)."""
     path = Path(path) if path is not None else Path(plan.out) / RUNS_CSV
-    atomic_write_text(path, rows_to_csv(run_rows(plan), header(plan)))
+    atomic_write_text(path, rows_to_csv(run_rows(plan) if rows is None else rows, header(plan)))
     return path
+
+
+def combined_table(plans, rows: list[list[dict[str, Any]]] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+    """The rows and columns of several sweeps read together (``plan_sweeps``' group folder): a
+    ``sweep`` column (the sweep's folder name) first, then each plan's :func:`run_rows`
+    (``rows``: those already read, one list per plan, in ``plans``' order)."""
+    rows = [run_rows(p) for p in plans] if rows is None else rows
+    out = [{"sweep": Path(p.out).name, **row} for p, plan_rows in zip(plans, rows) for row in plan_rows]
+    return out, list(dict.fromkeys(c for p in plans for c in header(p, ["sweep"])))
