@@ -24,6 +24,7 @@ from robustgame.errors import ConfigError, RobustGameError, RunLockedError
 from robustgame.configuration.loader import (ExperimentConfig, apply_overrides, config_from_dict, read_composed,
                                              read_config_file, safe_load)
 from robustgame.runner.rundir import RunDir
+from robustgame.sweeps.space import _split_top_level, parse_space, sample_points
 
 __all__ = ["SweepRun", "SweepPlan", "parse_seeds", "parse_grid", "plan_sweep", "plan_sweeps", "load_plan",
            "load_plans", "run_state", "is_finished", "PLAN_FILE", "GROUP_FILE"]
@@ -54,23 +55,6 @@ def parse_seeds(text: str | int | Iterable[int]) -> list[int]:
             raise ConfigError(f"--seeds: the range {part!r} is empty (write low-high, e.g. 0-9)")
         seeds.update(range(lo, hi + 1))
     return sorted(seeds)
-
-
-def _split_top_level(raw: str) -> list[str]:
-    """Split on commas that are not inside [...] or {...} (so list values survive)."""
-    parts, depth, cur = [], 0, []
-    for ch in raw:
-        if ch in "[{":
-            depth += 1
-        elif ch in "]}":
-            depth -= 1
-        if ch == "," and depth == 0:
-            parts.append("".join(cur))
-            cur = []
-        else:
-            cur.append(ch)
-    parts.append("".join(cur))
-    return parts
 
 
 def parse_grid(items: Sequence[str] | Mapping[str, Sequence[Any]]) -> dict[str, list[Any]]:
@@ -224,8 +208,6 @@ def _sampled(space: Mapping[str, Any], num_samples: int | None, search_seed: int
              sampled: Sequence[Mapping[str, Any]] | None) -> list[dict[str, Any]]:
     """The points of the random search: ``sampled`` as saved (checked against the space), else
     drawn; without repeats, in the order drawn."""
-    from robustgame.sweeps.space import sample_points
-
     if not space:
         if num_samples not in (None, 1) or sampled:
             raise ConfigError("--num-samples needs a search space: give --sample KEY=DIST:ARGS (e.g. "
@@ -279,8 +261,6 @@ def plan_sweep(
         ConfigError: a bad seed list, grid, search space, override or resulting configuration
             (with the point that produced it).
     """
-    from robustgame.sweeps.space import parse_space
-
     seed_list = parse_seeds(seeds)
     grid_d = parse_grid(grid)
     space = parse_space(sample)

@@ -63,9 +63,25 @@ class Distribution:
         return f"Distribution({self.text!r})"
 
 
-def _split_args(raw: str) -> list[str]:
-    from robustgame.sweeps.plan import _split_top_level
+def _split_top_level(raw: str) -> list[str]:
+    """Split on commas that are not inside [...] or {...} (so list values survive): a ``--grid``
+    item's values (:func:`robustgame.sweeps.plan.parse_grid`) and a distribution's arguments."""
+    parts, depth, cur = [], 0, []
+    for ch in raw:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+        else:
+            cur.append(ch)
+    parts.append("".join(cur))
+    return parts
 
+
+def _split_args(raw: str) -> list[str]:
     return [p.strip() for p in _split_top_level(raw)]
 
 
