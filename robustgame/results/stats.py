@@ -24,6 +24,9 @@ __all__ = ["mean_ci", "t_interval", "bootstrap_interval", "bca_interval", "wilco
 #: The interval methods of :func:`mean_ci` (the values ``evaluation.ci`` accepts).
 CI_METHODS = ("t", "bootstrap", "bca")
 
+#: The ``scipy.stats.bootstrap`` methods the paired intervals accept.
+_PAIRED_METHODS = ("BCa", "percentile", "basic")
+
 #: Bound on the numbers in one batch of a bootstrap's resample matrix (memory, not results).
 _BATCH_NUMBERS = 2_000_000
 
@@ -80,16 +83,12 @@ def bootstrap_interval(
     a = _as_array(x, "x")
     rng = np.random.default_rng(seed)
     means = np.empty(n_resamples)
-    chunk = max(1, 2_000_000 // a.size)  # bound the memory of the resample matrix
+    chunk = max(1, _BATCH_NUMBERS // a.size)  # bound the memory of the resample matrix
     for start in range(0, n_resamples, chunk):
         k = min(chunk, n_resamples - start)
         means[start:start + k] = a[rng.integers(0, a.size, size=(k, a.size))].mean(axis=1)
     lo, hi = np.quantile(means, [0.5 - level / 2, 0.5 + level / 2])
     return float(lo), float(hi)
-
-
-def _mean(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.mean(x, axis=axis)
 
 
 def bca_interval(
@@ -105,7 +104,7 @@ def bca_interval(
     m = float(a.mean())
     if a.size < 2 or float(np.ptp(a)) == 0.0:
         return m, m
-    res = _st.bootstrap((a,), _mean, vectorized=True, n_resamples=n_resamples, confidence_level=level,
+    res = _st.bootstrap((a,), np.mean, vectorized=True, n_resamples=n_resamples, confidence_level=level,
                         method="BCa", batch=max(1, _BATCH_NUMBERS // a.size), rng=np.random.default_rng(seed))
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
@@ -171,7 +170,7 @@ def paired_mean_test(
     """
     if alternative not in ("two-sided", "less", "greater"):
         raise InvalidInputError(f"alternative must be 'two-sided', 'less' or 'greater', got {alternative!r}")
-    if method not in ("BCa", "percentile", "basic"):
+    if method not in _PAIRED_METHODS:
         raise InvalidInputError(f"method must be 'BCa', 'percentile' or 'basic', got {method!r}")
     r, b = _paired(robust, baseline)
     _warn_few(r.size, "interval")
@@ -266,7 +265,7 @@ def improvement_interval(
     gives the point itself; equal costs on every example give ``[0, 0]``; a baseline whose mean
     cost is zero (no finite improvement) gives ``[None, None]``.
     """
-    if method not in ("BCa", "percentile", "basic"):
+    if method not in _PAIRED_METHODS:
         raise InvalidInputError(f"method must be 'BCa', 'percentile' or 'basic', got {method!r}")
     r, b = _paired(robust, baseline)
     point = improvement_pct(float(r.mean()), float(b.mean()))

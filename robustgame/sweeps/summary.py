@@ -349,7 +349,7 @@ def format_summary_compact(summary: Mapping[str, Any], width: int = 120) -> str:
                     lines.append(f"| {_label(p['values'])[:40]} | {label(s)[:24]} | {condition_label(c)[:24]} | "
                                  f"{_fmt(e['mean'])} [{_fmt(e['ci95'][0])}, {_fmt(e['ci95'][1])}] |")
     if summary["failed"]:
-        lines += ["", f"Failed runs: " + ", ".join(f"{f['point']}/seed{f['seed']}" for f in summary["failed"])]
+        lines += ["", "Failed runs: " + ", ".join(f"{f['point']}/seed{f['seed']}" for f in summary["failed"])]
     if summary["missing"]:
         lines += ["", "Not finished: " + ", ".join(f"{m['point']}/seed{m['seed']}" for m in summary["missing"])]
     return "\n".join(cut(line) for line in lines) + "\n"
