@@ -40,6 +40,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 
 from robustgame import keys
+from robustgame.adversaries.per_sample import PerSampleAdversary
 from robustgame.costs import GameCost, control_cost
 from robustgame.datasets.arima_torch import perturbed_windows
 from robustgame.errors import InvalidInputError, SolverFailedError
@@ -107,15 +108,6 @@ class ProcessBudget:
 ProcessObjective = Callable[[Tensor], Tensor]
 
 
-def _value_and_grad(objective: ProcessObjective, z: Tensor) -> tuple[Tensor, Tensor]:
-    z = z.detach().requires_grad_(True)
-    v = objective(z)
-    if not v.requires_grad:
-        return v.detach(), torch.zeros_like(z)
-    (g,) = torch.autograd.grad(v.sum(), [z], allow_unused=True, materialize_grads=True)
-    return v.detach(), g.detach()
-
-
 def _finite(v: Tensor) -> Tensor:
     return torch.where(torch.isfinite(v), v, torch.full_like(v, -torch.inf))
 
@@ -157,14 +149,14 @@ def maximize_innovations(objective: ProcessObjective, n: int, dim: int, budget: 
             alpha = 2.5 * budget.radius / steps  # sign steps, as PGD's (Madry et al.)
         else:  # a step of the ball's radius: on the sphere, close to power iteration on a quadratic
             alpha = budget.radius
-        v, g = _value_and_grad(objective, z)
+        v, g = PerSampleAdversary.value_and_grad(objective, z)
         v = _finite(v)
         run_z, run_v = z, v
         scale = torch.ones(z.shape[0], 1, dtype=dtype, device=device)
         for k in range(steps):
             z_new = budget.project(z + scale * alpha * budget.direction(g))
             if k < steps - 1:
-                v_new, g_new = _value_and_grad(objective, z_new)
+                v_new, g_new = PerSampleAdversary.value_and_grad(objective, z_new)
             else:
                 with torch.no_grad():
                     v_new, g_new = objective(z_new).detach(), g
