@@ -21,7 +21,7 @@ from robustgame.schemes.base import SchemeBase
 from robustgame.schemes.game_training import (
     UnboundedAdversaryWarning, record_game, selection_for, training_set_with_costs, warn_if_growing,
 )
-from robustgame.schemes.options import LR_SCHEDULES, GameConfig, InnerMaxConfig
+from robustgame.schemes.options import GameConfig, InnerMaxConfig, check_forecaster_steps, check_schedule_resume
 from robustgame.schemes.rows import n_added, original_rows, run_added_rows, with_adv_mask
 from robustgame.scoring import true_plan_costs
 from robustgame.seeding import seed_for
@@ -150,12 +150,7 @@ class InnerMax(AttackedCopies):
         pc = cfg.section(cls.section)
         check_ranges(cls.section, pc, positive=("iterations", "steps", "restarts"), non_negative=("lr",),
                      positive_or_none=("batch_size", "step_size"))
-        if pc.ema_decay is not None and not 0.0 < pc.ema_decay < 1.0:
-            raise ConfigError(f"{cls.section}.ema_decay must be in (0, 1) (e.g. 0.99, an average over about 100 "
-                              f"steps) or null, got {pc.ema_decay}")
-        if pc.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(f"{cls.section}.lr_schedule: unknown schedule {pc.lr_schedule!r}; schedules: "
-                              f"{list(LR_SCHEDULES)}")
+        check_forecaster_steps(cls.section, pc)
         bound = pc.bound
         values = [] if bound is None else bound if isinstance(bound, list) else [bound]
         if isinstance(bound, list) and not bound:
@@ -170,12 +165,7 @@ class InnerMax(AttackedCopies):
                           seed=0, bound=self.options.bound)
 
     def check_resume(self, old: Any, new: Any, current: dict[str, Any] | None) -> None:
-        if (new.iterations != old.iterations and new.lr_schedule == "cosine" and current is not None
-                and current["phase"] == self.phase_name):
-            raise ConfigError(f"cannot change {self.section}.iterations while phase {self.phase_name!r} is running "
-                              f"with {self.section}.lr_schedule=cosine: the schedule is a function of "
-                              f"step/iterations, so its learning rate would jump; resume with "
-                              f"{self.section}.iterations={old.iterations}, or start a new run")
+        check_schedule_resume(self.section, self.phase_name, old, new, current)
 
     def run(self, ctx: "RunView") -> None:
         from robustgame.schemes.trainers import InnerMaxTrainer

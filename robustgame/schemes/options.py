@@ -10,13 +10,37 @@ the section they own (:attr:`robustgame.options.Configurable.section`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from robustgame.data_ref import DataRef
+from robustgame.errors import ConfigError
 
-__all__ = ["TrainConfig", "FinetuneConfig", "GameConfig", "InnerMaxConfig", "SelectionConfig", "LR_SCHEDULES"]
+__all__ = ["TrainConfig", "FinetuneConfig", "GameConfig", "InnerMaxConfig", "SelectionConfig", "LR_SCHEDULES",
+           "check_forecaster_steps", "check_schedule_resume"]
 
 #: Learning-rate schedules of the inner-max schemes' forecaster (``pgd.lr_schedule``).
 LR_SCHEDULES: tuple[str, ...] = ("constant", "cosine")
+
+
+def check_forecaster_steps(section: str, o: Any) -> None:
+    """The checks of what :class:`~robustgame.schemes.trainers.InnerMaxTrainer` reads from a
+    scheme's section ``o`` beyond its ranges: ``ema_decay`` and ``lr_schedule``."""
+    if o.ema_decay is not None and not 0.0 < o.ema_decay < 1.0:
+        raise ConfigError(f"{section}.ema_decay must be in (0, 1) (e.g. 0.99, an average over about 100 "
+                          f"steps) or null, got {o.ema_decay}")
+    if o.lr_schedule not in LR_SCHEDULES:
+        raise ConfigError(f"{section}.lr_schedule: unknown schedule {o.lr_schedule!r}; schedules: "
+                          f"{list(LR_SCHEDULES)}")
+
+
+def check_schedule_resume(section: str, phase_name: str, old: Any, new: Any, current: dict[str, Any] | None) -> None:
+    """Refuse a resume that changes ``iterations`` while a cosine schedule's phase is running."""
+    if (new.iterations != old.iterations and new.lr_schedule == "cosine" and current is not None
+            and current["phase"] == phase_name):
+        raise ConfigError(f"cannot change {section}.iterations while phase {phase_name!r} is running "
+                          f"with {section}.lr_schedule=cosine: the schedule is a function of "
+                          f"step/iterations, so its learning rate would jump; resume with "
+                          f"{section}.iterations={old.iterations}, or start a new run")
 
 
 @dataclass

@@ -34,7 +34,7 @@ from robustgame.options import check_ranges
 from robustgame.registry import make, register
 from robustgame.schemes.game_training import record_game, selection_for, training_set_with_costs
 from robustgame.schemes.games import AttackedCopies
-from robustgame.schemes.options import LR_SCHEDULES
+from robustgame.schemes.options import check_forecaster_steps, check_schedule_resume
 from robustgame.schemes.rows import run_added_rows
 from robustgame.schemes.selection import Selection
 from robustgame.schemes.trainers import InnerMaxTrainer
@@ -176,21 +176,13 @@ class ProcessInnerMax(AttackedCopies):
                      positive_or_none=("batch_size", "step_size"))
         if o.budget not in PROCESS_BUDGETS:
             raise ConfigError(f"{cls.section}.budget: unknown budget {o.budget!r}; budgets: {list(PROCESS_BUDGETS)}")
-        if o.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(f"{cls.section}.lr_schedule: unknown schedule {o.lr_schedule!r}; schedules: "
-                              f"{list(LR_SCHEDULES)}")
-        if o.ema_decay is not None and not 0.0 < o.ema_decay < 1.0:
-            raise ConfigError(f"{cls.section}.ema_decay must be in (0, 1) or null, got {o.ema_decay}")
+        check_forecaster_steps(cls.section, o)
         if o.validation not in VALIDATIONS:
             raise ConfigError(f"{cls.section}.validation: unknown score {o.validation!r}; scores: {list(VALIDATIONS)}")
         check_process_dataset(cfg, f"scheme {name!r}")
 
     def check_resume(self, old: Any, new: Any, current: dict[str, Any] | None) -> None:
-        if (new.iterations != old.iterations and new.lr_schedule == "cosine" and current is not None
-                and current["phase"] == self.phase_name):
-            raise ConfigError(f"cannot change {self.section}.iterations while phase {self.phase_name!r} is running "
-                              f"with {self.section}.lr_schedule=cosine; resume with "
-                              f"{self.section}.iterations={old.iterations}, or start a new run")
+        check_schedule_resume(self.section, self.phase_name, old, new, current)
 
     def budget(self) -> ProcessBudget:
         return ProcessBudget(self.options.budget, float(self.options.radius))
