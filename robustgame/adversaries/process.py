@@ -43,12 +43,18 @@ from robustgame import keys
 from robustgame.adversaries.per_sample import PerSampleAdversary
 from robustgame.costs import GameCost, control_cost
 from robustgame.datasets.arima_torch import perturbed_windows
-from robustgame.errors import InvalidInputError, SolverFailedError
+from robustgame.errors import ConfigError, InvalidInputError, SolverFailedError
 
-__all__ = ["PROCESS_BUDGETS", "ProcessBudget", "maximize_innovations", "ProcessCost", "ProcessAttack"]
+__all__ = ["PROCESS_BUDGETS", "check_budget", "ProcessBudget", "maximize_innovations", "ProcessCost", "ProcessAttack"]
 
 #: The budgets of the process-level threat model (module docstring).
 PROCESS_BUDGETS: tuple[str, ...] = ("box", "l2")
+
+
+def check_budget(section: str, budget: str) -> None:
+    """Refuse a configuration section whose ``budget`` is not one of :data:`PROCESS_BUDGETS`."""
+    if budget not in PROCESS_BUDGETS:
+        raise ConfigError(f"{section}.budget: unknown budget {budget!r}; budgets: {list(PROCESS_BUDGETS)}")
 
 
 @dataclass(frozen=True)

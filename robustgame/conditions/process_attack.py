@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from robustgame import keys
-from robustgame.adversaries.process import PROCESS_BUDGETS, ProcessAttack, ProcessBudget, ProcessCost
+from robustgame.adversaries.process import ProcessAttack, ProcessBudget, ProcessCost, check_budget
 from robustgame.conditions.base import ConditionBase, prepared_split
 from robustgame.datasets.arima_torch import innovation_response, process_tensors
 from robustgame.errors import ConfigError
@@ -88,8 +88,7 @@ class ProcessAttackCondition(ConditionBase):
         opts = cfg.section(cls.section or name)
         check_ranges(name, opts, positive=("radius", "steps"), non_negative=("restarts",),
                      positive_or_none=("step_size",))
-        if opts.budget not in PROCESS_BUDGETS:
-            raise ConfigError(f"{name}.budget: unknown budget {opts.budget!r}; budgets: {list(PROCESS_BUDGETS)}")
+        check_budget(name, opts.budget)
         check_process_dataset(cfg, f"evaluation.conditions' {name!r}")
 
     def prepare(self, ctx: "RunView", cache: dict[str, Any]) -> Any:

@@ -26,7 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from robustgame import keys
-from robustgame.adversaries.process import PROCESS_BUDGETS, ProcessAttack, ProcessBudget, ProcessCost
+from robustgame.adversaries.process import ProcessAttack, ProcessBudget, ProcessCost, check_budget
 from robustgame.conditions.process_attack import check_process_dataset
 from robustgame.datasets.arima_torch import arma11_torch, innovation_response, process_tensors
 from robustgame.errors import ConfigError
@@ -174,8 +174,7 @@ class ProcessInnerMax(AttackedCopies):
         o = cfg.section(cls.section)
         check_ranges(cls.section, o, positive=("radius", "iterations", "steps"), non_negative=("lr", "restarts"),
                      positive_or_none=("batch_size", "step_size"))
-        if o.budget not in PROCESS_BUDGETS:
-            raise ConfigError(f"{cls.section}.budget: unknown budget {o.budget!r}; budgets: {list(PROCESS_BUDGETS)}")
+        check_budget(cls.section, o.budget)
         check_forecaster_steps(cls.section, o)
         if o.validation not in VALIDATIONS:
             raise ConfigError(f"{cls.section}.validation: unknown score {o.validation!r}; scores: {list(VALIDATIONS)}")
