@@ -5,6 +5,7 @@ It reads finished runs::
 
     python benchmarks/process_threat_report.py dev   runs/process_dev      # budget choice, validation only
     python benchmarks/process_threat_report.py seeds runs/arima_process    # the per-seed table
+    python benchmarks/process_threat_report.py dev-closed-loop runs/cl_dev  # budget choice, closed loop
 
 ``dev`` reads only each run's ``validation`` extra test set (the selection split scored as a
 test set) and the model-selection score: nothing of the test or OoD sets. ``seeds`` prints, per
@@ -106,5 +107,28 @@ def seeds(sweep: Path) -> None:
         print(f"| {s} | " + " | ".join(f"{np.mean(means[(s, c)]):.4g}" for c in conds) + " |")
 
 
+def dev_closed_loop(sweep: Path) -> None:
+    rows: dict[str, list] = {}
+    print("| point | seed | closed loop: Original / robust_process | closed-loop attack: Original / robust_process "
+          "| score (sum) | open-loop clean / Original's |")
+    print("|---|---|---|---|---|---|")
+    for point, seed, r in _runs(sweep):
+        cl, cla = (_mean(r, NEW, c) for c in ("closed_loop", "closed_loop_attack"))
+        clean = _mean(r, NEW, "original") / _mean(r, "original", "original")
+        print(f"| {point} | {seed} | {_mean(r, 'original', 'closed_loop'):.4g} / {cl:.4g} | "
+              f"{_mean(r, 'original', 'closed_loop_attack'):.4g} / {cla:.4g} | {cl + cla:.4g} | {clean:.3f} |")
+        rows.setdefault(point, []).append((cl + cla, clean))
+    print()
+    print("| point | mean score | mean open-loop clean / Original's | within 10 % |")
+    print("|---|---|---|---|")
+    best = None
+    for point, v in rows.items():
+        score, clean = np.mean([a for a, _ in v]), np.mean([b for _, b in v])
+        print(f"| {point} | {score:.5g} | {clean:.3f} | {'yes' if clean <= 1.1 else 'no'} |")
+        if clean <= 1.1 and (best is None or score < best[1]):
+            best = (point, score)
+    print(f"\nchosen: {best[0] if best else 'none'}")
+
+
 if __name__ == "__main__":
-    {"dev": dev, "seeds": seeds}[sys.argv[1]](Path(sys.argv[2]))
+    {"dev": dev, "seeds": seeds, "dev-closed-loop": dev_closed_loop}[sys.argv[1]](Path(sys.argv[2]))

@@ -123,12 +123,33 @@ finetune:                # MSE fine-tuning of the baselines on their own trainin
   lr: 1.0e-3
   batch_size: 256
 
+robust_process:          # the forecaster against the per-sample inner max over the innovations (design §7.4)
+  budget: l2             # ||dw||_2 <= radius * sigma * sqrt(H + F - 1) per window (sigma = 0.01, the training noise)
+  # chosen on development seeds 10-12 only (their test series come from the training distribution;
+  # no reported number comes from them, no OoD series was run): the r of {0.5, 1, 2, 4} with the
+  # lowest mean closed-loop score, clean regret plus regret under closed_loop_attack (the validation
+  # score's two terms, in closed loop), among those whose open-loop clean cost is within 10 % of
+  # Original's: 0.1734, 0.1770, 0.1903, 0.2140 (docs/reproduction.md, "Closed loop without the
+  # confound", says why arima_process's rule, which picked r = 4 here, was set aside)
+  radius: 0.5
+  iterations: 500        # arima_process's settings, none chosen for this configuration
+  lr: 2.0e-3
+  steps: 5
+  restarts: 0
+  step_size: null
+  batch_size: null       # full batch, as robust_pgd here
+  validation: process    # model selection: clean + cost under a selection.attack_steps-step process attack
+
 schemes:
+  # robust_process (the process-level threat model, design §7.4) joined after the ten seeds of the
+  # other four schemes missed §7.6 on OoD series; its radius was chosen on development seeds
+  # (above) before any reported seed was run with it, but seed 0 had been run once with r = 1
+  # beside the Oracle (docs/reproduction.md says what that run showed)
   # robust_pgd_added (the per-sample inner max on Data Added's fresh draws too) is the closed-loop
   # robust scheme: chosen over robust_pgd alone by the rule "the lower mean validation score on
   # development seeds 10-12" (0.2756 against 0.2777; docs/reproduction.md, "Closed loop without the
   # confound"), before any reported seed was run with it
-  run: [original, data_added, random, robust_pgd, robust_pgd_added]
+  run: [original, data_added, random, robust_pgd, robust_pgd_added, robust_process]
   n_added: null          # = n_train: Data Added, Random and Robust each add 4000 examples
 
 random:                  # the Random scheme's noise (its training is finetune's)
