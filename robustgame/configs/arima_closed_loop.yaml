@@ -140,7 +140,19 @@ robust_process:          # the forecaster against the per-sample inner max over 
   batch_size: null       # full batch, as robust_pgd here
   validation: process    # model selection: clean + cost under a selection.attack_steps-step process attack
 
+robust_union:            # the forecaster against both: the history box (pgd's attack) and the ball above (design §7.4)
+  # nothing chosen for it: robust_pgd's forecaster steps, the two attacks as their schemes run them,
+  # the mean of each attacked row's two costs (the default; docs/reproduction.md)
+  iterations: 600
+  lr: 2.0e-3
+  batch_size: null
+  combine: mean
+
 schemes:
+  # robust_union is this configuration's closed-loop robust scheme (design §7.6), named before any
+  # reported seed ran with it or with robust_process at r = 0.5: on the development seeds
+  # robust_process lost to Original under the closed-loop attack (seed 11), and on seeds 0-9
+  # robust_pgd had lost to Data Added on OoD series, so neither threat model alone covers both
   # robust_process (the process-level threat model, design §7.4) joined after the ten seeds of the
   # other four schemes missed §7.6 on OoD series; its radius was chosen on development seeds
   # (above) before any reported seed was run with it, but seed 0 had been run once with r = 1
@@ -149,7 +161,7 @@ schemes:
   # robust scheme: chosen over robust_pgd alone by the rule "the lower mean validation score on
   # development seeds 10-12" (0.2756 against 0.2777; docs/reproduction.md, "Closed loop without the
   # confound"), before any reported seed was run with it
-  run: [original, data_added, random, robust_pgd, robust_pgd_added, robust_process]
+  run: [original, data_added, random, robust_pgd, robust_pgd_added, robust_process, robust_union]
   n_added: null          # = n_train: Data Added, Random and Robust each add 4000 examples
 
 random:                  # the Random scheme's noise (its training is finetune's)

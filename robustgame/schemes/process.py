@@ -44,7 +44,7 @@ from robustgame.seeding import seed_for
 if TYPE_CHECKING:
     from robustgame.context import ExperimentView, RunView
 
-__all__ = ["ProcessInnerMaxConfig", "ProcessTrainer", "ProcessInnerMax", "ALPHA", "BETA", "VALIDATIONS"]
+__all__ = ["ProcessInnerMaxConfig", "ProcessTrainer", "ProcessInnerMax", "ALPHA", "BETA", "VALIDATIONS", "process_sigma"]
 
 #: Where the training set keeps each row's α and β (its impulse response's parameters).
 ALPHA, BETA = ("process", "alpha"), ("process", "beta")
@@ -147,6 +147,11 @@ class ProcessTrainer(InnerMaxTrainer):
         self.attack.generator.set_state(state["process_generator"])
 
 
+def process_sigma(exp: "ExperimentView") -> float:
+    """σ, the std of the run's training innovations (the unit of the process budget)."""
+    return float(_process_of(exp, {}, "train")["sigma"])
+
+
 def _process_of(exp: "ExperimentView", dataset_args: dict[str, Any], split: str) -> dict[str, torch.Tensor]:
     """The generator's inputs of a split of the run's dataset made with ``dataset_args``'
     overrides (the main dataset object where there are none)."""
@@ -183,8 +188,15 @@ class ProcessInnerMax(AttackedCopies):
     def check_resume(self, old: Any, new: Any, current: dict[str, Any] | None) -> None:
         check_schedule_resume(self.section, self.phase_name, old, new, current)
 
-    def budget(self) -> ProcessBudget:
-        return ProcessBudget(self.options.budget, float(self.options.radius))
+    def _process_options(self, exp: "ExperimentView") -> ProcessInnerMaxConfig:
+        """The section that holds the ball and its attack's settings: this scheme's own (a
+        scheme that trains against the same ball reads it from here)."""
+        return self.options
+
+    def budget(self, exp: "ExperimentView") -> ProcessBudget:
+        """The ball (or box) the inner maximisation moves the innovations in."""
+        o = self._process_options(exp)
+        return ProcessBudget(o.budget, float(o.radius))
 
     def training_set(self, exp: "ExperimentView") -> TensorDict:
         """``robust_pgd``'s rows (the original set, then Random's copies, flagged in ``adv_mask``)
@@ -197,12 +209,16 @@ class ProcessInnerMax(AttackedCopies):
         td.set(BETA, p["beta"][idx].to(td.device))
         return td
 
-    def _selection(self, exp: "ExperimentView", forecaster: torch.nn.Module, snapshot) -> Selection | None:
+    def _selection_data(self, exp: "ExperimentView") -> TensorDict:
+        """``selection.data`` with the truth's plan costs, as the conditions score it."""
+        return prepare_condition(exp.data_ref(exp.cfg.selection.data, "selection.data"), exp.controller, None,
+                                 exp.cfg.evaluation.batch_size)
+
+    def _process_attacked_score(self, exp: "ExperimentView", forecaster: torch.nn.Module, td: TensorDict):
+        """``() -> float``: the mean cost of ``forecaster`` on ``td`` (:meth:`_selection_data`)
+        under a ``selection.attack_steps``-step process attack in :meth:`budget` (0 with no
+        steps), the same random starts at every check."""
         sel = exp.cfg.selection
-        if self.options.validation == "standard" or sel.data is None:
-            return selection_for(exp, self.phase_name, forecaster, snapshot)
-        td = prepare_condition(exp.data_ref(sel.data, "selection.data"), exp.controller, None,
-                               exp.cfg.evaluation.batch_size)
         p = _process_of(exp, dict(sel.data.dataset), sel.data.split)
         h = td.get(keys.HISTORY)
         regenerated = arma11_torch(p["mu"], p["alpha"], p["beta"], p["w"], p["s0"])[:, :h.shape[1]]
@@ -211,18 +227,31 @@ class ProcessInnerMax(AttackedCopies):
                               f"histories")
         response = innovation_response(p["alpha"], p["beta"], p["w"].shape[1]).to(h.device)
         sigma = float(p["sigma"])
-        kw = exp.cost_kwargs()
         steps = max(int(sel.attack_steps), 0)
-        label = f"{self.phase_name}-validation"
+        label, step_size = f"{self.phase_name}-validation", self._process_options(exp).step_size
+        budget = self.budget(exp)
+
+        def score() -> float:
+            if steps == 0:
+                return 0.0
+            forecaster.eval()
+            attack = ProcessAttack(budget, steps, 0, step_size, seed_for(exp.cfg.seed, label))
+            _, v = attack.maximize(ProcessCost(exp.game_cost(forecaster, None), td, response, sigma))
+            return float(v.double().mean())
+
+        return score
+
+    def _selection(self, exp: "ExperimentView", forecaster: torch.nn.Module, snapshot) -> Selection | None:
+        sel = exp.cfg.selection
+        if self.options.validation == "standard" or sel.data is None:
+            return selection_for(exp, self.phase_name, forecaster, snapshot)
+        td = self._selection_data(exp)
+        attacked = self._process_attacked_score(exp, forecaster, td)
+        kw = exp.cost_kwargs()
 
         def score() -> float:
             forecaster.eval()
-            value = float(per_sample_costs(forecaster, exp.controller, td, **kw)["cost"].mean())
-            if steps > 0:  # the same random starts at every check
-                attack = ProcessAttack(self.budget(), steps, 0, self.options.step_size, seed_for(exp.cfg.seed, label))
-                _, v = attack.maximize(ProcessCost(exp.game_cost(forecaster, None), td, response, sigma))
-                value += float(v.double().mean())
-            return value
+            return float(per_sample_costs(forecaster, exp.controller, td, **kw)["cost"].mean()) + attacked()
 
         return Selection(score, snapshot, sel.every, sel.patience)
 
@@ -230,10 +259,10 @@ class ProcessInnerMax(AttackedCopies):
         exp, o, name = ctx.exp, self.options, self.phase_name
         f = exp.forecaster(ctx.models["pretrained"])
         data = training_set_with_costs(exp, self)
-        sigma = float(_process_of(exp, {}, "train")["sigma"])
-        attack = ProcessAttack(self.budget(), o.steps, o.restarts, o.step_size, seed_for(exp.cfg.seed, f"{name}-inner"))
+        attack = ProcessAttack(self.budget(exp), o.steps, o.restarts, o.step_size,
+                               seed_for(exp.cfg.seed, f"{name}-inner"))
         trainer = ProcessTrainer(exp.game_cost(f, None), data, o, seed_for(exp.cfg.seed, f"{name}-batches"), attack,
-                                 sigma)
+                                 process_sigma(exp))
         trainer.selection = self._selection(exp, trainer.kept()["forecaster"], trainer.snapshot)
         ctx.run_steps(name, trainer)
         trainer.finalize()
