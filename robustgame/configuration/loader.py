@@ -344,7 +344,7 @@ def owned_sections() -> dict[str, tuple[type, list[tuple[str, str]]]]:
             if section in fixed:  # a class may read a driver section as its own (the paper game: `game`)
                 if opts is not fixed[section]:
                     raise ConfigError(f"{kind} {name!r} claims section {section!r}, which is the driver's own "
-                                      f"({_type_name(fixed[section])}); give {cls.__name__}.section another name")
+                                      f"({fixed[section].__name__}); give {cls.__name__}.section another name")
                 continue
             if section in out and out[section][0] is not opts:
                 other = out[section][1][0]

@@ -278,3 +278,22 @@ def test_a_plugin_paper_game_leaves_the_papers_adversary_alone(tmp_path, tiny):
                                both["schemes"]["robust"]["original"]["per_sample"])
     finally:
         REGISTRY.unregister("scheme", name)
+
+
+def test_a_scheme_that_claims_a_driver_section_with_other_options_is_a_named_error(tiny):
+    """A plugin whose section is one the driver owns (``game``), with options of its own, is
+    refused by name: the two would read one section as two different things."""
+    from dataclasses import dataclass
+
+    @dataclass
+    class Options:
+        depth: int = 1
+
+    class Claims(CopyOf):
+        section = "game"
+        options_class = Options
+
+    with _registered([("scheme", "test_claims_game", Claims)]):
+        with pytest.raises(ConfigError, match=r"scheme 'test_claims_game' claims section 'game', which is the "
+                                              r"driver's own \(GameConfig\); give Claims.section another name"):
+            tiny("schemes.run=[original]")
