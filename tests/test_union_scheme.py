@@ -72,6 +72,7 @@ def test_the_objective_combines_the_two_attacks_as_they_run_alone(combine):
     assert logged["history_cost"] == pytest.approx(float(history.detach().mean()))
     assert logged["process_cost"] == pytest.approx(float(process.detach().mean()))
     # against either threat alone the loss is another number: neither piece is silently dropped
+    loss = loss.detach()  # only numbers from here
     alone = [float(torch.cat([clean, x]).mean().detach()) for x in (history, process)]
     if combine == "mean":
         assert all(abs(float(loss) - a) > 1e-6 * abs(a) for a in alone), (float(loss), alone)
@@ -94,8 +95,3 @@ def test_an_unknown_combine_and_a_bad_section_it_reads_are_named_errors():
     with pytest.raises(ConfigError, match="radius"):
         load_config("arima_closed_loop", ["schemes.run=[original,robust_union]", "robust_process.radius=-1"])
 
-
-def test_the_scheme_keeps_the_contract():
-    from robustgame.testing import check_scheme
-
-    check_scheme("robust_union", iterations=3)

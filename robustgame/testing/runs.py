@@ -30,7 +30,7 @@ TINY_RUN: tuple[str, ...] = (
     "pretrain.epochs=2", "pretrain.batch_size=16", "finetune.epochs=2", "finetune.batch_size=16",
     "game.iterations=3", "pgd.iterations=3", "pgd.steps=2", "attack.steps=3", "attack.restarts=1", "attack.queries=10",
     "closed_loop_attack.steps=2", "robust_process.iterations=3", "robust_process.steps=2", "process_attack.steps=3",
-    "process_attack.restarts=1",
+    "process_attack.restarts=1", "robust_union.iterations=3",
     "selection.data={split: extra, dataset: {seed: 99, n_extra: 12}}", "selection.every=2", "selection.attack_steps=2",
     "oracle.data={split: ood, dataset: {seed: 77, n_ood: 32}}", "equilibrium.n_samples=8",
     "evaluation.closed_loop_steps=3",
