@@ -80,10 +80,10 @@ def test_the_objective_combines_the_two_attacks_as_they_run_alone(combine):
         assert all(float(loss) >= a for a in alone) and float(loss) > min(alone)
 
 
-def test_max_is_never_below_mean():
-    lo, _ = _case("mean")[0].objective(_case("mean")[1])
-    hi, _ = _case("max")[0].objective(_case("max")[1])
-    assert float(hi) > float(lo)
+def test_the_max_is_above_the_mean_where_the_two_costs_differ():
+    (m, dm, _), (x, dx, _) = _case("mean"), _case("max")
+    lo, hi = (float(t.objective(d)[0].detach()) for t, d in ((m, dm), (x, dx)))
+    assert hi > lo
 
 
 def test_an_unknown_combine_and_a_bad_section_it_reads_are_named_errors():
