@@ -169,3 +169,15 @@ def test_environment_records_versions_and_the_commit():
     if (ROOT / ".git").exists():
         sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
         assert env["git"]["commit"] == sha.strip()
+
+
+def test_importing_the_command_line_entry_modules_runs_nothing(monkeypatch):
+    """``python -m`` modules run the command line only as ``__main__``: the API docs import every
+    module, and an import that parsed sphinx's arguments printed a usage error into the build."""
+    import importlib
+    import sys
+
+    monkeypatch.setattr(sys, "argv", ["sphinx", "-b", "html"])
+    for name in ("robustgame.__main__", "robustgame.cli.__main__"):
+        monkeypatch.delitem(sys.modules, name, raising=False)
+        importlib.import_module(name)  # a SystemExit (argparse's error) fails the test

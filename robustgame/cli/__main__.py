@@ -4,4 +4,6 @@ import sys
 
 from robustgame.cli import main
 
-sys.exit(main())
+# guarded, so that importing the module (the API docs' autosummary does) does not run the command line
+if __name__ == "__main__":
+    sys.exit(main())
