@@ -15,6 +15,8 @@ from robustgame.scoring import attack_histories, per_sample_costs, prepare_condi
 from robustgame.seeding import seed_for
 
 if TYPE_CHECKING:
+    from tensordict import TensorDict
+
     from robustgame.context import ExperimentView, RunView
 
 __all__ = ["validation_score", "selection_for", "training_set_with_costs", "record_game", "warn_if_growing",
@@ -25,15 +27,18 @@ class UnboundedAdversaryWarning(UserWarning):
     """The adversary has no box: its best response may be unbounded (design §6)."""
 
 
-def validation_score(exp: "ExperimentView", label: str) -> Callable[[torch.nn.Module], float] | None:
+def validation_score(exp: "ExperimentView", label: str, td: TensorDict | None = None
+                     ) -> Callable[[torch.nn.Module], float] | None:
     """``forecaster -> score`` on ``selection.data`` (lower is better): the mean clean cost plus,
     with ``selection.attack_steps > 0``, the mean cost under a short per-sample attack; ``None``
-    without selection data."""
+    without selection data. ``td``: that data already prepared (the truth's plan costs solved),
+    where the caller has it."""
     sel = exp.cfg.selection
     if sel.data is None:
         return None
-    td = prepare_condition(exp.data_ref(sel.data, "selection.data"), exp.controller, None,
-                           exp.cfg.evaluation.batch_size)
+    if td is None:
+        td = prepare_condition(exp.data_ref(sel.data, "selection.data"), exp.controller, None,
+                               exp.cfg.evaluation.batch_size)
     kw = exp.cost_kwargs()
     attacked = sel.attack_steps > 0 and exp.cfg.adversary.args.get("bound") is not None
 

@@ -255,14 +255,20 @@ class ProcessInnerMax(AttackedCopies):
 
         return Selection(score, snapshot, sel.every, sel.patience)
 
+    def _trainer(self, exp: "ExperimentView", forecaster: torch.nn.Module, data: TensorDict,
+                 attack: ProcessAttack) -> ProcessTrainer:
+        """The outer loop that trains ``forecaster`` on ``data`` against ``attack`` (a scheme
+        with another objective on the same ball returns its own trainer here)."""
+        return ProcessTrainer(exp.game_cost(forecaster, None), data, self.options,
+                              seed_for(exp.cfg.seed, f"{self.phase_name}-batches"), attack, process_sigma(exp))
+
     def run(self, ctx: "RunView") -> None:
-        exp, o, name = ctx.exp, self.options, self.phase_name
+        exp, name = ctx.exp, self.phase_name
+        o = self._process_options(exp)
         f = exp.forecaster(ctx.models["pretrained"])
-        data = training_set_with_costs(exp, self)
         attack = ProcessAttack(self.budget(exp), o.steps, o.restarts, o.step_size,
                                seed_for(exp.cfg.seed, f"{name}-inner"))
-        trainer = ProcessTrainer(exp.game_cost(f, None), data, o, seed_for(exp.cfg.seed, f"{name}-batches"), attack,
-                                 process_sigma(exp))
+        trainer = self._trainer(exp, f, training_set_with_costs(exp, self), attack)
         trainer.selection = self._selection(exp, trainer.kept()["forecaster"], trainer.snapshot)
         ctx.run_steps(name, trainer)
         trainer.finalize()

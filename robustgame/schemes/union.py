@@ -34,9 +34,9 @@ from robustgame import keys
 from robustgame.adversaries.process import ProcessAttack
 from robustgame.errors import ConfigError
 from robustgame.options import check_ranges
-from robustgame.registry import register
-from robustgame.schemes.game_training import record_game, training_set_with_costs, validation_score
-from robustgame.schemes.options import check_forecaster_steps, check_schedule_resume
+from robustgame.registry import register, spec
+from robustgame.schemes.game_training import validation_score
+from robustgame.schemes.options import check_forecaster_steps
 from robustgame.schemes.process import ProcessInnerMax, ProcessTrainer, process_sigma
 from robustgame.schemes.selection import Selection
 from robustgame.seeding import seed_for
@@ -123,7 +123,7 @@ class UnionInnerMax(ProcessInnerMax):
     """The forecaster against the union of the history box and the innovations ball (module
     docstring), from the pre-trained forecaster, on ``robust_pgd``'s rows."""
 
-    label, color = "Robust (union)", "tab:cyan"
+    label, color = "Robust (union)", "tab:brown"  # cyan is the example plugin's TRADES
     section = "robust_union"
     options_class = UnionInnerMaxConfig
     needs_bound = True
@@ -138,8 +138,6 @@ class UnionInnerMax(ProcessInnerMax):
             raise ConfigError(f"{cls.section}.combine: unknown {o.combine!r}; choose one of {list(COMBINES)} (the "
                               f"mean or the larger of an attacked row's two costs)")
         # the two attacks are the two schemes', so their sections must be valid as those schemes read them
-        from robustgame.registry import spec
-
         for scheme in ("robust_pgd", "robust_process"):
             spec("scheme", scheme).factory.check_config(cfg, f"{scheme} (read by {name!r})")
 
@@ -150,30 +148,22 @@ class UnionInnerMax(ProcessInnerMax):
         """Clean plus history-attacked validation cost (the built-in score) plus the cost under
         ``robust_process``'s validation process attack."""
         sel = exp.cfg.selection
-        standard = validation_score(exp, self.phase_name)
-        if standard is None or sel.data is None:
+        if sel.data is None:
             return None
-        process = self._process_attacked_score(exp, forecaster, self._selection_data(exp))
+        td = self._selection_data(exp)  # prepared once for both terms
+        standard = validation_score(exp, self.phase_name, td)
+        process = self._process_attacked_score(exp, forecaster, td)
         return Selection(lambda: standard(forecaster) + process(), snapshot, sel.every, sel.patience)
 
-    def run(self, ctx: "RunView") -> None:
-        exp, o, name = ctx.exp, self.options, self.phase_name
-        pc, rp = exp.cfg.section("pgd"), self._process_options(exp)
-        f = exp.forecaster(ctx.models["pretrained"])
+    def _trainer(self, exp: "ExperimentView", forecaster: torch.nn.Module, data: TensorDict,
+                 attack: ProcessAttack) -> UnionTrainer:
+        """:class:`UnionTrainer`, the history box built from the ``pgd`` section."""
+        pc = exp.cfg.section("pgd")
         pgd = exp.inner_max(steps=pc.steps, restarts=pc.restarts, norm="sign", step_size=pc.step_size,
-                            seed=seed_for(exp.cfg.seed, f"{name}-history"), bound=pc.bound)
-        attack = ProcessAttack(self.budget(exp), rp.steps, rp.restarts, rp.step_size,
-                               seed_for(exp.cfg.seed, f"{name}-inner"))
-        trainer = UnionTrainer(exp.game_cost(f, None), exp.game_cost(f, pgd), training_set_with_costs(exp, self), o,
-                               seed_for(exp.cfg.seed, f"{name}-batches"), attack, process_sigma(exp), o.combine)
-        trainer.selection = self._selection(exp, trainer.kept()["forecaster"], trainer.snapshot)
-        ctx.run_steps(name, trainer)
-        trainer.finalize()
-        ctx.models[self.name] = f.state_dict()
-        record_game(ctx, name, trainer)
-
-    def check_resume(self, old: Any, new: Any, current: dict[str, Any] | None) -> None:
-        check_schedule_resume(self.section, self.phase_name, old, new, current)
+                            seed=seed_for(exp.cfg.seed, f"{self.phase_name}-history"), bound=pc.bound)
+        return UnionTrainer(exp.game_cost(forecaster, None), exp.game_cost(forecaster, pgd), data, self.options,
+                            seed_for(exp.cfg.seed, f"{self.phase_name}-batches"), attack, process_sigma(exp),
+                            self.options.combine)
 
     def diagnose(self, ctx: "RunView") -> dict[str, Any] | None:
         """The two threat models it trained against and how many steps it took."""
